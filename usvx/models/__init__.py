@@ -1,0 +1,1 @@
+"""Problem description: the vessel's kinematics, disturbances and commands."""

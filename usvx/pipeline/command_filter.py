@@ -1,0 +1,51 @@
+"""Stage 1: second-order command filter (paper eq. 2-3) and the nominal trajectory.
+
+Each channel obeys eta_bar_ddot = wn^2 (eta_com - eta_bar) - 2 zeta wn eta_bar_dot.
+The filter is linear and time-invariant, so it is solved exactly on the grid
+(matrix exponential, the command linearly interpolated between grid points:
+exact for constant and ramp commands). nu_bar = R(psi_bar)^T eta_bar_dot.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import signal
+
+from ..models.vessel import rotation
+
+
+@dataclass(frozen=True)
+class Reference:
+    """The filtered reference on a uniform time grid t (s), arrays (len(t), 3)."""
+
+    t: np.ndarray
+    eta_com: np.ndarray  # command [x m, y m, psi rad]
+    eta_bar: np.ndarray  # filtered pose, earth frame
+    eta_bar_dot: np.ndarray  # its rate, earth frame [m/s, m/s, rad/s]
+    nu_bar: np.ndarray  # nominal body velocity [u, v, r]
+
+
+def filter_command(t: np.ndarray, eta_com: np.ndarray, zeta: float, wn: float, eta0: np.ndarray) -> Reference:
+    """Filter eta_com(t) from eta_bar(0) = eta0, eta_bar_dot(0) = 0."""
+    a = np.array([[0.0, 1.0], [-wn**2, -2 * zeta * wn]])
+    b = np.array([[0.0], [wn**2]])
+    A = np.kron(np.eye(3), a)
+    B = np.kron(np.eye(3), b)
+    system = signal.StateSpace(A, B, np.eye(6), np.zeros((6, 3)))
+    x0 = np.zeros(6)
+    x0[0::2] = eta0
+    _, states, _ = signal.lsim(system, eta_com, t, X0=x0, interp=True)
+    states = np.atleast_2d(states)
+    eta_bar, eta_bar_dot = states[:, 0::2], states[:, 1::2]
+    nu_bar = np.einsum("nji,nj->ni", rotation(eta_bar[:, 2]), eta_bar_dot)
+    return Reference(t, eta_com, eta_bar, eta_bar_dot, nu_bar)
+
+
+def step_response(t: np.ndarray, zeta: float, wn: float) -> tuple[np.ndarray, np.ndarray]:
+    """Analytic unit-step response (value, rate) of the filter for 0 < zeta < 1."""
+    wd = wn * np.sqrt(1 - zeta**2)
+    decay = np.exp(-zeta * wn * t)
+    y = 1 - decay * (np.cos(wd * t) + zeta * wn / wd * np.sin(wd * t))
+    ydot = decay * wn**2 / wd * np.sin(wd * t)
+    return y, ydot

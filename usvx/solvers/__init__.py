@@ -1,0 +1,1 @@
+"""Numerics behind one factory: QP solvers (CasADi conic plugins)."""
