@@ -1,0 +1,23 @@
+"""Benchmark of the controller's time per step (linearization, tightening and QP together)."""
+from __future__ import annotations
+
+import numpy as np
+
+from . import experiment
+
+
+def bench_controller(sc, horizon: int, solver: str, repeats: int = 3) -> dict:
+    """Run the closed loop `repeats` times at the given horizon; time every controller call (us)."""
+    sc = sc.model_copy(deep=True)
+    sc.mpc.horizon = horizon
+    sc.mpc.qp_solver = solver
+    times, ok = [], 0
+    for _ in range(repeats):
+        exp = experiment.build(sc)
+        res = experiment.run(exp)
+        ts = res.timeseries
+        sel = ts["qp_status"] != "end"
+        times.append(ts.loc[sel, "solve_time_us"].to_numpy())
+        ok = int((ts.loc[sel, "qp_status"] == "ok").sum())
+    t = np.concatenate(times)
+    return {"median_us": float(np.median(t)), "p95_us": float(np.percentile(t, 95)), "steps": int(len(t)), "ok": ok}
