@@ -19,6 +19,10 @@ import numpy as np
 from ..models import disturbances
 
 
+ZERO = 1e-9  # |z_i| below this counts as 0 (rounding in the integration)
+W_FLOOR = 1e-4  # smallest per-axis bound 'auto' gives, m/s or rad/s: no zero-width tube axes
+
+
 class TubeError(ValueError):
     """The tube cannot be sized as asked; `field` names the scenario field at fault."""
 
@@ -49,7 +53,7 @@ class TubeDesign:
             return np.linalg.norm(z, axis=-1) / self.halfwidth[0] if self.halfwidth[0] > 0 else np.inf * np.ones(z.shape[:-1])
         with np.errstate(divide="ignore", invalid="ignore"):
             r = np.abs(z) / self.halfwidth
-        r[np.abs(z) == 0] = 0.0
+        r[np.abs(z) <= ZERO] = 0.0  # a zero-width axis holds z = 0 up to rounding
         return r.max(axis=-1)
 
     def support_K(self, K) -> np.ndarray:
@@ -113,6 +117,8 @@ def auto(shape: str, Lambda, disturbance, speed: float, e0, error_max, margin: f
     lam = np.abs(np.asarray(Lambda, float))
     e0 = np.abs(np.asarray(e0, float))
     e0_xy = float(np.linalg.norm(e0[:2]))
+    d_axes = np.maximum(d_axes, W_FLOOR)
+    d_norm = max(d_norm, float(np.linalg.norm(d_axes)))
     w_axes, w_norm = margin * d_axes, margin * d_norm
     for _ in range(500):
         tube = design(shape, Lambda, w_axes, w_norm, epsilon, source="auto")
