@@ -18,6 +18,7 @@ from .pipeline.linearization import K_matrix, discretize_sym
 
 @dataclass(frozen=True)
 class Check:
+    id: str  # short key: '20-state', '20-input', '21', '22', '22-sampled', '20-input-sampled'
     name: str
     holds: bool
     worst: float  # the worst margin found (<= 0 where the condition holds, unless stated)
@@ -31,17 +32,23 @@ def terminal_box(P: np.ndarray, level: float) -> np.ndarray:
     return d * np.sqrt(level / worst)
 
 
-def discrete_closed_loop(Lambda, ref: np.ndarray, dt: float, method: str) -> np.ndarray:
-    """M_k = Ad_k + Bd_k K(t_k) for each interval; ref (n, 3) at half-sample nodes (psi, u, v)."""
+def discrete_terminal_gain(Lambda, ref: np.ndarray, dt: float, method: str) -> np.ndarray:
+    """Sampled terminal law omega_bar_k = K_d,k e_bar_k with Ad_k + Bd_k K_d,k = expm(Lambda dt).
+
+    The discrete analogue of A + B K = Lambda (eq. 21): under it the nominal error contracts
+    exactly as e_bar_dot = Lambda e_bar does at the samples. ref: (2n+1, 3) reference
+    (psi, u, v) at half-sample nodes; returns (n, 3, 3).
+    """
     sym = ca.SX.sym("n", 3, 3)
     Ad, Bd = discretize_sym([tuple(sym[i, j] for j in range(3)) for i in range(3)], dt, method)
     f = ca.Function("ab", [sym], [Ad, Bd])
+    M = np.diag(np.exp(np.asarray(Lambda, float) * dt))
     n = (len(ref) - 1) // 2
-    out = []
+    out = np.empty((n, 3, 3))
     for k in range(n):
         Ad_k, Bd_k = (np.asarray(m) for m in f(ref[2 * k:2 * k + 3]))
-        out.append(Ad_k + Bd_k @ K_matrix(Lambda, *ref[2 * k]))
-    return np.array(out)
+        out[k] = np.linalg.solve(Bd_k, M - Ad_k)
+    return out
 
 
 def check(P, Q, R, Lambda, level, ref: np.ndarray, dt: float, method: str,
@@ -58,48 +65,53 @@ def check(P, Q, R, Lambda, level, ref: np.ndarray, dt: float, method: str,
     checks = []
     ext = np.sqrt(level * np.diag(Pinv))
     m = float(np.max(ext - state_bound))
-    checks.append(Check("20: E_f inside E (-) Omega", m <= 0, m,
+    checks.append(Check("20-state", "20: E_f inside E (-) Omega", m <= 0, m,
                         f"terminal set extent {np.round(ext, 4).tolist()} vs tightened limits {np.round(state_bound, 4).tolist()}"))
     sup = np.sqrt(level * np.einsum("nji,ik,njk->nj", K, Pinv, K))
     n_in = min(len(sup), len(input_lo))
     m = float(np.max(np.maximum(sup[:n_in] - input_hi[:n_in], sup[:n_in] + input_lo[:n_in])))
-    checks.append(Check("20: K E_f inside V (-) K Omega", m <= 0, m,
+    checks.append(Check("20-input", "20: K E_f inside V (-) K Omega", m <= 0, m,
                         "support of K(t) E_f per input row against the tightened input bounds along the reference"))
     m = float(np.linalg.eigvalsh(Lam.T @ P + P @ Lam).max())
-    checks.append(Check("21: E_f invariant under e_dot = Lambda e", m <= 1e-12, m, "max eig(Lambda'P + P Lambda)"))
+    checks.append(Check("21", "21: E_f invariant under e_dot = Lambda e", m <= 1e-12, m, "max eig(Lambda'P + P Lambda)"))
     KRK = np.einsum("nji,jk,nkl->nil", K, R, K)
     m = float(max(np.linalg.eigvalsh(P @ Lam + Lam.T @ P + Q + M).max() for M in KRK))
-    checks.append(Check("22: G decreases by at least the stage cost in E_f", m <= 1e-12, m,
+    checks.append(Check("22", "22: G decreases by at least the stage cost in E_f", m <= 1e-12, m,
                         "max over the reference of eig(P Lambda + Lambda'P + Q + K'RK)"))
-    M = discrete_closed_loop(Lambda, ref, dt, method)
-    n = min(len(M), len(KRK))
-    m = float(max(np.linalg.eigvalsh(M[k].T @ P @ M[k] - P + dt * (Q + KRK[k])).max() for k in range(n)))
-    checks.append(Check("22 (sampled, as in the QP): V_f(M e) - V_f(e) + dt l(e, K e) <= 0", m <= 1e-12, m,
-                        "max over the samples of eig(M'PM - P + dt (Q + K'RK)), M = Ad + Bd K"))
-    b = terminal_box(P, level)
-    m = float(max(np.max(np.abs(Mk) @ b / b) for Mk in M[:n])) - 1.0
-    checks.append(Check("21 (sampled, as in the QP): terminal box invariant under M", m <= 1e-12, m,
-                        "max_k max_i (|M_k| b)_i / b_i - 1"))
+    Kd = discrete_terminal_gain(Lambda, ref, dt, method)
+    M = np.diag(np.exp(np.asarray(Lambda, float) * dt))
+    KRKd = np.einsum("nji,jk,nkl->nil", Kd, R, Kd)
+    m = float(max(np.linalg.eigvalsh(M.T @ P @ M - P + dt * (Q + X)).max() for X in KRKd))
+    checks.append(Check("22-sampled", "22 (sampled, as in the QP): G(M e) - G(e) + dt l(e, K_d e) <= 0", m <= 1e-12, m,
+                        "max over the samples of eig(M'PM - P + dt (Q + K_d'R K_d)), M = expm(Lambda dt)"))
+    sup = np.sqrt(level * np.einsum("nji,ik,njk->nj", Kd, Pinv, Kd))
+    n_in = min(len(sup), len(input_lo))
+    m = float(np.max(np.maximum(sup[:n_in] - input_hi[:n_in], sup[:n_in] + input_lo[:n_in])))
+    checks.append(Check("20-input-sampled", "20 (sampled): K_d E_f inside V (-) K Omega", m <= 0, m,
+                        "support of K_d E_f per input row against the tightened input bounds"))
     return checks
 
 
 def lyapunov_P(Q, R, Lambda, ref: np.ndarray, dt: float, method: str) -> np.ndarray:
-    """A P for which condition 22 holds along the reference, in continuous time and as sampled.
+    """A P for which condition 22 holds along the reference, as sampled in the QP and in continuous time.
 
-    Solve Lambda'P + P Lambda = -(Q + sigma I) with sigma = max_t eig_max(K'RK), then scale P
-    up until the sampled condition holds too.
+    Sampled: M'PM - P = -dt (Q + sigma I), M = expm(Lambda dt), sigma = max_k eig_max(K_d'R K_d)
+    (a discrete Lyapunov equation). Continuous: Lambda'P + P Lambda = -(Q + sigma_c I) with
+    sigma_c = max_t eig_max(K'RK). The larger of the two solutions (in the Loewner sense, by a
+    common scale factor) satisfies both.
     """
     Lam = np.diag(Lambda)
     samples = ref[::2]
     K = K_matrix(Lambda, samples[:, 0], samples[:, 1], samples[:, 2])
-    KRK = np.einsum("nji,jk,nkl->nil", K, R, K)
-    sigma = max(float(np.linalg.eigvalsh(Mk).max()) for Mk in KRK)
-    P0 = linalg.solve_continuous_lyapunov(Lam.T, -(Q + sigma * np.eye(3)))
-    P0 = (P0 + P0.T) / 2
-    M = discrete_closed_loop(Lambda, ref, dt, method)
-    n = min(len(M), len(KRK))
-    for gamma in np.arange(1.0, 4.0, 0.01):
-        P = gamma * P0
-        if max(np.linalg.eigvalsh(M[k].T @ P @ M[k] - P + dt * (Q + KRK[k])).max() for k in range(n)) <= 0:
-            return P
-    return 4.0 * P0
+    sigma_c = max(float(np.linalg.eigvalsh(X).max()) for X in np.einsum("nji,jk,nkl->nil", K, R, K))
+    Kd = discrete_terminal_gain(Lambda, ref, dt, method)
+    sigma_d = max(float(np.linalg.eigvalsh(X).max()) for X in np.einsum("nji,jk,nkl->nil", Kd, R, Kd))
+    M = np.diag(np.exp(np.asarray(Lambda, float) * dt))
+    P_d = linalg.solve_discrete_lyapunov(M.T, dt * (Q + sigma_d * np.eye(3)))
+    P_c = linalg.solve_continuous_lyapunov(Lam.T, -(Q + sigma_c * np.eye(3)))
+    P_d, P_c = (P_d + P_d.T) / 2, (P_c + P_c.T) / 2
+    # the smallest gamma >= 1 with gamma P_d >= P_c
+    L = np.linalg.cholesky(P_d)
+    Li = np.linalg.inv(L)
+    gamma = max(1.0, float(np.linalg.eigvalsh(Li @ P_c @ Li.T).max()))
+    return gamma * P_d

@@ -17,7 +17,8 @@ def make(name: str, H: ca.Sparsity, A: ca.Sparsity, horizon: int, nx: int = 3, n
     opts: dict = {"error_on_fail": False}
     if name == "hpipm":
         opts.update(N=horizon, nx=[nx] * (horizon + 1), nu=[nu] * horizon + [0], ng=[0] * (horizon + 1),
-                    hpipm={"mode": "speed", "iter_max": 50})
+                    hpipm={"mode": "balance", "iter_max": 100, "res_g_max": 1e-10, "res_b_max": 1e-10,
+                           "res_d_max": 1e-10, "res_m_max": 1e-10})
     elif name == "osqp":
         opts.update(osqp={"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9, "polish": True, "max_iter": 20000})
     elif name == "qpoases":

@@ -1,0 +1,115 @@
+"""The tube MPC's QP: solvers agree, constraints are those of eq. 16-18/24, the fallback of Theorem 1 works."""
+import numpy as np
+import pytest
+
+from usvx import experiment, metrics
+from usvx.pipeline.linearization import K_matrix
+from usvx.pipeline.mpc import Plan, TubeMpc
+
+from conftest import variant
+
+
+@pytest.fixture(scope="module")
+def exp(paper):
+    return experiment.build(paper)
+
+
+def _errors(rng, n):
+    return rng.uniform(-0.15, 0.15, (n, 3))
+
+
+@pytest.mark.parametrize("solver", ["hpipm", "osqp", "qpoases"])
+def test_qp_solvers_agree(exp, solver):
+    """Four algorithms (dual active set, interior point, ADMM, primal active set) give one optimum."""
+    other = TubeMpc(exp.problem, solver)
+    rng = np.random.default_rng(1)
+    for k, e in zip((0, 3, 10, 50), _errors(rng, 4)):
+        a = exp.controller.mpc.solve(e, exp.window(k))
+        b = other.solve(e, exp.window(k))
+        assert a.status == b.status == "ok"
+        # the optimal cost agrees tightly; the minimizer to the solvers' tolerances (the QP
+        # is poorly conditioned along e_bar_0, so a 1e-7 cost gap allows ~1e-4 in x)
+        assert b.cost == pytest.approx(a.cost, rel=1e-6, abs=1e-10)
+        assert np.allclose(a.omega_bar, b.omega_bar, atol=2e-4)
+        assert np.allclose(a.e_bar, b.e_bar, atol=2e-4)
+
+
+def test_plan_satisfies_dynamics_and_tightened_constraints(exp):
+    pb, tube = exp.problem, exp.tube
+    e = np.array([0.1, -0.05, 0.03])
+    k = 2
+    plan = exp.controller.mpc.solve(e, exp.window(k))
+    assert plan.status == "ok"
+    # eq. 24: e - e_bar_0 inside the polytope used for Omega (inscribed box of the ball)
+    assert np.all(np.abs(e - plan.e_bar[0]) <= tube.initial_box + 1e-9)
+    assert tube.ratio(e - plan.e_bar[0]) <= 1.0
+    # eq. 16 and 18
+    assert np.all(np.abs(plan.e_bar) <= pb.error_max - tube.halfwidth + 1e-9)
+    assert np.all(np.abs(plan.e_bar[-1]) <= pb.terminal_box + 1e-9)
+    # eq. 17, recomputed here at every node of every interval
+    S = exp.S
+    for j in range(pb.horizon):
+        for node in (2 * j, 2 * j + 1, 2 * j + 2):
+            g = k * 2 * S + node * S
+            K = K_matrix(pb.Lambda, exp.ref.eta_bar[g, 2], exp.ref.nu_bar[g, 0], exp.ref.nu_bar[g, 1])
+            s = tube.support_K(K)
+            assert np.all(plan.omega_bar[j] >= pb.velocity_min + s - 1e-8)
+            assert np.all(plan.omega_bar[j] <= pb.velocity_max - s + 1e-8)
+
+
+def test_prediction_matches_the_continuous_nominal(exp):
+    """The QP's e_bar_1 equals the nominal e_bar_dot = A e_bar + B omega_bar integrated by the simulator."""
+    e = np.array([0.1, -0.05, 0.03])
+    for k in (0, 2, 5, 30):
+        plan = exp.controller.mpc.solve(e, exp.window(k))
+        eta = exp.ref.eta_bar[k * 2 * exp.S] + e
+        out = exp.interval(eta, plan.e_bar[0], plan.omega_bar[0], 1.0, exp.nodes(k))
+        carried = np.asarray(out[1])[:, -1]
+        assert np.allclose(carried, plan.e_bar[1], atol=1e-6)
+
+
+def test_euler_discretization_is_less_accurate(paper):
+    exp_e = experiment.build(variant(paper, mpc={"discretization": "euler"}))
+    e = np.array([0.1, -0.05, 0.03])
+    k = 2  # during the fast transient of the reference
+    plan = exp_e.controller.mpc.solve(e, exp_e.window(k))
+    eta = exp_e.ref.eta_bar[k * 2 * exp_e.S] + e
+    out = exp_e.interval(eta, plan.e_bar[0], plan.omega_bar[0], 1.0, exp_e.nodes(k))
+    assert np.abs(np.asarray(out[1])[:, -1] - plan.e_bar[1]).max() > 1e-4
+
+
+def test_failed_qp_falls_back_to_the_shifted_plan(paper, monkeypatch):
+    exp = experiment.build(paper)
+    mpc = exp.controller.mpc
+    real = mpc.solve
+    calls = {"n": 0}
+    plans = []
+
+    def flaky(e, window):
+        calls["n"] += 1
+        if 20 <= calls["n"] < 24:  # four failures in a row mid-run
+            return Plan(np.full((21, 3), np.nan), np.full((20, 3), np.nan), np.nan, "failed", 1.0)
+        p = real(e, window)
+        plans.append((calls["n"], p))
+        return p
+
+    monkeypatch.setattr(mpc, "solve", flaky)
+    res = experiment.run(exp)
+    m = metrics.compute(exp, res)
+    ts = res.timeseries
+    assert res.error is None and m["completed"]
+    assert list(ts.qp_status[19:23]) == ["fallback:failed"] * 4
+    assert m["infeasible_steps"] == 4
+    last_ok = [p for n, p in plans if n == 19][0]
+    applied = ts[["omegabar_u", "omegabar_v", "omegabar_r"]].to_numpy()[19:23]
+    assert np.allclose(applied, last_ok.omega_bar[1:5])
+    assert m["constraint_violations"] == 0
+    assert m["tube_max_ratio"] <= 1 + 1e-9
+
+
+def test_infeasible_first_step_is_a_design_error(paper):
+    sc = variant(paper, vessel={"initial_pose": [4.4, 2.0, 0.78]}, filter={"start": "command"})
+    exp = experiment.build(sc)
+    with pytest.raises(experiment.DesignError) as err:
+        experiment.first_step(exp)
+    assert err.value.field == "vessel.initial_pose"
