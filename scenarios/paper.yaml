@@ -1,7 +1,7 @@
 # The paper's simulation (Wang, Sun, Yu 2016, section 5), on the nonlinear plant of eq. 1.
 # Horizon: the paper does not state one. N = 20 (T_p = 2 s) spans the command filter's
 # settling time 4 / (zeta wn) = 2 s, so the whole reference transient is inside the first
-# prediction; longer horizons change the result by less than 1e-3 m (see README).
+# prediction; N = 40 changes the maximum error by less than 1e-11 m (see README).
 name: paper
 description: Set point (2, 2, pi/4) from (0, 0, 0), sinusoidal lumped disturbance, ball tube (Lemma 1).
 vessel:

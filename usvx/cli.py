@@ -63,7 +63,7 @@ def validate(file: Path = typer.Argument(..., help="Scenario YAML file.")):
         typer.echo(w, err=True)
     t = exp.tube
     typer.echo(f"{file}: ok ({exp.scenario.name}: {exp.n_steps} steps, {t.shape} tube half-widths "
-               f"{[round(h, 4) for h in t.halfwidth]}, w bound {t.source})")
+               f"{[round(float(h), 4) for h in t.halfwidth]}, w bound {t.source})")
 
 
 @app.command()
