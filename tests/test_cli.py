@@ -283,9 +283,8 @@ def test_validate_paper_ok_with_condition_22_warning(paper_validate):
     assert "Traceback" not in res.stderr
 
 
-@pytest.mark.xfail(reason="BUG: validate prints numpy reprs, e.g. 'half-widths [np.float64(0.3), ...]' "
-                          "(cli.validate rounds numpy floats with round())", strict=False)
 def test_validate_prints_plain_numbers(paper_validate):
+    # regression: numpy 2 reprs leaked into the message ('half-widths [np.float64(0.3), ...]')
     assert "np.float64" not in paper_validate.stdout
     assert "half-widths [0.3, 0.3, 0.3]" in paper_validate.stdout
 
@@ -332,13 +331,12 @@ BAD_CASES = [
         ("unknown field", "allowed: ", "vessel", "constraints", "gains", "mpc")),
     Bad("unknown_nested_key", ("validate", "{f}"), "unknown_nested_key.yaml", ("{f}:6: gains.lamda: ",),
         ("unknown field", "allowed: ", "Lambda", "terminal_level")),
-    Bad("positive_lambda", ("validate", "{f}"), "positive_lambda.yaml", ("{f}:5: gains.Lambda",),
-        ("< 0",)),
+    Bad("positive_lambda", ("validate", "{f}"), "positive_lambda.yaml", ("{f}:5: gains.Lambda.1: ",),
+        ("less than 0", "(got 0.3)")),
     Bad("unknown_disturbance", ("validate", "{f}"), "unknown_disturbance.yaml", ("{f}:6: disturbance.kind: ",),
         ("'gust'", "sinusoid", "current")),
-    # the check is on the constraints block as a whole: its line (3) or velocity_min's (5)
     Bad("velocity_min_above_max", ("validate", "{f}"), "velocity_min_above_max.yaml",
-        ("{f}:3: constraints: ", "{f}:5: constraints.velocity_min: "), ("velocity_min[1]", "velocity_max[1]")),
+        ("{f}:6: constraints.velocity_max: ",), ("velocity_min[1]", "on v")),
     Bad("tube_too_large", ("validate", "{f}"), "tube_too_large.yaml", ("{f}:7: tube.w_max: ",),
         ("error_max",)),
     Bad("terminal_outside", ("validate", "{f}"), "terminal_outside.yaml", ("{f}:5: gains.terminal_level: ",),
@@ -403,11 +401,9 @@ def test_bad_input_exits_2_with_one_short_message(case, bad_results):
     assert not out.exists()
 
 
-@pytest.mark.xfail(reason="model-level check: the message points at the 'constraints' block (line 3), "
-                          "not at constraints.velocity_min (line 5)", strict=False)
-def test_velocity_limits_message_points_at_velocity_min(bad_results):
+def test_velocity_limits_message_points_at_the_limit_line(bad_results):
     res, _ = bad_results["velocity_min_above_max"]
-    assert f"{BAD / 'velocity_min_above_max.yaml'}:5: constraints.velocity_min" in res.stderr
+    assert f"{BAD / 'velocity_min_above_max.yaml'}:6: constraints.velocity_max: the limit on v (3)" in res.stderr
 
 
 def test_no_output_in_working_directory(bad_results, work):
@@ -509,9 +505,6 @@ def test_run_nonfinite_state_exits_1(monkeypatch, tmp_path):
     assert m["completed"] is False and "non-finite" in m["error"]
 
 
-@pytest.mark.xfail(reason="on a non-finite plant state, run() overwrites the last finite sample (t = 0.5 s) "
-                          "with the non-finite state, so the last good state and the error metrics are lost",
-                   strict=False)
 def test_run_nonfinite_state_keeps_last_finite_sample(monkeypatch, tmp_path, paper_ts):
     _inject(monkeypatch, 5, mode="nan")
     out = tmp_path / "partial"

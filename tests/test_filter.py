@@ -87,8 +87,6 @@ def test_step_command_matches_analytic(zeta, wn):
     np.testing.assert_array_equal(ref.eta_com, np.tile(target, (len(t), 1)))
 
 
-@pytest.mark.xfail(strict=True, reason="usvx bug: scipy.signal.lsim takes X0 at t=0 and free-propagates it "
-                   "(zero input) to t[0], so eta_bar[0] != eta0 when t[0] > 0")
 def test_step_command_on_shifted_grid_starts_at_first_sample():
     """The initial condition holds at t[0], whatever t[0] is (time invariance).
 

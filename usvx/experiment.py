@@ -183,6 +183,8 @@ def run(exp: Experiment, progress=None) -> RunResult:
             dec = exp.controller.decide(e, exp.window(k), carried)
             out = exp.interval(eta, dec.e_bar0, dec.omega_bar, anc, exp.nodes(k))
             eta_s, ebar_s, nu_s, om_s, w_s = (np.asarray(o) for o in out)
+            if not np.all(np.isfinite(eta_s)):
+                raise FloatingPointError(f"the plant state became non-finite in [{k * pb.dt:g}, {(k + 1) * pb.dt:g}] s")
             rows["eta"][k], rows["e"][k], rows["e_bar"][k] = eta, e, dec.e_bar0
             rows["nu"][k], rows["omega"][k], rows["omega_bar"][k], rows["w"][k] = nu_s[:, 0], om_s[:, 0], dec.omega_bar, w_s[:, 0]
             status[k], solve_us[k], cost[k] = dec.status, dec.solve_time_us, dec.cost
@@ -193,8 +195,6 @@ def run(exp: Experiment, progress=None) -> RunResult:
                 eb, ob = dec.plan.e_bar[0], dec.plan.omega_bar[0]
                 plans.append((k, dec.plan.cost, pb.dt / 2 * float(eb @ pb.Q @ eb + ob @ pb.R @ ob)))
             eta, carried = eta_s[:, -1], ebar_s[:, -1]
-            if not np.all(np.isfinite(eta)):
-                raise FloatingPointError(f"the plant state became non-finite at t = {(k + 1) * pb.dt:g} s")
             done = k + 1
             if progress:
                 progress(done, K)

@@ -15,6 +15,9 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+PositiveVec3 = Annotated[list[Annotated[float, Field(gt=0, allow_inf_nan=False)]], Field(min_length=3, max_length=3)]
+NegativeVec3 = Annotated[list[Annotated[float, Field(lt=0, allow_inf_nan=False)]], Field(min_length=3, max_length=3)]
+FiniteVec3 = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=3, max_length=3)]
 
 
 class Strict(BaseModel):
@@ -43,14 +46,14 @@ class Vessel(Strict):
 class Constraints(Strict):
     """State set E (on the tracking error e) and input set V (paper eq. 16-17)."""
 
-    error_max: Vec3 = Field(
+    error_max: PositiveVec3 = Field(
         default=[2.5, 2.5, 1.2],
         description="Limits |e_x| m, |e_y| m, |e_psi| rad on the tracking error e = eta - eta_bar.",
     )
-    velocity_min: Vec3 = Field(
+    velocity_min: FiniteVec3 = Field(
         default=[-1.0, -1.0, -1.0], description="Lower limits on [u m/s, v m/s, r rad/s]."
     )
-    velocity_max: Vec3 = Field(
+    velocity_max: FiniteVec3 = Field(
         default=[6.0, 3.0, 1.0], description="Upper limits on [u m/s, v m/s, r rad/s]."
     )
     velocity_bounds_on: Literal["deviation", "absolute"] = Field(
@@ -59,19 +62,23 @@ class Constraints(Strict):
         "'absolute': they bound the body velocity nu itself (a vessel's real limits).",
     )
 
-    @model_validator(mode="after")
-    def _check(self):
-        _finite(self.error_max + self.velocity_min + self.velocity_max)
-        if min(self.error_max) <= 0:
-            raise ValueError("error_max: every limit must be > 0")
+    @field_validator("velocity_max")
+    @classmethod
+    def _above_min(cls, v, info):
+        lo = info.data.get("velocity_min")
         for i, ax in enumerate("uvr"):
-            if not self.velocity_min[i] < self.velocity_max[i]:
-                raise ValueError(f"velocity_min[{i}] must be below velocity_max[{i}] ({ax})")
-        if self.velocity_bounds_on == "deviation" and not (
-            max(self.velocity_min) < 0 < min(self.velocity_max)
-        ):
-            raise ValueError("with velocity_bounds_on: deviation the input set must contain 0 in its interior")
-        return self
+            if lo is not None and not lo[i] < v[i]:
+                raise ValueError(f"the limit on {ax} ({v[i]:g}) must be above velocity_min[{i}] = {lo[i]:g}")
+        return v
+
+    @field_validator("velocity_bounds_on")
+    @classmethod
+    def _contains_zero(cls, v, info):
+        lo, hi = info.data.get("velocity_min"), info.data.get("velocity_max")
+        if v == "deviation" and lo is not None and hi is not None and not max(lo) < 0 < min(hi):
+            raise ValueError("with 'deviation' the limits bound omega, so velocity_min must be < 0 < velocity_max "
+                             "on every axis (or use 'absolute')")
+        return v
 
 
 # ---------------------------------------------------------------------- disturbance
@@ -221,7 +228,7 @@ def as_matrix(m) -> np.ndarray:
 class Gains(Strict):
     """Ancillary feedback and MPC weights (paper section 5)."""
 
-    Lambda: Vec3 = Field(
+    Lambda: NegativeVec3 = Field(
         default=[-0.5, -0.5, -0.5],
         description="Diagonal of Lambda = A + B K (each < 0), 1/s. The paper's 'K = -0.5 I' read as Lambda = -0.5 I.",
     )
@@ -233,13 +240,6 @@ class Gains(Strict):
         "conditions (eq. 21-22) hold along the reference.",
     )
     terminal_level: float = Field(default=0.06, gt=0, description="Terminal set E_f = {e : e' P e <= level}.")
-
-    @field_validator("Lambda")
-    @classmethod
-    def _neg(cls, v):
-        if any(x >= 0 for x in _finite(v)):
-            raise ValueError("every entry of Lambda must be < 0")
-        return v
 
     @model_validator(mode="after")
     def _pd(self):

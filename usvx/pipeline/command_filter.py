@@ -35,7 +35,8 @@ def filter_command(t: np.ndarray, eta_com: np.ndarray, zeta: float, wn: float, e
     system = signal.StateSpace(A, B, np.eye(6), np.zeros((6, 3)))
     x0 = np.zeros(6)
     x0[0::2] = eta0
-    _, states, _ = signal.lsim(system, eta_com, t, X0=x0, interp=True)
+    # lsim takes X0 at time 0: integrate on t - t[0] so that eta_bar(t[0]) = eta0
+    _, states, _ = signal.lsim(system, eta_com, t - t[0], X0=x0, interp=True)
     states = np.atleast_2d(states)
     eta_bar, eta_bar_dot = states[:, 0::2], states[:, 1::2]
     nu_bar = np.einsum("nji,nj->ni", rotation(eta_bar[:, 2]), eta_bar_dot)

@@ -55,6 +55,8 @@ def discretize_sym(nodes, dt: float, method: str):
     'exact': Ad = I + int A, Bd = int Phi(t1, s) B(s) ds, by Simpson's rule on the nodes.
     'euler': A, B frozen at the start, forward Euler: Ad = I + dt A0, Bd = dt B0.
     """
+    if method not in ("exact", "euler"):
+        raise ValueError(f"unknown discretization {method!r} (allowed: exact, euler)")
     I = ca.SX.eye(3)
     (A0, Am, A1) = (A_sym(*n) for n in nodes)
     (B0, Bm, B1) = (rotation_sym(n[0]) for n in nodes)
