@@ -103,7 +103,8 @@ def run(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No summary on the terminal."),
 ):
     """Run one experiment and write timeseries, metrics, the resolved scenario and plots."""
-    from . import experiment, metrics as metrics_mod, outputs
+    from . import outputs
+    from .runner import run_and_write
 
     if solver is not None and solver not in ("daqp", "hpipm", "osqp", "qpoases"):
         _fail(f"--solver: {solver!r} is not one of daqp, hpipm, osqp, qpoases")
@@ -113,17 +114,10 @@ def run(
         typer.echo(w, err=True)
     dest = outputs.output_dir(sc, out)
     try:
-        outputs.write_scenario(dest, sc)
+        dest.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         _fail(f"--out: cannot write to {dest}: {err.strerror}")
-    res = experiment.run(exp)
-    m = metrics_mod.compute(exp, res)
-    outputs.write_timeseries(dest, res.timeseries, csv or sc.output.csv)
-    outputs.write_metrics(dest, m)
-    if plots if plots is not None else sc.output.plots:
-        from .plots import write_plots
-
-        write_plots(res.timeseries, metrics_mod.plot_info(exp), dest / "plots")
+    m, res = run_and_write(exp, dest, csv or sc.output.csv, plots if plots is not None else sc.output.plots)
     if not quiet:
         typer.echo(f"{sc.name}: {m['steps']} steps, controller {sc.controller.kind} -> {dest}")
         typer.echo(_summary(m))
@@ -157,3 +151,105 @@ def bench(
 
 def main():  # pragma: no cover
     sys.exit(app())
+
+
+@app.command()
+def sweep(
+    file: Path = typer.Argument(..., help="Sweep YAML file."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Output folder (default: runs/sweeps/<name>)."),
+    workers: Optional[int] = typer.Option(None, "--workers", min=1, help="Local worker processes (default: cores)."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of a Dask scheduler, e.g. tcp://127.0.0.1:8786."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="List the points and stop."),
+    keep_runs: bool = typer.Option(False, "--keep-runs", help="Keep every point's timeseries in OUT/runs/<id>/."),
+    retry_failed: bool = typer.Option(False, "--retry-failed", help="Rerun points that failed in an earlier run."),
+    sort_by: Optional[str] = typer.Option(None, "--sort-by", help="Metric the table ranks by (default: the file's sort_by)."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar and no table."),
+):
+    """Run a parameter grid or Monte-Carlo sweep; resumable: finished points are never recomputed."""
+    import os
+
+    from .sweep import execute, grid, report
+
+    try:
+        sw, points = grid.load(file)
+    except InputError as err:
+        _fail(str(err))
+    if dry_run:
+        for p in points:
+            typer.echo(f"{p.index:>5}  {p.id}  {p.label() or 'base'}")
+        typer.echo(f"{len(points)} points")
+        return
+    dest = out or Path("runs") / "sweeps" / sw.name
+    store = execute.Store(dest)
+    try:
+        store.write_manifest(str(file), sw, points)
+    except OSError as err:
+        _fail(f"--out: cannot write to {dest}: {err.strerror}")
+    done = store.done()
+    keep = {pid for pid, rec in done.items() if rec["status"] == "ok" or not retry_failed}
+    todo = [p for p in points if p.id not in keep]
+    by_id = {p.id: p for p in points}
+    if not quiet:
+        typer.echo(f"{sw.name}: {len(points)} points, {len(points) - len(todo)} already done, {len(todo)} to run "
+                   f"({'Dask at ' + scheduler if scheduler else f'{workers or os.cpu_count()} local workers'}) -> {dest}")
+    axes = list(sw.axes) + list(sw.random)
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    failed = [0]
+    columns = [TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} done"),
+               TextColumn("{task.fields[failed]} failed"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
+    interrupted = None
+    with Progress(*columns, disable=quiet, transient=False) as bar:
+        task = bar.add_task(sw.name, total=len(todo), failed=0)
+
+        def on_result(point, result):
+            store.save(point, result)
+            failed[0] += result["status"] != "ok"
+            bar.update(task, advance=1, failed=failed[0])
+
+        tasks = execute.tasks_for(todo, dest, keep_runs)
+        try:
+            if scheduler:
+                execute.run_dask(tasks, scheduler, on_result)
+            else:
+                execute.run_local(tasks, workers or os.cpu_count() or 1, on_result)
+        except KeyboardInterrupt:
+            interrupted = "interrupted"
+        except Exception as err:  # a dead worker pool, a lost scheduler: keep what finished
+            interrupted = f"{type(err).__name__}: {err}"
+    records = [rec for pid, rec in store.done().items() if pid in by_id]
+    df = report.summary_frame(records, axes)
+    report.write_summary(dest, df)
+    if not quiet and len(df):
+        typer.echo(report.table(df, axes, sort_by or sw.sort_by))
+        report.plots(df, axes, dest / "plots")
+    if interrupted:
+        typer.echo(f"error: the sweep stopped ({interrupted}); {len(records)} of {len(points)} points are saved "
+                   f"in {dest}; run the same command again to finish it", err=True)
+        raise typer.Exit(130 if interrupted == "interrupted" else 1)
+    n_failed = int((df.status != "ok").sum()) if len(df) else 0
+    if n_failed:
+        typer.echo(f"error: {n_failed} of {len(points)} points failed: "
+                   + ", ".join(str(p) for p in df.loc[df.status != "ok", "point"]), err=True)
+        raise typer.Exit(1)
+
+
+@app.command()
+def report(
+    out: Path = typer.Argument(..., help="Output folder of a sweep."),
+    sort_by: Optional[str] = typer.Option(None, "--sort-by", help="Metric the table ranks by."),
+    plots: bool = typer.Option(True, "--plots/--no-plots", help="Re-draw OUT/plots."),
+):
+    """Re-print the table and re-draw the plots of a finished sweep."""
+    import pandas as pd
+
+    from .sweep import report as rep
+
+    manifest, summary = out / "sweep.json", out / "summary.parquet"
+    if not manifest.is_file() or not summary.is_file():
+        _fail(f"{out}: not a sweep output folder (needs sweep.json and summary.parquet)")
+    meta = json.loads(manifest.read_text())
+    df = pd.read_parquet(summary)
+    typer.echo(rep.table(df, meta["axes"], sort_by or meta["sort_by"]))
+    if plots:
+        rep.plots(df, meta["axes"], out / "plots")

@@ -1,0 +1,232 @@
+"""Sweep files and their expansion into points (a plain description, no running).
+
+A sweep names a base scenario and axes by dotted field path (`gains.Lambda`, `mpc.horizon`,
+`disturbance.terms.0.amplitude`); values are lists or ranges; axes combine as a `product`
+(default) or `zip`; `repeat: N` runs each combination N times with seeds seed, seed+1, ...,
+written into `seed_fields` and used to draw the `random` axes.
+"""
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, Union
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from ..loader import InputError, load_model, load_yaml, validate
+from ..scenario import Scenario
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class Linspace(_Strict):
+    linspace: tuple[float, float, int] = Field(description="[start, stop, num], both ends included.")
+
+    def values(self) -> list:
+        a, b, n = self.linspace
+        if n < 1:
+            raise ValueError("linspace: num must be >= 1")
+        return [float(x) for x in np.linspace(a, b, n)]
+
+
+class Arange(_Strict):
+    arange: tuple[float, float, float] = Field(description="[start, stop, step], stop excluded (as numpy.arange).")
+
+    def values(self) -> list:
+        a, b, step = self.arange
+        if step == 0 or (b - a) / step < 0:
+            raise ValueError("arange: step must be non-zero and point from start towards stop")
+        vals = np.arange(a, b, step)
+        return [int(x) if float(x).is_integer() and all(float(v).is_integer() for v in (a, b, step)) else float(x)
+                for x in vals]
+
+
+class Uniform(_Strict):
+    uniform: tuple[Union[float, list[float]], Union[float, list[float]]] = Field(
+        description="[low, high]: numbers or equal-length lists, drawn per repeat from its seed.")
+
+
+Axis = Union[list[Any], Linspace, Arange]
+
+
+class SweepFile(_Strict):
+    """A parameter grid and/or Monte-Carlo study over a base scenario."""
+
+    name: str = Field(default="sweep", pattern=r"^[A-Za-z0-9_.-]+$")
+    description: str = ""
+    base: str = Field(description="Base scenario file, relative to the sweep file.")
+    axes: dict[str, Axis] = Field(default_factory=dict, description="Dotted field path -> values.")
+    combine: Literal["product", "zip"] = "product"
+    repeat: int = Field(default=1, ge=1, le=100000, description="Runs per combination, with seeds seed, seed+1, ...")
+    seed: int = Field(default=0, ge=0, description="First seed.")
+    seed_fields: Union[list[str], None] = Field(
+        default=None, description="Fields set to each repeat's seed; default: every field named 'seed' in the base.")
+    random: dict[str, Uniform] = Field(default_factory=dict, description="Fields drawn per repeat (seeded).")
+    sort_by: str = Field(default="iae", description="Metric the summary table ranks points by (smaller is better).")
+
+    @model_validator(mode="after")
+    def _check(self):
+        if not self.axes and self.repeat == 1 and not self.random:
+            raise ValueError("a sweep needs axes, repeat > 1 or random fields")
+        for key, ax in self.axes.items():
+            vals = ax if isinstance(ax, list) else ax.values()
+            if not vals:
+                raise ValueError(f"axes.{key}: no values")
+        if self.combine == "zip":
+            lens = {k: len(ax if isinstance(ax, list) else ax.values()) for k, ax in self.axes.items()}
+            if len(set(lens.values())) > 1:
+                raise ValueError(f"combine: zip needs axes of equal length, got {lens}")
+        return self
+
+    def axis_values(self) -> dict[str, list]:
+        return {k: (ax if isinstance(ax, list) else ax.values()) for k, ax in self.axes.items()}
+
+
+@dataclass(frozen=True)
+class Point:
+    index: int
+    values: dict  # axis path -> value (plus the drawn random fields)
+    repeat: int
+    seed: int | None
+    scenario: dict  # the resolved scenario, as plain data
+    id: str  # hash of the resolved scenario
+
+    def label(self) -> str:
+        parts = [f"{k}={_short(v)}" for k, v in self.values.items()]
+        if self.seed is not None:
+            parts.append(f"seed={self.seed}")
+        return ", ".join(parts)
+
+
+def _short(v) -> str:
+    s = json.dumps(v)
+    return s if len(s) <= 40 else s[:37] + "..."
+
+
+def scenario_id(data: dict) -> str:
+    """Stable hash of a resolved scenario (its canonical JSON)."""
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def set_path(data: dict, path: str, value) -> None:
+    """Set a dotted path (dict keys and list indices) inside plain data; raise KeyError if absent."""
+    keys = path.split(".")
+    node = data
+    for i, key in enumerate(keys[:-1]):
+        node = _child(node, key, ".".join(keys[:i + 1]))
+    last = keys[-1]
+    if isinstance(node, list):
+        idx = _index(node, last, path)
+        node[idx] = value
+    elif isinstance(node, dict):
+        node[last] = value  # unknown keys are caught by the scenario's validation
+    else:
+        raise KeyError(f"{path}: {'.'.join(keys[:-1])} is a value, not a section")
+
+
+def _child(node, key, where):
+    if isinstance(node, dict):
+        if key not in node:
+            raise KeyError(f"{where}: no such field (allowed: {', '.join(node)})")
+        return node[key]
+    if isinstance(node, list):
+        return node[_index(node, key, where)]
+    raise KeyError(f"{where}: not a section")
+
+
+def _index(node: list, key: str, where: str) -> int:
+    if not key.isdigit() or int(key) >= len(node):
+        raise KeyError(f"{where}: expected a list index below {len(node)}")
+    return int(key)
+
+
+def _seed_paths(data, prefix="") -> list[str]:
+    out = []
+    if isinstance(data, dict):
+        for k, v in data.items():
+            p = f"{prefix}{k}"
+            if k == "seed" and isinstance(v, int):
+                out.append(p)
+            out += _seed_paths(v, p + ".")
+    elif isinstance(data, list):
+        for i, v in enumerate(data):
+            out += _seed_paths(v, f"{prefix}{i}.")
+    return out
+
+
+def _draw(spec: Uniform, rng: np.random.Generator):
+    lo, hi = (np.asarray(x, float) for x in spec.uniform)
+    x = rng.uniform(lo, hi)
+    return x.tolist() if x.ndim else float(x)
+
+
+def combinations(sw: SweepFile) -> list[dict]:
+    """The axis combinations, in order: the last axis varies fastest for 'product'."""
+    vals = sw.axis_values()
+    keys = list(vals)
+    if not keys:
+        return [{}]
+    rows = itertools.product(*vals.values()) if sw.combine == "product" else zip(*vals.values())
+    return [dict(zip(keys, row)) for row in rows]
+
+
+def expand(sw: SweepFile, base: dict, path: str | Path = "sweep") -> list[Point]:
+    """Resolve every point; raise InputError listing every invalid point (nothing runs)."""
+    seed_fields = sw.seed_fields if sw.seed_fields is not None else _seed_paths(base)
+    if sw.repeat > 1 and not seed_fields and not sw.random:
+        raise InputError(f"{path}: repeat: {sw.repeat} would run identical copies: the base scenario has no "
+                         "'seed' field (e.g. a random disturbance) and the sweep draws no random fields")
+    points, errors = [], []
+    index = 0
+    for combo in combinations(sw):
+        for r in range(sw.repeat):
+            seed = sw.seed + r if (sw.repeat > 1 or sw.random or seed_fields) else None
+            data = copy.deepcopy(base)
+            values = dict(combo)
+            try:
+                for key, value in combo.items():
+                    set_path(data, key, copy.deepcopy(value))
+                if seed is not None:
+                    for key in seed_fields:
+                        set_path(data, key, seed)
+                    rng = np.random.default_rng(seed)
+                    for key, spec in sw.random.items():
+                        values[key] = _draw(spec, rng)
+                        set_path(data, key, values[key])
+                sc = validate(path, Scenario, data, None, context=f"point {index} ({_label(values, seed)}): ")
+            except KeyError as err:
+                errors.append(f"{path}: point {index} ({_label(values, seed)}): {err.args[0]}")
+            except InputError as err:
+                errors.append(str(err))
+            else:
+                resolved = sc.model_dump(mode="json")
+                points.append(Point(index, values, r, seed, resolved, scenario_id(resolved)))
+            index += 1
+    if errors:
+        n_bad = len({e.split("point ")[1].split(" ")[0] for e in errors if "point " in e})
+        raise InputError(f"{n_bad} of {index} points are invalid; nothing was run:\n" + "\n".join(errors))
+    return points
+
+
+def _label(values: dict, seed) -> str:
+    parts = [f"{k}={_short(v)}" for k, v in values.items()]
+    if seed is not None:
+        parts.append(f"seed={seed}")
+    return ", ".join(parts) or "base"
+
+
+def load(path: str | Path) -> tuple[SweepFile, list[Point]]:
+    """Load a sweep file and its base scenario; expand and validate every point."""
+    path = Path(path)
+    sw = load_model(path, SweepFile)
+    base_path = (path.parent / sw.base)
+    base_data, base_lines = load_yaml(base_path)
+    base = validate(base_path, Scenario, base_data, base_lines).model_dump(mode="json")
+    return sw, expand(sw, base, path)
