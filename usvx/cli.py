@@ -12,7 +12,7 @@ from typing import Optional
 import typer
 
 from .loader import InputError, LineMap, load_yaml, validate as validate_model
-from .scenario import Scenario
+from .scenario import Scenario, with_paths_from
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Tube MPC experiments for unmanned surface vessels.")
@@ -25,7 +25,7 @@ def _fail(message: str, code: int = 2):
 
 def load_scenario(path: Path) -> tuple[Scenario, LineMap]:
     data, lines = load_yaml(path)
-    return validate_model(path, Scenario, data, lines), lines
+    return with_paths_from(validate_model(path, Scenario, data, lines), Path(path).parent), lines
 
 
 def _design_message(path: Path, lines: LineMap, err) -> str:
@@ -253,3 +253,22 @@ def report(
     typer.echo(rep.table(df, meta["axes"], sort_by or meta["sort_by"]))
     if plots:
         rep.plots(df, meta["axes"], out / "plots")
+
+
+@app.command()
+def inspect(fmu: Path = typer.Argument(..., help="FMU file.")):
+    """Print an FMU's interfaces and variables (name, causality, type, unit, start) to write a plant mapping."""
+    from .cosim.fmu import FmuError, describe, interfaces, read
+
+    try:
+        md = read(fmu, field="FMU")
+    except FmuError as err:
+        _fail(str(err))
+    typer.echo(f"{fmu}: FMI {md.fmiVersion}, model {md.modelName!r}, interfaces: "
+               f"{', '.join({'cs': 'Co-Simulation', 'me': 'Model Exchange'}[i] for i in interfaces(md)) or 'none'}")
+    rows = describe(md)
+    cols = ["name", "causality", "variability", "type", "unit", "start", "description"]
+    cells = [cols] + [[str(r[c]) for c in cols] for r in rows]
+    widths = [min(40, max(len(r[i]) for r in cells)) for i in range(len(cols))]
+    for r in cells:
+        typer.echo("  ".join(c[:40].ljust(w) for c, w in zip(r, widths)).rstrip())

@@ -129,7 +129,21 @@ def build(sc: Scenario, solver: str | None = None) -> Experiment:
     kind = sc.controller.kind
     mpc = None if kind == "feedback" else TubeMpc(problem, solver or m.qp_solver)
     controller = Controller(kind, mpc, Lambda)
-    return Experiment(sc, t, ref, d, tube, problem, P, controller, interval_function(Lambda, m.dt, S), n_steps, checks)
+    return Experiment(sc, t, ref, d, tube, problem, P, controller, make_plant(sc, Lambda), n_steps, checks)
+
+
+def make_plant(sc: Scenario, Lambda):
+    """The plant stage: the built-in interval function, or an FMU driven through fmpy."""
+    m, S = sc.mpc, sc.simulation.substeps
+    if sc.plant.kind == "builtin":
+        return interval_function(Lambda, m.dt, S)
+    from .cosim.fmu import FmuError
+    from .pipeline.fmu_plant import FmuPlant
+
+    try:
+        return FmuPlant(sc.plant, sc.vessel.initial_pose, Lambda, m.dt, S)
+    except FmuError as err:
+        raise DesignError(err.field, str(err)) from None
 
 
 def first_step(exp: Experiment) -> None:
@@ -223,4 +237,8 @@ def run(exp: Experiment, progress=None) -> RunResult:
     df["qp_status"] = status[:n]
     df["solve_time_us"] = solve_us[:n]
     df["cost"] = cost[:n]
+    if hasattr(exp.interval, "extra_columns"):  # an FMU plant: its extra outputs, then release it
+        for name, col in exp.interval.extra_columns(n).items():
+            df[name] = col
+        exp.interval.close()
     return RunResult(df, {"z_ratio": z_ratio[:done], "w": w_sub[:done]}, plans, time.perf_counter() - t0, error)

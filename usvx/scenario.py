@@ -309,6 +309,40 @@ class Simulation(Strict):
     substeps: int = Field(default=10, ge=1, le=1000, description="RK4 steps of the plant per sampling interval.")
 
 
+class Plant(Strict):
+    """The plant: usvx's built-in kinematics (eq. 1), or an FMU stepped through fmpy at dt / substeps."""
+
+    kind: Literal["builtin", "fmu"] = Field(default="builtin", description="'builtin' (eq. 1) or 'fmu'.")
+    fmu: Union[str, None] = Field(default=None, description="FMU file (relative to the scenario file), for kind: fmu.")
+    interface: Literal["auto", "cs", "me"] = Field(
+        default="auto", description="'cs' (Co-Simulation), 'me' (Model Exchange, RK4 in usvx) or 'auto' (CS if present)."
+    )
+    inputs: dict[Literal["u", "v", "r"], str] = Field(
+        default={"u": "u", "v": "v", "r": "r"}, description="usvx's velocity commands -> FMU input names."
+    )
+    outputs: dict[Literal["x", "y", "psi"], str] = Field(
+        default={"x": "x", "y": "y", "psi": "psi"}, description="usvx's pose measurements -> FMU output names."
+    )
+    extra_outputs: list[str] = Field(default=[], description="Further FMU outputs to log (columns fmu_<name>).")
+    parameters: dict[str, Union[float, int, bool, str]] = Field(
+        default={}, description="Parameter and start values set before initialization."
+    )
+    pose_parameters: Union[dict[Literal["x", "y", "psi"], str], None] = Field(
+        default=None, description="FMU parameters that take vessel.initial_pose (e.g. {x: x0, y: y0, psi: psi0})."
+    )
+    me_substeps: int = Field(default=4, ge=1, le=1000, description="Model Exchange: RK4 steps per communication step.")
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.kind == "fmu" and not self.fmu:
+            raise ValueError("kind: fmu needs the FMU file in plant.fmu")
+        for group, keys in (("inputs", "uvr"), ("outputs", ("x", "y", "psi"))):
+            missing = [k for k in keys if k not in getattr(self, group)]
+            if missing:
+                raise ValueError(f"plant.{group} must map {', '.join(missing)} as well")
+        return self
+
+
 class Output(Strict):
     dir: str = Field(default="runs/{name}", description="Output folder; '{name}' is replaced by the scenario name.")
     csv: bool = Field(default=False, description="Also write timeseries.csv.")
@@ -330,6 +364,7 @@ class Scenario(Strict):
     mpc: Mpc = Mpc()
     controller: Controller = Controller()
     simulation: Simulation = Simulation()
+    plant: Plant = Plant()
     output: Output = Output()
 
     @model_validator(mode="after")
@@ -337,3 +372,12 @@ class Scenario(Strict):
         if self.simulation.duration < self.mpc.dt:
             raise ValueError("simulation.duration must be at least one sampling time mpc.dt")
         return self
+
+
+def with_paths_from(sc: Scenario, folder) -> Scenario:
+    """Resolve the scenario's relative file paths (plant.fmu) against the scenario file's folder."""
+    from pathlib import Path
+
+    if sc.plant.fmu and not Path(sc.plant.fmu).is_absolute():
+        sc.plant.fmu = str((Path(folder) / sc.plant.fmu).resolve())
+    return sc

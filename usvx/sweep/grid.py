@@ -19,7 +19,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from ..loader import InputError, load_model, load_yaml, validate
-from ..scenario import Scenario
+from ..scenario import Scenario, with_paths_from
 
 
 class _Strict(BaseModel):
@@ -228,5 +228,6 @@ def load(path: str | Path) -> tuple[SweepFile, list[Point]]:
     sw = load_model(path, SweepFile)
     base_path = (path.parent / sw.base)
     base_data, base_lines = load_yaml(base_path)
-    base = validate(base_path, Scenario, base_data, base_lines).model_dump(mode="json")
+    base_sc = with_paths_from(validate(base_path, Scenario, base_data, base_lines), base_path.parent)
+    base = base_sc.model_dump(mode="json")
     return sw, expand(sw, base, path)

@@ -1,0 +1,1 @@
+"""Co-simulation: the plant of a scenario as an FMU, driven through fmpy."""
