@@ -1,6 +1,6 @@
 """Vessel3DOF: a dynamic 3-DOF fully actuated surface vessel as a pythonfmu co-simulation FMU.
 
-Plant (Fossen, *Handbook of Marine Craft Hydrodynamics and Motion Control*, 2011/2021, ch. 6 and 10),
+Plant (Fossen, *Handbook of Marine Craft Hydrodynamics and Motion Control*, 2011, 3-DOF matrices),
 with the CyberShip II parameters of Skjetne, Smogeli & Fossen (2004) and the linear damping listed in
 fmu/README.md::
 
@@ -9,7 +9,7 @@ fmu/README.md::
     nu_r = nu - nu_c,  nu_c = [Vc cos(beta - psi), Vc sin(beta - psi), 0]     (constant, irrotational current)
 
 M = M_RB + M_A and C = C_RB + C_A. For a constant irrotational current the rigid-body terms satisfy
-M_RB nu_dot + C_RB(nu) nu = M_RB nu_r_dot + C_RB(nu_r) nu_r (Fossen 2011, Property 10.1), so the whole
+M_RB nu_dot + C_RB(nu) nu = M_RB nu_r_dot + C_RB(nu_r) nu_r (Fossen's irrotational-current property), so the whole
 model can be written in the relative velocity as above. It is integrated in (eta, nu) with
 nu_dot = nu_r_dot + nu_c_dot, nu_c_dot = [r v_c, -r u_c, 0].
 
@@ -23,8 +23,8 @@ the plant), turning the commanded body velocities (inputs u_ref, v_ref, r_ref) i
 
 where nu_ref,r is the reference expressed relative to the water (nu_ref itself by default).
 
-Only math is imported at run time (the FMU runs inside the importing Python process); the XML helpers
-are used when pythonfmu builds the model description.
+Run-time imports: math and pythonfmu (packed into the FMU) only; the FMU runs inside the importing Python
+process. xml.etree (standard library) is used when pythonfmu writes the model description.
 """
 
 from __future__ import annotations
@@ -306,4 +306,16 @@ class Vessel3DOF(Fmi2Slave):
             SubElement(unit, "BaseUnit", {k: str(e) for k, e in UNITS[name].items()})
         # schema order: CoSimulation, UnitDefinitions, TypeDefinitions, LogCategories, DefaultExperiment, ...
         root.insert(list(root).index(root.find("CoSimulation")) + 1, defs)
+
+        # ModelStructure: direct feedthrough only from the commands to the thrust; every output is an
+        # initial unknown (initial="calculated", from the initial-state parameters and the inputs)
+        index = {v.name: i + 1 for i, v in enumerate(self.vars.values())}
+        inputs = " ".join(str(index[name]) for name, _, _ in _INPUTS)
+        structure = root.find("ModelStructure")
+        for node in structure.find("Outputs"):
+            name = list(self.vars.values())[int(node.get("index")) - 1].name
+            node.set("dependencies", inputs if name.startswith("tau_") else "")
+        initial = SubElement(structure, "InitialUnknowns")
+        for name, _, _ in _OUTPUTS:
+            SubElement(initial, "Unknown", index=str(index[name]))
         return root
