@@ -1,0 +1,74 @@
+"""Closed loop with a third-party-exported FMU plant: CyberShip II (pythonfmu) under the tube MPC."""
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from usvx import experiment, metrics
+from usvx.loader import load_model
+from usvx.scenario import Scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def vessel_fmu(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("vessel_fmu")
+    res = subprocess.run([sys.executable, str(ROOT / "fmu" / "build.py"), str(out)], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    return out / "Vessel3DOF.fmu"
+
+
+def _load(name, fmu: Path, **changes) -> Scenario:
+    sc = load_model(ROOT / "scenarios" / f"{name}.yaml", Scenario)
+    data = sc.model_dump(mode="json")
+    data["plant"]["fmu"] = str(fmu)
+    for section, values in changes.items():
+        data[section].update(values)
+    return Scenario.model_validate(data)
+
+
+@pytest.mark.parametrize("name", ["cosim_vessel_paper", "cosim_vessel_circle"])
+def test_tube_mpc_tracks_with_the_dynamic_vessel(vessel_fmu, name):
+    exp = experiment.build(_load(name, vessel_fmu))
+    res = experiment.run(exp)
+    m = metrics.compute(exp, res)
+    ts = res.timeseries
+    assert res.error is None and m["completed"]
+    assert m["constraint_violations"] == 0
+    # the ship follows: the error is dominated by the uncompensated current (0.02 m/s / 0.5 1/s = 0.04 m)
+    assert max(m["max_abs_error"][:2]) < 0.05
+    assert m["final_error_in_tube"] is not None
+    # the extra outputs are logged, and the thrust stays within the limits set in the scenario
+    for col in ("fmu_u", "fmu_v", "fmu_r", "fmu_tau_X", "fmu_tau_Y", "fmu_tau_N"):
+        assert col in ts.columns
+    assert np.nanmax(np.abs(ts.fmu_tau_X)) <= 20.0 + 1e-9 and np.nanmax(np.abs(ts.fmu_tau_Y)) <= 15.0 + 1e-9
+    # the ship's velocity follows the commanded one (its low-level controller), with a lag
+    lag = np.abs(ts.fmu_u.to_numpy()[:-1] - ts.u.to_numpy()[:-1])
+    assert np.nanmax(lag) < 0.1
+    # the lumped w the model mismatch causes: at least the current, and more than 'auto' allowed
+    assert m["w_max_seen"][1] >= 0.02 - 1e-3
+    assert m["w_bound_exceeded"]
+
+
+def test_lumped_w_estimate_matches_the_drift_at_steady_state(vessel_fmu):
+    """Holding station with a current and through-water velocity control: w_y -> current speed."""
+    sc = _load("cosim_vessel_paper", vessel_fmu, command={"kind": "setpoint", "pose": [0.0, 0.0, 0.0]})
+    exp = experiment.build(sc)
+    res = experiment.run(exp)
+    ts = res.timeseries
+    tail = ts[ts.t > 20.0]
+    assert np.allclose(tail.w_y.to_numpy()[:-1], 0.02, atol=1e-3)
+    assert np.allclose(tail.w_x.to_numpy()[:-1], 0.0, atol=1e-3)
+
+
+def test_initial_pose_mismatch_is_an_error(vessel_fmu):
+    sc = _load("cosim_vessel_paper", vessel_fmu)
+    data = sc.model_dump(mode="json")
+    data["plant"]["pose_parameters"] = None
+    data["vessel"]["initial_pose"] = [1.0, 0.0, 0.0]
+    with pytest.raises(experiment.DesignError) as err:
+        experiment.build(Scenario.model_validate(data))
+    assert err.value.field == "vessel.initial_pose" and "pose_parameters" in str(err.value)
