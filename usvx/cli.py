@@ -272,3 +272,24 @@ def inspect(fmu: Path = typer.Argument(..., help="FMU file.")):
     widths = [min(40, max(len(r[i]) for r in cells)) for i in range(len(cols))]
     for r in cells:
         typer.echo("  ".join(c[:40].ljust(w) for c, w in zip(r, widths)).rstrip())
+
+
+@app.command("export-fmu")
+def export_fmu_cmd(
+    file: Path = typer.Argument(..., help="Scenario YAML file (its vessel and disturbance model are exported)."),
+    out: Path = typer.Option(..., "--out", help="FMU file to write, e.g. fmu/paper.fmu."),
+    fmi: int = typer.Option(2, "--fmi", help="FMI version: 2 or 3."),
+):
+    """Export the plant (eq. 1 with the scenario's disturbance model as parameters) as a native FMU."""
+    if fmi not in (2, 3):
+        _fail(f"--fmi: {fmi} is not an FMI version usvx exports (allowed: 2, 3)")
+    from .fmu.export import ExportError, export_fmu
+
+    try:
+        sc, _ = load_scenario(file)
+        path = export_fmu(sc, out, fmi_version=fmi)
+    except InputError as err:
+        _fail(str(err))
+    except ExportError as err:
+        _fail(f"{file}: {err}")
+    typer.echo(f"{path}: FMI {fmi}.0 FMU of {sc.name}'s plant")
