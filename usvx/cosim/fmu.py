@@ -176,8 +176,16 @@ class FmuSession:
             else:
                 self.fmu.setString(vr, [str(value)])
 
-    def get_real(self, names: list[str]) -> np.ndarray:
-        vrs = [self.vars[n].valueReference for n in names]
+    def refs(self, names: list[str]) -> list[int]:
+        return [self.vars[n].valueReference for n in names]
+
+    def set_reals(self, refs: list[int], values) -> None:
+        """Fast path for real inputs by value reference."""
+        (self.fmu.setFloat64 if self.fmi3 else self.fmu.setReal)(refs, [float(x) for x in values])
+
+    def get_real(self, names) -> np.ndarray:
+        """Real values by names (or by a list of value references)."""
+        vrs = [n if isinstance(n, int) else self.vars[n].valueReference for n in names]
         return np.asarray(self.fmu.getFloat64(vrs) if self.fmi3 else self.fmu.getReal(vrs), float)
 
     # --------------------------------------------------------------- lifecycle

@@ -2,9 +2,10 @@
 
 Same call signature and outputs as simulator.interval_function, so the experiment loop does not
 change. Each sampling interval is split into `substeps` communication steps of h = dt / substeps:
-at each communication point the pose is read from the FMU, the law
-omega = omega_bar + K(t) (e - e_bar(t)) is evaluated and nu = nu_bar + omega is held over the
-step (a zero-order hold: the FMU sees piecewise-constant commands). e_bar(t) is propagated by RK4.
+at each communication point t_i the pose is read from the FMU, the law
+omega = omega_bar + K(t_i) (e - e_bar(t_i)) is evaluated and nu = nu_bar(t_i + h/2) + omega is
+held over the step (the FMU sees piecewise-constant commands; taking the feedforward at the
+midpoint keeps the hold second-order accurate in the fast-varying reference). e_bar(t) is propagated by RK4.
 The lumped w over a step is estimated from the measured error by central differences:
 w = (e_{i+1} - e_i) / h - A e_mid - B omega_i, at the step's midpoint.
 """
@@ -17,6 +18,7 @@ import numpy as np
 from ..cosim.fmu import FmuError, FmuSession, check_mapping, read
 from ..models.vessel import rotation
 from .linearization import A_matrix, K_matrix
+from .simulator import interval_function
 
 
 class FmuPlant:
@@ -48,6 +50,9 @@ class FmuPlant:
             raise FmuError("vessel.initial_pose", f"the FMU starts at {np.round(eta0, 6).tolist()} but the scenario at "
                            f"{list(initial_pose)}: set plant.pose_parameters (or the FMU's start values) to match")
         self.interface, self.fmi_version = interface, md.fmiVersion
+        self.input_refs = self.session.refs(self.inputs)
+        self.output_refs = self.session.refs(self.outputs)
+        self._nominal = interval_function(self.Lambda, dt, substeps)  # for e_bar*(t) only
         self.extra_log: list[np.ndarray] = []
 
     def __call__(self, eta0, ebar0, omega_bar, ancillary, nodes):
@@ -55,47 +60,37 @@ class FmuPlant:
         S, h = self.S, self.h
         eta_bar, nu_bar = nodes[0:3], nodes[3:6]
         out = {k: np.zeros((3, S + 1)) for k in ("eta", "e_bar", "nu", "omega", "w")}
-        eta = self.session.get_real(self.outputs)
-        ebar = np.asarray(ebar0, float).copy()
         wbar = np.asarray(omega_bar, float)
+        # everything that depends only on the reference, for the whole interval at once
+        even, odd = slice(0, 2 * S + 1, 2), slice(1, 2 * S, 2)
+        K = K_matrix(self.Lambda, eta_bar[2, even], nu_bar[0, even], nu_bar[1, even])
+        A_mid = A_matrix(eta_bar[2, odd], nu_bar[0, odd], nu_bar[1, odd])
+        B_mid = rotation(eta_bar[2, odd])
+        ebar = np.asarray(self._nominal(np.zeros(3), ebar0, wbar, 0.0, nodes)[1])  # e_bar*(t) at the substeps
+        eta = self.session.get_real(self.output_refs)
         if self.extra:
             self.extra_log.append(self.session.get_real(self.extra))
         for i in range(S + 1):
             j = 2 * i
             e = eta - eta_bar[:, j]
-            K = K_matrix(self.Lambda, eta_bar[2, j], nu_bar[0, j], nu_bar[1, j])
-            omega = wbar + ancillary * (K @ (e - ebar))
-            nu = nu_bar[:, j] + omega
-            out["eta"][:, i], out["e_bar"][:, i], out["nu"][:, i], out["omega"][:, i] = eta, ebar, nu, omega
+            omega = wbar + ancillary * (K[i] @ (e - ebar[:, i]))
+            # the held command: the feedforward nu_bar at the step's midpoint (second-order
+            # accurate hold of the fast-varying reference) plus the feedback from t_i
+            nu = nu_bar[:, min(j + 1, 2 * S)] + omega
+            out["eta"][:, i], out["nu"][:, i], out["omega"][:, i] = eta, nu, omega
             if i == S:
                 break
-            self.session.set(dict(zip(self.inputs, nu)))
+            self.session.set_reals(self.input_refs, nu)
             self.session.step(h)
-            eta_next = self.session.get_real(self.outputs)
+            eta_next = self.session.get_real(self.output_refs)
             if not np.all(np.isfinite(eta_next)):
                 raise FloatingPointError("the FMU returned a non-finite pose")
-            # lumped w over the step, at its midpoint
-            jm = j + 1
-            A = A_matrix(eta_bar[2, jm], nu_bar[0, jm], nu_bar[1, jm])
-            B = rotation(eta_bar[2, jm])
             e_next = eta_next - eta_bar[:, j + 2]
-            out["w"][:, i] = (e_next - e) / h - A @ (0.5 * (e + e_next)) - B @ omega
-            ebar = self._nominal_step(ebar, wbar, eta_bar, nu_bar, j)
+            out["w"][:, i] = (e_next - e) / h - A_mid[i] @ (0.5 * (e + e_next)) - B_mid[i] @ omega
             eta = eta_next
+        out["e_bar"] = ebar
         out["w"][:, S] = out["w"][:, S - 1]
         return tuple(out[k] for k in ("eta", "e_bar", "nu", "omega", "w"))
-
-    def _nominal_step(self, ebar, wbar, eta_bar, nu_bar, j):
-        """RK4 of e_bar_dot = A(t) e_bar + B(t) omega_bar over one communication step."""
-        def f(x, jj):
-            return A_matrix(eta_bar[2, jj], nu_bar[0, jj], nu_bar[1, jj]) @ x + rotation(eta_bar[2, jj]) @ wbar
-
-        h = self.h
-        k1 = f(ebar, j)
-        k2 = f(ebar + h / 2 * k1, j + 1)
-        k3 = f(ebar + h / 2 * k2, j + 1)
-        k4 = f(ebar + h * k3, j + 2)
-        return ebar + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
     def extra_columns(self, n: int) -> dict:
         """Logged extra outputs at the first n samples: {'fmu_<name>': array}."""

@@ -43,9 +43,9 @@ class Arange(_Strict):
         a, b, step = self.arange
         if step == 0 or (b - a) / step < 0:
             raise ValueError("arange: step must be non-zero and point from start towards stop")
-        vals = np.arange(a, b, step)
-        return [int(x) if float(x).is_integer() and all(float(v).is_integer() for v in (a, b, step)) else float(x)
-                for x in vals]
+        n = int(np.ceil((b - a) / step - 1e-9))  # stop excluded, robust to rounding of float steps
+        ints = all(float(v).is_integer() for v in (a, b, step))
+        return [int(round(a + i * step)) if ints else float(a + i * step) for i in range(n)]
 
 
 class Uniform(_Strict):
@@ -163,7 +163,7 @@ def _seed_paths(data, prefix="") -> list[str]:
 
 def _draw(spec: Uniform, rng: np.random.Generator):
     lo, hi = (np.asarray(x, float) for x in spec.uniform)
-    x = rng.uniform(lo, hi)
+    x = np.asarray(rng.uniform(lo, hi))
     return x.tolist() if x.ndim else float(x)
 
 
@@ -187,22 +187,24 @@ def expand(sw: SweepFile, base: dict, path: str | Path = "sweep") -> list[Point]
     index = 0
     for combo in combinations(sw):
         for r in range(sw.repeat):
-            seed = sw.seed + r if (sw.repeat > 1 or sw.random or seed_fields) else None
+            # seeds only for Monte-Carlo sweeps; an axis over a seed field wins over them
+            seed = sw.seed + r if (sw.repeat > 1 or sw.random) else None
             data = copy.deepcopy(base)
             values = dict(combo)
             try:
-                for key, value in combo.items():
-                    set_path(data, key, copy.deepcopy(value))
                 if seed is not None:
                     for key in seed_fields:
                         set_path(data, key, seed)
+                for key, value in combo.items():
+                    set_path(data, key, copy.deepcopy(value))
+                if seed is not None:
                     rng = np.random.default_rng(seed)
                     for key, spec in sw.random.items():
                         values[key] = _draw(spec, rng)
                         set_path(data, key, values[key])
                 sc = validate(path, Scenario, data, None, context=f"point {index} ({_label(values, seed)}): ")
             except KeyError as err:
-                errors.append(f"{path}: point {index} ({_label(values, seed)}): {err.args[0]}")
+                errors.append(f"point {index} ({_label(values, seed)}): {path}: {err.args[0]}")
             except InputError as err:
                 errors.append(str(err))
             else:
@@ -210,8 +212,15 @@ def expand(sw: SweepFile, base: dict, path: str | Path = "sweep") -> list[Point]
                 points.append(Point(index, values, r, seed, resolved, scenario_id(resolved)))
             index += 1
     if errors:
-        n_bad = len({e.split("point ")[1].split(" ")[0] for e in errors if "point " in e})
+        n_bad = len({e.split(" ", 2)[1] for e in errors})
         raise InputError(f"{n_bad} of {index} points are invalid; nothing was run:\n" + "\n".join(errors))
+    seen = {}
+    for p in points:
+        if p.id in seen:
+            raise InputError(f"{path}: points {seen[p.id]} and {p.index} resolve to the same scenario "
+                             f"({_label(points[seen[p.id]].values, points[seen[p.id]].seed)} and "
+                             f"{_label(p.values, p.seed)}): remove the duplicate values")
+        seen[p.id] = p.index
     return points
 
 

@@ -72,7 +72,8 @@ def write_summary(out: Path, df: pd.DataFrame) -> Path:
 
 
 def robustness(df: pd.DataFrame) -> dict:
-    """Fractions over the points that ran: tube held, every constraint met, both."""
+    """Counts over all points (a failed point counts as neither held nor safe): tube held,
+    every constraint met, both."""
     ok = df[df.status == "ok"]
     n = len(df)
     if not n:

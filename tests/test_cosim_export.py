@@ -1,0 +1,51 @@
+"""usvx run with its own exported plant FMU gives the built-in plant's results (FMI 2/3, CS/ME)."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from usvx import experiment, metrics
+from usvx.fmu.export import export_fmu
+from usvx.loader import load_model
+from usvx.scenario import Scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def builtin():
+    sc = load_model(ROOT / "scenarios" / "paper.yaml", Scenario)
+    exp = experiment.build(sc)
+    res = experiment.run(exp)
+    return sc, res, metrics.compute(exp, res)
+
+
+@pytest.mark.parametrize("fmi,interface", [(2, "cs"), (3, "cs"), (2, "me"), (3, "me")])
+def test_exported_plant_reproduces_the_builtin_run(builtin, tmp_path, fmi, interface):
+    sc, ref, m_ref = builtin
+    fmu = export_fmu(sc, tmp_path / f"paper{fmi}.fmu", fmi_version=fmi)
+    data = sc.model_dump(mode="json")
+    data["plant"] = {"kind": "fmu", "fmu": str(fmu), "interface": interface, "extra_outputs": ["d_x", "d_y", "d_psi"],
+                     "pose_parameters": {"x": "x0", "y": "y0", "psi": "psi0"}, "me_substeps": 2}
+    exp = experiment.build(Scenario.model_validate(data))
+    res = experiment.run(exp)
+    m = metrics.compute(exp, res)
+    assert res.error is None
+    ts, ts_ref = res.timeseries, ref.timeseries
+    assert len(ts) == len(ts_ref)
+    # the FMU sees the command held over each 0.01 s communication step; the built-in plant
+    # applies eq. 27 continuously: the trajectories agree to the hold's error
+    diff = np.abs(ts[["x", "y", "psi"]].to_numpy() - ts_ref[["x", "y", "psi"]].to_numpy()).max()
+    assert diff < 3e-3
+    for key in ("max_abs_error", "rms_error"):
+        assert np.allclose(m[key], m_ref[key], atol=1e-3)
+    for key in ("constraint_violations", "infeasible_steps", "w_bound_exceeded", "final_error_in_tube"):
+        assert m[key] == m_ref[key]
+    assert m["tube_max_ratio"] == pytest.approx(m_ref["tube_max_ratio"], abs=1e-3)
+    # the disturbance inside the FMU is the scenario's: its logged d equals the model's d(t)
+    t = ts.t.to_numpy()[:-1]
+    assert np.allclose(ts.fmu_d_x.to_numpy()[:-1], 0.1 * np.sin(0.1 * t), atol=1e-12)
+    # the lumped w estimated from the FMU's measurements matches the built-in plant's exact w
+    # (to the hold: the midpoint feedforward differs from the mean of r_bar over a step by O(h^2))
+    assert np.abs(ts.w_psi.to_numpy()[:-1] - ts_ref.w_psi.to_numpy()[:-1]).max() < 1e-3
+    assert np.abs(ts.w_x.to_numpy()[:-1] - ts_ref.w_x.to_numpy()[:-1]).max() < 0.02
