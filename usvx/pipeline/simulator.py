@@ -9,6 +9,8 @@ reference values. The lumped disturbance w = e_dot - A e - B omega is evaluated 
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import casadi as ca
 import numpy as np
 
@@ -16,13 +18,19 @@ from ..models.vessel import kinematics_sym, rotation_sym
 from .linearization import A_sym, K_sym
 
 
-def interval_function(Lambda: np.ndarray, dt: float, substeps: int) -> ca.Function:
-    """CasADi Function for one sampling interval.
+def interval_function(Lambda, dt: float, substeps: int) -> ca.Function:
+    """CasADi Function for one sampling interval (built once per (Lambda, dt, substeps) and process).
 
     Inputs: eta0 (3), e_bar0 (3), omega_bar (3), ancillary (1: apply K(t) z, 0: hold omega_bar only),
             nodes (9 x 2S+1): per node eta_bar, nu_bar, d.
     Outputs (S+1 columns, at the substep instants): eta, e_bar, nu, omega, w.
     """
+    return _interval_function(tuple(float(x) for x in np.asarray(Lambda, float)), float(dt), int(substeps))
+
+
+@lru_cache(maxsize=32)
+def _interval_function(Lambda: tuple, dt: float, substeps: int) -> ca.Function:
+    Lambda = np.asarray(Lambda)
     S = substeps
     h = dt / S
     eta0, ebar0, wbar = (ca.SX.sym(n, 3) for n in ("eta0", "e_bar0", "omega_bar"))
