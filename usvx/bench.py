@@ -21,3 +21,12 @@ def bench_controller(sc, horizon: int, solver: str, repeats: int = 3) -> dict:
         ok = int((ts.loc[sel, "qp_status"] == "ok").sum())
     t = np.concatenate(times)
     return {"median_us": float(np.median(t)), "p95_us": float(np.percentile(t, 95)), "steps": int(len(t)), "ok": ok}
+
+
+def bench_run(sc, repeats: int = 7) -> dict:
+    """Wall time of the closed-loop run alone (build excluded), median over repeats (s)."""
+    times = []
+    for _ in range(repeats):
+        exp = experiment.build(sc)
+        times.append(experiment.run(exp).wall_time_s)
+    return {"median_s": float(np.median(times)), "min_s": float(np.min(times)), "steps": exp.n_steps}

@@ -131,17 +131,34 @@ def bench(
     file: Path = typer.Argument(Path("scenarios/paper.yaml"), help="Scenario to time."),
     horizons: str = typer.Option("10,20,40,80", help="Comma-separated horizons."),
     solvers: str = typer.Option("daqp,hpipm", help="Comma-separated QP solvers."),
+    plant: Optional[Path] = typer.Option(None, "--plant", help="Instead: time the run of FILE against this "
+                                         "scenario (e.g. the same with an FMU plant), median of 7 runs."),
 ):
     """Print the controller time per step (linearization, tightening and QP) by horizon and solver."""
-    from .bench import bench_controller
+    from .bench import bench_controller, bench_run
 
     try:
         sc, _ = load_scenario(file)
         hs = [int(h) for h in horizons.split(",")]
+        other = load_scenario(plant)[0] if plant else None
     except InputError as err:
         _fail(str(err))
     except ValueError:
         _fail(f"--horizons: expected integers separated by commas, got {horizons!r}")
+    if other is not None:
+        from . import experiment
+
+        try:
+            a, b = bench_run(sc), bench_run(other)
+        except experiment.DesignError as err:
+            _fail(f"{err.field}: {err}")
+        typer.echo(f"{'scenario':<28} {'plant':<8} {'run median s':>12} {'min s':>8} {'per step us':>12}")
+        for s_, r in ((sc, a), (other, b)):
+            typer.echo(f"{s_.name:<28} {s_.plant.kind:<8} {r['median_s']:>12.4f} {r['min_s']:>8.4f} "
+                       f"{1e6 * r['median_s'] / r['steps']:>12.1f}")
+        typer.echo(f"ratio {b['median_s'] / a['median_s']:.2f}; overhead per sample "
+                   f"{1e6 * (b['median_s'] - a['median_s']) / a['steps']:.1f} us")
+        return
     typer.echo(f"{'solver':<8} {'N':>4} {'median us':>10} {'p95 us':>10} {'steps':>6} {'ok':>5}")
     for s in solvers.split(","):
         for h in hs:

@@ -18,7 +18,7 @@ import numpy as np
 from ..cosim.fmu import FmuError, FmuSession, check_mapping, read
 from ..models.vessel import rotation
 from .linearization import A_matrix, K_matrix
-from .simulator import interval_function
+from .simulator import nominal_function
 
 
 class FmuPlant:
@@ -52,7 +52,7 @@ class FmuPlant:
         self.interface, self.fmi_version = interface, md.fmiVersion
         self.input_refs = self.session.refs(self.inputs)
         self.output_refs = self.session.refs(self.outputs)
-        self._nominal = interval_function(self.Lambda, dt, substeps)  # for e_bar*(t) only
+        self._nominal = nominal_function(float(dt), int(substeps))
         self.extra_log: list[np.ndarray] = []
 
     def __call__(self, eta0, ebar0, omega_bar, ancillary, nodes):
@@ -66,7 +66,7 @@ class FmuPlant:
         K = K_matrix(self.Lambda, eta_bar[2, even], nu_bar[0, even], nu_bar[1, even])
         A_mid = A_matrix(eta_bar[2, odd], nu_bar[0, odd], nu_bar[1, odd])
         B_mid = rotation(eta_bar[2, odd])
-        ebar = np.asarray(self._nominal(np.zeros(3), ebar0, wbar, 0.0, nodes)[1])  # e_bar*(t) at the substeps
+        ebar = np.asarray(self._nominal(ebar0, wbar, nodes))  # e_bar*(t) at the substeps
         eta = self.session.get_real(self.output_refs)
         if self.extra:
             self.extra_log.append(self.session.get_real(self.extra))

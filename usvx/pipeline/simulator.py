@@ -71,3 +71,29 @@ def _interval_function(Lambda: tuple, dt: float, substeps: int) -> ca.Function:
         "usv_interval", [eta0, ebar0, wbar, anc, nodes], [ca.horzcat(*outs[k]) for k in outs],
         ["eta0", "e_bar0", "omega_bar", "ancillary", "nodes"], list(outs),
     )
+
+
+@lru_cache(maxsize=32)
+def nominal_function(dt: float, substeps: int) -> ca.Function:
+    """e_bar*(t) over one interval at the substep instants: RK4 of e_bar_dot = A(t) e_bar + B(t) omega_bar.
+
+    Inputs: e_bar0 (3), omega_bar (3), nodes (9 x 2S+1) as for interval_function. Output: 3 x (S+1).
+    The same integration interval_function applies to the nominal state (used with an FMU plant).
+    """
+    S, h = substeps, dt / substeps
+    ebar0, wbar = ca.SX.sym("e_bar0", 3), ca.SX.sym("omega_bar", 3)
+    nodes = ca.SX.sym("nodes", 9, 2 * S + 1)
+
+    def f(x, j):
+        psi, u, v = nodes[2, j], nodes[3, j], nodes[4, j]
+        return A_sym(psi, u, v) @ x + rotation_sym(psi) @ wbar
+
+    x, cols = ebar0, [ebar0]
+    for i in range(S):
+        k1 = f(x, 2 * i)
+        k2 = f(x + h / 2 * k1, 2 * i + 1)
+        k3 = f(x + h / 2 * k2, 2 * i + 1)
+        k4 = f(x + h * k3, 2 * i + 2)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        cols.append(x)
+    return ca.Function("usv_nominal", [ebar0, wbar, nodes], [ca.horzcat(*cols)], ["e_bar0", "omega_bar", "nodes"], ["e_bar"])
