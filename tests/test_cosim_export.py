@@ -49,3 +49,47 @@ def test_exported_plant_reproduces_the_builtin_run(builtin, tmp_path, fmi, inter
     # (to the hold: the midpoint feedforward differs from the mean of r_bar over a step by O(h^2))
     assert np.abs(ts.w_psi.to_numpy()[:-1] - ts_ref.w_psi.to_numpy()[:-1]).max() < 1e-3
     assert np.abs(ts.w_x.to_numpy()[:-1] - ts_ref.w_x.to_numpy()[:-1]).max() < 0.02
+
+
+def test_fmi_version_the_fmu_lacks(builtin, tmp_path):
+    sc, _, _ = builtin
+    fmu = export_fmu(sc, tmp_path / "p2.fmu", fmi_version=2)
+    data = sc.model_dump(mode="json")
+    data["plant"] = {"kind": "fmu", "fmu": str(fmu), "fmi_version": "3"}
+    with pytest.raises(experiment.DesignError) as err:
+        experiment.build(Scenario.model_validate(data))
+    assert err.value.field == "plant.fmi_version" and "FMI 2.0" in str(err.value)
+
+
+def test_fmu_failing_mid_run_keeps_the_partial_timeseries(builtin, tmp_path, monkeypatch):
+    """The FMU raises at its 55th doStep: exit 1, the samples before it are saved."""
+    import pandas as pd
+    import yaml
+    from fmpy.fmi1 import FMICallException
+    from typer.testing import CliRunner
+
+    from usvx.cli import app
+    from usvx.cosim.fmu import FmuSession
+
+    sc, _, _ = builtin
+    fmu = export_fmu(sc, tmp_path / "p2.fmu", fmi_version=2)
+    data = sc.model_dump(mode="json")
+    data["plant"] = {"kind": "fmu", "fmu": str(fmu), "pose_parameters": {"x": "x0", "y": "y0", "psi": "psi0"}}
+    path = tmp_path / "s.yaml"
+    path.write_text(yaml.safe_dump(data))
+    real_step, calls = FmuSession.step, {"n": 0}
+
+    def failing(self, h):
+        calls["n"] += 1
+        if calls["n"] == 55:
+            raise FMICallException(function="fmi2DoStep", status=3)
+        return real_step(self, h)
+
+    monkeypatch.setattr(FmuSession, "step", failing)
+    out = tmp_path / "out"
+    res = CliRunner().invoke(app, ["run", str(path), "--out", str(out), "--quiet", "--no-plots"])
+    assert res.exit_code == 1
+    ts = pd.read_parquet(out / "timeseries.parquet")
+    # 10 communication steps per sample: samples 0..4 finished, the 6th interval failed
+    assert len(ts) == 6 and list(ts.qp_status) == ["ok"] * 5 + ["end"]
+    assert (out / "metrics.json").is_file()

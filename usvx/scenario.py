@@ -314,6 +314,9 @@ class Plant(Strict):
 
     kind: Literal["builtin", "fmu"] = Field(default="builtin", description="'builtin' (eq. 1) or 'fmu'.")
     fmu: Union[str, None] = Field(default=None, description="FMU file (relative to the scenario file), for kind: fmu.")
+    fmi_version: Literal["auto", "2", "3"] = Field(
+        default="auto", description="FMI version the FMU must implement ('auto': whichever it has)."
+    )
     interface: Literal["auto", "cs", "me"] = Field(
         default="auto", description="'cs' (Co-Simulation), 'me' (Model Exchange, RK4 in usvx) or 'auto' (CS if present)."
     )

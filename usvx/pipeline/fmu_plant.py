@@ -27,6 +27,9 @@ class FmuPlant:
     def __init__(self, spec, initial_pose, Lambda, dt: float, substeps: int):
         path = Path(spec.fmu)
         md = read(path)
+        if spec.fmi_version != "auto" and not md.fmiVersion.startswith(spec.fmi_version):
+            raise FmuError("plant.fmi_version", f"{path}: the FMU implements FMI {md.fmiVersion}, "
+                           f"not FMI {spec.fmi_version}")
         values = dict(spec.parameters)
         if spec.pose_parameters:
             values.update({spec.pose_parameters[k]: float(initial_pose[i]) for i, k in enumerate(("x", "y", "psi"))})
