@@ -32,13 +32,13 @@ def ref_fmus(tmp_path_factory) -> Path:
 
 
 @pytest.mark.parametrize("version", [2, 3])
-@pytest.mark.parametrize("interface", ["cs", "me"])
-def test_dahlquist_through_the_driver(ref_fmus, version, interface):
-    """x' = -k x: ME integrated by usvx's RK4 matches exp(-k t); the CS FMU's own solver is forward
-    Euler at its 0.1 s step, which it matches to rounding."""
+@pytest.mark.parametrize("interface,solver", [("cs", None), ("me", "rk4"), ("me", "cvode")])
+def test_dahlquist_through_the_driver(ref_fmus, version, interface, solver):
+    """x' = -k x: ME integrated by RK4 or fmpy's CVode matches exp(-k t); the CS FMU's own solver
+    is forward Euler at its 0.1 s step, which it matches to rounding."""
     path = ref_fmus / f"Dahlquist_fmi{version}.fmu"
     md = read(path)
-    s = FmuSession(path, md, interface, me_substeps=10)
+    s = FmuSession(path, md, interface, me_substeps=10, me_solver=solver or "rk4", me_rtol=1e-10)
     s.set({"k": 0.7})
     s.initialize()
     x = [s.get_real(["x"])[0]]
@@ -48,16 +48,17 @@ def test_dahlquist_through_the_driver(ref_fmus, version, interface):
     s.close()
     n = np.arange(31)
     expected = np.exp(-0.7 * 0.1 * n) if interface == "me" else (1 - 0.7 * 0.1) ** n
-    assert np.abs(np.array(x) - expected).max() < (1e-9 if interface == "me" else 1e-12)
+    assert np.abs(np.array(x) - expected).max() < {None: 1e-12, "rk4": 1e-9, "cvode": 1e-8}[solver]
 
 
 @pytest.mark.parametrize("version", [2, 3])
-def test_van_der_pol_me_against_scipy(ref_fmus, version):
+@pytest.mark.parametrize("solver", ["rk4", "cvode"])
+def test_van_der_pol_me_against_scipy(ref_fmus, version, solver):
     from scipy.integrate import solve_ivp
 
     path = next(ref_fmus.glob(f"*der_Pol*_fmi{version}.fmu"))
     md = read(path)
-    s = FmuSession(path, md, "me", me_substeps=20)
+    s = FmuSession(path, md, "me", me_substeps=20, me_solver=solver, me_rtol=1e-10)
     s.initialize()
     names = ["x0", "x1"]
     start = s.get_real(names)

@@ -20,13 +20,15 @@ def builtin():
     return sc, res, metrics.compute(exp, res)
 
 
-@pytest.mark.parametrize("fmi,interface", [(2, "cs"), (3, "cs"), (2, "me"), (3, "me")])
-def test_exported_plant_reproduces_the_builtin_run(builtin, tmp_path, fmi, interface):
+@pytest.mark.parametrize("fmi,interface,me_solver", [(2, "cs", "rk4"), (3, "cs", "rk4"), (2, "me", "rk4"),
+                                                     (3, "me", "rk4"), (2, "me", "cvode"), (3, "me", "cvode")])
+def test_exported_plant_reproduces_the_builtin_run(builtin, tmp_path, fmi, interface, me_solver):
     sc, ref, m_ref = builtin
     fmu = export_fmu(sc, tmp_path / f"paper{fmi}.fmu", fmi_version=fmi)
     data = sc.model_dump(mode="json")
     data["plant"] = {"kind": "fmu", "fmu": str(fmu), "interface": interface, "extra_outputs": ["d_x", "d_y", "d_psi"],
-                     "pose_parameters": {"x": "x0", "y": "y0", "psi": "psi0"}, "me_substeps": 2}
+                     "pose_parameters": {"x": "x0", "y": "y0", "psi": "psi0"}, "me_substeps": 2,
+                     "me_solver": me_solver}
     exp = experiment.build(Scenario.model_validate(data))
     res = experiment.run(exp)
     m = metrics.compute(exp, res)

@@ -333,7 +333,11 @@ class Plant(Strict):
     pose_parameters: Union[dict[Literal["x", "y", "psi"], str], None] = Field(
         default=None, description="FMU parameters that take vessel.initial_pose (e.g. {x: x0, y: y0, psi: psi0})."
     )
-    me_substeps: int = Field(default=4, ge=1, le=1000, description="Model Exchange: RK4 steps per communication step.")
+    me_solver: Literal["cvode", "rk4"] = Field(
+        default="cvode", description="Model Exchange integrator: fmpy's CVode (rtol me_rtol) or RK4 (me_substeps per step)."
+    )
+    me_rtol: float = Field(default=1e-8, gt=0, lt=1, description="Model Exchange with CVode: relative tolerance.")
+    me_substeps: int = Field(default=4, ge=1, le=1000, description="Model Exchange with RK4: steps per communication step.")
 
     @model_validator(mode="after")
     def _check(self):

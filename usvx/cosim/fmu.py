@@ -1,8 +1,9 @@
-"""Driving an FMU through fmpy: FMI 2.0 and 3.0, Co-Simulation, or Model Exchange integrated here.
+"""Driving an FMU through fmpy: FMI 2.0 and 3.0, Co-Simulation or Model Exchange.
 
 `FmuSession` is a small uniform interface over the four cases: set values, initialize, step by h,
-read values. Model Exchange FMUs are integrated with classical RK4 sub-steps on their derivatives
-(no event handling: an FMU with event indicators is refused for ME). `check_mapping` validates a
+read values. Model Exchange FMUs are integrated by fmpy's CVode (BDF, re-initialized at every
+communication point since the inputs jump there) or by classical RK4 sub-steps on their
+derivatives; no event handling (an FMU with event indicators is refused for ME). `check_mapping` validates a
 plant mapping against the model description before anything runs.
 """
 from __future__ import annotations
@@ -136,7 +137,8 @@ def check_mapping(md, path: Path, interface: str, inputs: dict, outputs: dict, e
 class FmuSession:
     """One instance of an FMU, stepped from t = 0. Values by variable name."""
 
-    def __init__(self, path: Path, md, interface: str, instance: str = "usvx_plant", me_substeps: int = 4):
+    def __init__(self, path: Path, md, interface: str, instance: str = "usvx_plant", me_substeps: int = 4,
+                 me_solver: str = "cvode", me_rtol: float = 1e-8):
         from fmpy import extract
 
         self.md, self.interface = md, interface
@@ -157,8 +159,9 @@ class FmuSession:
         if not self.fmi3:
             self.fmu.setupExperiment(startTime=0.0)
         self.t = 0.0
-        self.me_substeps = me_substeps
+        self.me_substeps, self.me_solver, self.me_rtol = me_substeps, me_solver, me_rtol
         self._nx = md.numberOfContinuousStates if interface == "me" else 0
+        self._cvode = None
 
     # ------------------------------------------------------------------ values
     def set(self, values: dict) -> None:
@@ -201,13 +204,24 @@ class FmuSession:
             else:
                 self.fmu.newDiscreteStates()
             self.fmu.enterContinuousTimeMode()
-            self._x = np.zeros(self._nx)
-            self._dx = np.zeros(self._nx)
+            if self.me_solver == "cvode":
+                from fmpy.sundials import CVodeSolver
+
+                f = self.fmu
+                self._cvode = CVodeSolver(
+                    nx=self._nx, nz=0, get_x=f.getContinuousStates, set_x=f.setContinuousStates,
+                    get_dx=f.getContinuousStateDerivatives if self.fmi3 else f.getDerivatives,
+                    get_z=lambda z, n: None, get_nominals=f.getNominalsOfContinuousStates, set_time=f.setTime,
+                    input=None, startTime=0.0, relativeTolerance=self.me_rtol, maxNumSteps=100000)
 
     def step(self, h: float) -> None:
-        """Advance by h seconds (CS: doStep; ME: RK4 sub-steps on the derivatives)."""
+        """Advance by h seconds (CS: doStep; ME: CVode or RK4 sub-steps on the derivatives)."""
         if self.interface == "cs":
             self.fmu.doStep(currentCommunicationPoint=self.t, communicationStepSize=h)
+        elif self._cvode is not None:
+            self._cvode.reset(self.t)  # the inputs were just set: restart past the jump
+            self._cvode.step(self.t, self.t + h)
+            self.fmu.setTime(self.t + h)
         else:
             n = self.me_substeps
             dt = h / n

@@ -40,7 +40,8 @@ class FmuPlant:
         self.Lambda = np.asarray(Lambda, float)
         self.h = dt / substeps
         self.S = substeps
-        self.session = FmuSession(path, md, interface, me_substeps=spec.me_substeps)
+        self.session = FmuSession(path, md, interface, me_substeps=spec.me_substeps, me_solver=spec.me_solver,
+                                  me_rtol=spec.me_rtol)
         try:
             self.session.set(values)
             self.session.initialize()
