@@ -28,6 +28,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+
+from usvx import __version__ as USVX_VERSION
 import yaml
 
 from usvx.loader import InputError
@@ -274,7 +276,8 @@ def test_point_id_is_the_hash_of_the_resolved_scenario(tmp_path):
     pts = grid.expand(sweep({"axes": {"mpc.horizon": [10, 20], "tube.shape": ["ball", "box"]}}), base, "s.yaml")
     for p in pts:
         assert p.scenario == Scenario.model_validate(p.scenario).model_dump(mode="json")  # fully resolved
-        assert p.id == hashlib.sha256(json.dumps(p.scenario, sort_keys=True).encode()).hexdigest()[:16]
+        payload = {"scenario": p.scenario, "usvx": USVX_VERSION}
+        assert p.id == hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
         assert p.id == grid.scenario_id(p.scenario) and re.fullmatch(r"[0-9a-f]{16}", p.id)
     assert len({p.id for p in pts}) == 4
     # a point equal to the base has the base's id; the same scenario by another route has the same id

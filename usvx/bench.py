@@ -18,7 +18,7 @@ def bench_controller(sc, horizon: int, solver: str, repeats: int = 3) -> dict:
         ts = res.timeseries
         sel = ts["qp_status"] != "end"
         times.append(ts.loc[sel, "solve_time_us"].to_numpy())
-        ok = int((ts.loc[sel, "qp_status"] == "ok").sum())
+        ok += int((ts.loc[sel, "qp_status"] == "ok").sum())
     t = np.concatenate(times)
     return {"median_us": float(np.median(t)), "p95_us": float(np.percentile(t, 95)), "steps": int(len(t)), "ok": ok}
 

@@ -1,6 +1,7 @@
 """The `usvx` command line: run, validate, schema, bench.
 
-Exit codes: 0 success, 1 a run that failed, 2 bad input (nothing is run).
+Exit codes: 0 success, 1 a run (or a sweep point) that failed, 2 bad input (nothing is run),
+130 a sweep interrupted by Ctrl-C (its finished points are kept).
 """
 from __future__ import annotations
 
@@ -39,6 +40,7 @@ def _build(path: Path, solver: Optional[str] = None):
     """Load, validate and build; exit 2 with a short message on any bad input."""
     from . import experiment
 
+    exp = None
     try:
         sc, lines = load_scenario(path)
         exp = experiment.build(sc, solver)
@@ -46,6 +48,8 @@ def _build(path: Path, solver: Optional[str] = None):
     except InputError as err:
         _fail(str(err))
     except experiment.DesignError as err:
+        if exp is not None:
+            experiment.close(exp)
         _fail(_design_message(path, lines, err))
     return exp
 
@@ -58,7 +62,10 @@ def _warnings(exp) -> list[str]:
 @app.command()
 def validate(file: Path = typer.Argument(..., help="Scenario YAML file.")):
     """Check a scenario: schema, consistency (tube, terminal set, first QP) and terminal conditions 20-22."""
+    from . import experiment
+
     exp = _build(file)
+    experiment.close(exp)
     for w in _warnings(exp):
         typer.echo(w, err=True)
     t = exp.tube
@@ -137,6 +144,8 @@ def bench(
     """Print the controller time per step (linearization, tightening and QP) by horizon and solver."""
     from .bench import bench_controller, bench_run
 
+    from .solvers.qp import SOLVERS
+
     try:
         sc, _ = load_scenario(file)
         hs = [int(h) for h in horizons.split(",")]
@@ -145,6 +154,11 @@ def bench(
         _fail(str(err))
     except ValueError:
         _fail(f"--horizons: expected integers separated by commas, got {horizons!r}")
+    if any(not 1 <= h <= 400 for h in hs):
+        _fail(f"--horizons: each horizon must be between 1 and 400, got {horizons!r}")
+    bad = [s_ for s_ in solvers.split(",") if s_.strip() not in SOLVERS]
+    if bad:
+        _fail(f"--solvers: {', '.join(bad)} not among {', '.join(SOLVERS)}")
     if other is not None:
         from . import experiment
 
@@ -160,9 +174,14 @@ def bench(
                    f"{1e6 * (b['median_s'] - a['median_s']) / a['steps']:.1f} us")
         return
     typer.echo(f"{'solver':<8} {'N':>4} {'median us':>10} {'p95 us':>10} {'steps':>6} {'ok':>5}")
+    from . import experiment
+
     for s in solvers.split(","):
         for h in hs:
-            r = bench_controller(sc, h, s.strip())
+            try:
+                r = bench_controller(sc, h, s.strip())
+            except experiment.DesignError as err:
+                _fail(f"{file}: horizon {h}: {err.field}: {err}")
             typer.echo(f"{s:<8} {h:>4} {r['median_us']:>10.1f} {r['p95_us']:>10.1f} {r['steps']:>6} {r['ok']:>5}")
 
 
@@ -234,7 +253,9 @@ def sweep(
             interrupted = "interrupted"
         except Exception as err:  # a dead worker pool, a lost scheduler: keep what finished
             interrupted = f"{type(err).__name__}: {err}"
-    records = [rec for pid, rec in store.done().items() if pid in by_id]
+    # the current grid's index, values and seed (a stored record may come from an earlier grid)
+    records = [{**rec, "index": by_id[pid].index, "values": by_id[pid].values, "seed": by_id[pid].seed,
+                "repeat": by_id[pid].repeat} for pid, rec in store.done().items() if pid in by_id]
     df = report.summary_frame(records, axes)
     report.write_summary(dest, df)
     if not quiet and len(df):

@@ -100,17 +100,18 @@ def build(sc: Scenario, solver: str | None = None) -> Experiment:
     if is_tube and np.any(tube.halfwidth >= error_max):
         raise DesignError("tube.w_max", f"the tube (half-widths {np.round(tube.halfwidth, 4).tolist()}) does not fit "
                           f"inside constraints.error_max {error_max.tolist()}: lower w_max or make Lambda faster")
-    samples = np.arange(n_steps + m.horizon + 1) * 2 * S
-    lo, hi = _input_bounds(sc, tube if is_tube else tube_stage.design("box", Lambda, np.zeros(3), 0.0), ref, Lambda, samples)
-    bad = np.argwhere(lo > hi)
+    half_nodes = np.arange(2 * (n_steps + m.horizon) + 1) * S  # the QP's nodes: samples and mid-intervals
+    no_tube = tube_stage.design("box", Lambda, np.zeros(3), 0.0)
+    lo_h, hi_h = _input_bounds(sc, tube if is_tube else no_tube, ref, Lambda, half_nodes)
+    bad = np.argwhere(lo_h > hi_h)
     if bad.size:
         k, j = bad[0]
         raise DesignError("constraints.velocity_min", f"the tightened input set V (-) K Omega is empty for "
-                          f"{'uvr'[j]} at t = {k * m.dt:g} s ({lo[k, j]:.3g} > {hi[k, j]:.3g}): the tube is too large "
-                          "for the velocity limits, or the reference is faster than they allow")
+                          f"{'uvr'[j]} at t = {k * m.dt / 2:g} s ({lo_h[k, j]:.3g} > {hi_h[k, j]:.3g}): the tube is "
+                          "too large for the velocity limits, or the reference is faster than they allow")
+    lo, hi = lo_h[::2], hi_h[::2]  # at the samples
 
     Q, R = as_matrix(sc.gains.Q), as_matrix(sc.gains.R)
-    half_nodes = np.arange(2 * (n_steps + m.horizon) + 1) * S
     ref3 = np.column_stack([ref.eta_bar[half_nodes, 2], ref.nu_bar[half_nodes, :2]])
     P = (terminal.lyapunov_P(Q, R, Lambda, ref3, m.dt, m.discretization) if sc.gains.P == "lyapunov"
          else as_matrix(sc.gains.P))
@@ -144,6 +145,12 @@ def make_plant(sc: Scenario, Lambda):
         return FmuPlant(sc.plant, sc.vessel.initial_pose, Lambda, m.dt, S)
     except FmuError as err:
         raise DesignError(err.field, str(err)) from None
+
+
+def close(exp: Experiment) -> None:
+    """Release what the experiment holds outside Python (an FMU plant's instance)."""
+    if hasattr(exp.interval, "close"):
+        exp.interval.close()
 
 
 def first_step(exp: Experiment) -> None:

@@ -14,7 +14,8 @@ from typing import Annotated, Literal, Union
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Vec3 = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=3, max_length=3)]
+Vec2 = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=2, max_length=2)]
 PositiveVec3 = Annotated[list[Annotated[float, Field(gt=0, allow_inf_nan=False)]], Field(min_length=3, max_length=3)]
 NegativeVec3 = Annotated[list[Annotated[float, Field(lt=0, allow_inf_nan=False)]], Field(min_length=3, max_length=3)]
 FiniteVec3 = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=3, max_length=3)]
@@ -158,7 +159,7 @@ class Waypoints(Strict):
     """Straight legs between points at constant speed; heading along each leg."""
 
     kind: Literal["waypoints"] = "waypoints"
-    points: list[Annotated[list[float], Field(min_length=2, max_length=2)]] = Field(
+    points: list[Vec2] = Field(
         min_length=2, description="[x m, y m] waypoints, earth frame."
     )
     speed: float = Field(default=1.0, gt=0, description="Speed along the legs, m/s.")
@@ -175,7 +176,7 @@ class Line(Strict):
     """Straight line from `start` along `heading` at `speed`."""
 
     kind: Literal["line"] = "line"
-    start: Annotated[list[float], Field(min_length=2, max_length=2)] = Field(default=[0.0, 0.0], description="[x m, y m].")
+    start: Vec2 = Field(default=[0.0, 0.0], description="[x m, y m].")
     heading: float = Field(default=0.0, description="Direction of travel, rad.")
     speed: float = Field(default=1.0, gt=0, description="m/s.")
 
@@ -184,7 +185,7 @@ class Circle(Strict):
     """Circle of `radius` about `center` at `speed`; heading tangent to the path."""
 
     kind: Literal["circle"] = "circle"
-    center: Annotated[list[float], Field(min_length=2, max_length=2)] = Field(default=[0.0, 0.0], description="[x m, y m].")
+    center: Vec2 = Field(default=[0.0, 0.0], description="[x m, y m].")
     radius: float = Field(default=5.0, gt=0, description="m.")
     speed: float = Field(default=1.0, gt=0, description="m/s.")
     start_angle: float = Field(default=-math.pi / 2, description="Polar angle of the start point about the center, rad.")
@@ -195,7 +196,7 @@ class Lemniscate(Strict):
     """Figure-eight (lemniscate of Gerono): x = a sin(w t), y = a sin(w t) cos(w t), w = 2 pi / period."""
 
     kind: Literal["lemniscate"] = "lemniscate"
-    center: Annotated[list[float], Field(min_length=2, max_length=2)] = Field(default=[0.0, 0.0], description="[x m, y m].")
+    center: Vec2 = Field(default=[0.0, 0.0], description="[x m, y m].")
     size: float = Field(default=5.0, gt=0, description="Half-width a, m.")
     period: float = Field(default=40.0, gt=0, description="Time for one figure-eight, s.")
 
@@ -378,6 +379,10 @@ class Scenario(Strict):
     def _check(self):
         if self.simulation.duration < self.mpc.dt:
             raise ValueError("simulation.duration must be at least one sampling time mpc.dt")
+        n = self.simulation.duration / self.mpc.dt
+        if abs(n - round(n)) > 1e-9 * max(1.0, n):
+            raise ValueError(f"simulation.duration ({self.simulation.duration:g} s) must be a whole number of "
+                             f"sampling times mpc.dt ({self.mpc.dt:g} s)")
         return self
 
 

@@ -259,6 +259,10 @@ class FmuSession:
         return dx
 
     def close(self) -> None:
+        """Terminate and free the instance (once; later calls do nothing)."""
+        if getattr(self, "_closed", False):
+            return
+        self._closed = True
         try:
             self.fmu.terminate()
             self.fmu.freeInstance()

@@ -50,7 +50,10 @@ class TubeDesign:
         """Where z (..., 3) lies relative to Omega: <= 1 inside, > 1 outside."""
         z = np.asarray(z, float)
         if self.shape == "ball":
-            return np.linalg.norm(z, axis=-1) / self.halfwidth[0] if self.halfwidth[0] > 0 else np.inf * np.ones(z.shape[:-1])
+            n = np.linalg.norm(z, axis=-1)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                r = np.asarray(n / self.halfwidth[0], float)
+            return np.where(n <= ZERO, 0.0, r)
         with np.errstate(divide="ignore", invalid="ignore"):
             r = np.abs(z) / self.halfwidth
         r[np.abs(z) <= ZERO] = 0.0  # a zero-width axis holds z = 0 up to rounding

@@ -25,7 +25,7 @@ def run_point(task: dict) -> dict:
     from ..scenario import Scenario
 
     t0 = time.perf_counter()
-    metrics, status, error = None, "ok", None
+    metrics, status, error, exp = None, "ok", None, None
     try:
         sc = Scenario.model_validate(task["scenario"])
         exp = experiment.build(sc)
@@ -38,6 +38,9 @@ def run_point(task: dict) -> dict:
         status, error = "failed", f"{err.field}: {err}"
     except Exception as err:  # a point's failure must not stop the others
         status, error = "failed", f"{type(err).__name__}: {err}"
+    finally:
+        if exp is not None:
+            experiment.close(exp)
     return {"id": task["id"], "status": status, "error": error, "metrics": metrics,
             "wall_time_s": time.perf_counter() - t0, "worker_pid": os.getpid()}
 

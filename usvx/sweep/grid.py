@@ -111,8 +111,15 @@ def _short(v) -> str:
 
 
 def scenario_id(data: dict) -> str:
-    """Stable hash of a resolved scenario (its canonical JSON)."""
-    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+    """Stable hash of what a point computes: the resolved scenario (canonical JSON), the usvx
+    version, and for an FMU plant the FMU file's contents (a rebuilt FMU is a new point)."""
+    from .. import __version__
+
+    payload = {"scenario": data, "usvx": __version__}
+    fmu = (data.get("plant") or {}).get("fmu")
+    if fmu and Path(fmu).is_file():
+        payload["fmu_sha256"] = hashlib.sha256(Path(fmu).read_bytes()).hexdigest()
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def set_path(data: dict, path: str, value) -> None:
