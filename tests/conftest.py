@@ -1,4 +1,6 @@
 import pathlib
+import shutil
+import sys
 
 import pytest
 
@@ -23,3 +25,12 @@ def variant(sc: Scenario, **sections) -> Scenario:
         else:
             data[key] = value
     return Scenario.model_validate(data)
+
+
+def console_script(name: str, fallback: list[str]) -> list[str]:
+    """A console script of this interpreter's environment (else one on PATH, else `fallback`)."""
+    exe = pathlib.Path(sys.executable).with_name(name)
+    if exe.exists():
+        return [str(exe)]
+    found = shutil.which(name)
+    return [found] if found else fallback

@@ -13,7 +13,6 @@ import json
 import math
 import os
 import re
-import shutil
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -24,6 +23,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
+from conftest import console_script
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "scenarios" / "paper.yaml"
@@ -49,14 +49,7 @@ TIMING_KEYS = {"wall_time_s", "solve_time_us"}
 
 
 def _usvx() -> list[str]:
-    """The console script of this interpreter's environment (else one on PATH, else via -c)."""
-    exe = Path(sys.executable).with_name("usvx")
-    if exe.exists():
-        return [str(exe)]
-    found = shutil.which("usvx")
-    if found:
-        return [found]
-    return [sys.executable, "-c", "from usvx.cli import app; app()"]
+    return console_script("usvx", [sys.executable, "-c", "from usvx.cli import app; app()"])
 
 
 @dataclass

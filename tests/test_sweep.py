@@ -36,6 +36,7 @@ from usvx.loader import InputError
 from usvx.scenario import Scenario
 from usvx.sweep import grid, report
 from usvx.sweep.grid import Arange, Linspace, SweepFile
+from conftest import console_script
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
@@ -57,24 +58,11 @@ S12_DURATION = 4.0
 
 
 def _usvx() -> list[str]:
-    """The console script of this interpreter's environment (else one on PATH, else via -c)."""
-    exe = Path(sys.executable).with_name("usvx")
-    if exe.exists():
-        return [str(exe)]
-    found = shutil.which("usvx")
-    if found:
-        return [found]
-    return [sys.executable, "-c", "from usvx.cli import app; app()"]
+    return console_script("usvx", [sys.executable, "-c", "from usvx.cli import app; app()"])
 
 
 def _dask() -> list[str]:
-    exe = Path(sys.executable).with_name("dask")
-    if exe.exists():
-        return [str(exe)]
-    found = shutil.which("dask")
-    if found:
-        return [found]
-    return [sys.executable, "-m", "dask"]
+    return console_script("dask", [sys.executable, "-m", "dask"])
 
 
 def usvx(*args, cwd=None, timeout=180) -> subprocess.CompletedProcess:
