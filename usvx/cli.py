@@ -212,7 +212,7 @@ def sweep(
         _fail(str(err))
     if dry_run:
         for p in points:
-            typer.echo(f"{p.index:>5}  {p.id}  {p.label() or 'base'}")
+            typer.echo(f"{p.index:>5}  {p.id}  {p.label()}")
         typer.echo(f"{len(points)} points")
         return
     dest = out or Path("runs") / "sweeps" / sw.name

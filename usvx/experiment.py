@@ -247,5 +247,5 @@ def run(exp: Experiment, progress=None) -> RunResult:
     if hasattr(exp.interval, "extra_columns"):  # an FMU plant: its extra outputs, then release it
         for name, col in exp.interval.extra_columns(n).items():
             df[name] = col
-        exp.interval.close()
+    close(exp)
     return RunResult(df, {"z_ratio": z_ratio[:done], "w": w_sub[:done]}, plans, time.perf_counter() - t0, error)

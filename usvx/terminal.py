@@ -51,6 +51,17 @@ def discrete_terminal_gain(Lambda, ref: np.ndarray, dt: float, method: str) -> n
     return out
 
 
+def _KtRK(K: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """K' R K for a stack of gains K (n, 3, 3)."""
+    return np.einsum("nji,jk,nkl->nil", K, R, K)
+
+
+def _sample_gains(Lambda, ref: np.ndarray) -> np.ndarray:
+    """K(t) at the samples (every other half-sample node of ref)."""
+    samples = ref[::2]
+    return K_matrix(Lambda, samples[:, 0], samples[:, 1], samples[:, 2])
+
+
 def check(P, Q, R, Lambda, level, ref: np.ndarray, dt: float, method: str,
           state_bound: np.ndarray, input_lo: np.ndarray, input_hi: np.ndarray) -> list[Check]:
     """Conditions 20-22 along the reference.
@@ -60,8 +71,7 @@ def check(P, Q, R, Lambda, level, ref: np.ndarray, dt: float, method: str,
     """
     Lam = np.diag(Lambda)
     Pinv = np.linalg.inv(P)
-    samples = ref[::2]
-    K = K_matrix(Lambda, samples[:, 0], samples[:, 1], samples[:, 2])
+    K = _sample_gains(Lambda, ref)
     checks = []
     ext = np.sqrt(level * np.diag(Pinv))
     m = float(np.max(ext - state_bound))
@@ -74,13 +84,13 @@ def check(P, Q, R, Lambda, level, ref: np.ndarray, dt: float, method: str,
                         "support of K(t) E_f per input row against the tightened input bounds along the reference"))
     m = float(np.linalg.eigvalsh(Lam.T @ P + P @ Lam).max())
     checks.append(Check("21", "21: E_f invariant under e_dot = Lambda e", m <= 1e-12, m, "max eig(Lambda'P + P Lambda)"))
-    KRK = np.einsum("nji,jk,nkl->nil", K, R, K)
+    KRK = _KtRK(K, R)
     m = float(max(np.linalg.eigvalsh(P @ Lam + Lam.T @ P + Q + M).max() for M in KRK))
     checks.append(Check("22", "22: G decreases by at least the stage cost in E_f", m <= 1e-12, m,
                         "max over the reference of eig(P Lambda + Lambda'P + Q + K'RK)"))
     Kd = discrete_terminal_gain(Lambda, ref, dt, method)
     M = np.diag(np.exp(np.asarray(Lambda, float) * dt))
-    KRKd = np.einsum("nji,jk,nkl->nil", Kd, R, Kd)
+    KRKd = _KtRK(Kd, R)
     m = float(max(np.linalg.eigvalsh(M.T @ P @ M - P + dt * (Q + X)).max() for X in KRKd))
     checks.append(Check("22-sampled", "22 (sampled, as in the QP): G(M e) - G(e) + dt l(e, K_d e) <= 0", m <= 1e-12, m,
                         "max over the samples of eig(M'PM - P + dt (Q + K_d'R K_d)), M = expm(Lambda dt)"))
@@ -101,11 +111,8 @@ def lyapunov_P(Q, R, Lambda, ref: np.ndarray, dt: float, method: str) -> np.ndar
     common scale factor) satisfies both.
     """
     Lam = np.diag(Lambda)
-    samples = ref[::2]
-    K = K_matrix(Lambda, samples[:, 0], samples[:, 1], samples[:, 2])
-    sigma_c = max(float(np.linalg.eigvalsh(X).max()) for X in np.einsum("nji,jk,nkl->nil", K, R, K))
-    Kd = discrete_terminal_gain(Lambda, ref, dt, method)
-    sigma_d = max(float(np.linalg.eigvalsh(X).max()) for X in np.einsum("nji,jk,nkl->nil", Kd, R, Kd))
+    sigma_c = float(np.linalg.eigvalsh(_KtRK(_sample_gains(Lambda, ref), R)).max())
+    sigma_d = float(np.linalg.eigvalsh(_KtRK(discrete_terminal_gain(Lambda, ref, dt, method), R)).max())
     M = np.diag(np.exp(np.asarray(Lambda, float) * dt))
     P_d = linalg.solve_discrete_lyapunov(M.T, dt * (Q + sigma_d * np.eye(3)))
     P_c = linalg.solve_continuous_lyapunov(Lam.T, -(Q + sigma_c * np.eye(3)))

@@ -55,9 +55,8 @@ def describe(md) -> list[dict]:
     """Variables as rows: name, causality, variability, type, unit, start, description."""
     rows = []
     for v in md.modelVariables:
-        unit = v.unit or (v.declaredType.unit if v.declaredType is not None and hasattr(v.declaredType, "unit") else None)
         rows.append({"name": v.name, "causality": v.causality, "variability": v.variability, "type": v.type,
-                     "unit": unit or "", "start": v.start if v.start is not None else "", "description": v.description or ""})
+                     "unit": _unit(v) or "", "start": v.start if v.start is not None else "", "description": v.description or ""})
     return rows
 
 

@@ -99,10 +99,7 @@ class Point:
     id: str  # hash of the resolved scenario
 
     def label(self) -> str:
-        parts = [f"{k}={_short(v)}" for k, v in self.values.items()]
-        if self.seed is not None:
-            parts.append(f"seed={self.seed}")
-        return ", ".join(parts)
+        return _label(self.values, self.seed)
 
 
 def _short(v) -> str:
@@ -225,8 +222,7 @@ def expand(sw: SweepFile, base: dict, path: str | Path = "sweep") -> list[Point]
     for p in points:
         if p.id in seen:
             raise InputError(f"{path}: points {seen[p.id]} and {p.index} resolve to the same scenario "
-                             f"({_label(points[seen[p.id]].values, points[seen[p.id]].seed)} and "
-                             f"{_label(p.values, p.seed)}): remove the duplicate values")
+                             f"({points[seen[p.id]].label()} and {p.label()}): remove the duplicate values")
         seen[p.id] = p.index
     return points
 
