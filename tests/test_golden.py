@@ -1,0 +1,59 @@
+"""Golden runs: every shipped scenario gives the results recorded before the layout change.
+
+The references in tests/golden/ were recorded by tests/golden/record.py on main at commit 28117a7
+(before issue 7 moved any code). Every column of the timeseries and every metric must agree to
+1e-12 (absolute), except the timings (solve_time_us, wall_time_s). The FMU scenarios build their
+FMUs first (usvx's exporter, pythonfmu for CyberShip II).
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent / "golden"))
+import record  # noqa: E402
+
+GOLDEN = Path(__file__).parent / "golden"
+ATOL = 1e-12
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("golden")
+
+
+def _assert_close(a, b, where: str):
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), where
+        for k in a:
+            _assert_close(a[k], b[k], f"{where}.{k}")
+    elif isinstance(a, list):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            _assert_close(x, y, f"{where}.{i}")
+    elif isinstance(a, float) or isinstance(b, float):
+        assert a is not None and b is not None and abs(a - b) <= ATOL, f"{where}: {a} != {b}"
+    else:
+        assert a == b, f"{where}: {a!r} != {b!r}"
+
+
+@pytest.mark.parametrize("name", record.SCENARIOS)
+def test_scenario_reproduces_its_golden_run(name, work):
+    out = record.run(name, work)
+    _assert_close(record.comparable_metrics(out), json.loads((GOLDEN / name / "metrics.json").read_text()), name)
+    new = pd.read_parquet(out / "timeseries.parquet").drop(columns=list(record.IGNORED & {"solve_time_us"}))
+    old = pd.read_parquet(GOLDEN / name / "timeseries.parquet").drop(columns=["solve_time_us"])
+    assert list(new.columns) == list(old.columns)
+    for col in old.columns:
+        if not pd.api.types.is_numeric_dtype(old[col]):
+            assert new[col].tolist() == old[col].tolist(), f"{name}: column {col}"
+        else:
+            a, b = new[col].to_numpy(float), old[col].to_numpy(float)
+            assert np.array_equal(np.isnan(a), np.isnan(b)), f"{name}: NaNs in column {col}"
+            diff = np.nanmax(np.abs(a - b), initial=0.0)
+            assert diff <= ATOL, f"{name}: column {col} differs by {diff:.3g}"
