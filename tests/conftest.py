@@ -4,8 +4,8 @@ import sys
 
 import pytest
 
-from usvx.loader import load_model
-from usvx.scenario import Scenario
+from usvx.spec.loader import load_model
+from usvx.spec.scenario import Scenario
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 

@@ -212,7 +212,7 @@ def test_metrics_consistent_with_timeseries(paper_metrics, paper_ts):
 
 
 def test_resolved_scenario_is_complete(paper_run):
-    from usvx.scenario import Scenario
+    from usvx.spec.scenario import Scenario
 
     resolved = yaml.safe_load((paper_run[1] / "scenario.resolved.yaml").read_text())
     assert resolved == Scenario.model_validate(_paper_data()).model_dump(mode="json")
@@ -408,27 +408,28 @@ def test_no_output_in_working_directory(bad_results, work):
 
 
 def _inject(monkeypatch, fail_at: int, mode: str = "raise"):
-    """Make the experiment's plant interval function fail on its call number `fail_at` (0-based)."""
+    """Make the experiment's plant fail on its step number `fail_at` (0-based)."""
+    import dataclasses
+
     from usvx import experiment
 
     real_build = experiment.build
 
     def build(*args, **kwargs):
         exp = real_build(*args, **kwargs)
-        real_interval = exp.interval
+        real_step = exp.plant.step
         calls = [0]
 
-        def interval(*a):
+        def step(*a):
             if calls[0] == fail_at:
                 if mode == "raise":
                     raise RuntimeError("injected plant failure")
-                out = [np.array(o, dtype=float) for o in real_interval(*a)]
-                out[0][:] = np.nan  # the plant state at the substeps
-                return out
+                out = real_step(*a)
+                return dataclasses.replace(out, eta=np.full_like(out.eta, np.nan))  # the plant state at the substeps
             calls[0] += 1
-            return real_interval(*a)
+            return real_step(*a)
 
-        exp.interval = interval
+        exp.plant.step = step
         return exp
 
     monkeypatch.setattr(experiment, "build", build)

@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 import yaml
 
-from usvx.cosim.fmu import FmuError, FmuSession, check_mapping, read
+from usvx.errors import FieldError
+from usvx.fmi.session import FmuSession, read
+from usvx.fmi.variables import check_mapping
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -133,7 +135,7 @@ def test_unit_error_is_reported(ref_fmus, tmp_path):
     md = read(dst)
     assert next(v for v in md.modelVariables if v.name == "Float64_continuous_output").unit == "m"
     io = {"u": "Float64_continuous_input", "v": "Float64_continuous_input", "r": "Float64_continuous_input"}
-    with pytest.raises(FmuError) as err:
+    with pytest.raises(FieldError) as err:
         check_mapping(md, dst, "cs", io, {"x": "Float64_continuous_output", "y": "Float64_continuous_output",
                                          "psi": "Float64_continuous_output"}, [], {})
     assert err.value.field == "plant.outputs.psi" and "'m'" in str(err.value) and "'rad'" in str(err.value)
@@ -146,7 +148,7 @@ def test_platform_the_fmu_lacks(ref_fmus, tmp_path):
         for item in zin.infolist():
             if not item.filename.startswith("binaries/linux64"):
                 zout.writestr(item, zin.read(item.filename))
-    with pytest.raises(FmuError) as err:
+    with pytest.raises(FieldError) as err:
         check_mapping(read(dst), dst, "cs", {"u": "x", "v": "x", "r": "x"}, {"x": "x", "y": "x", "psi": "x"}, [], {})
     assert err.value.field == "plant.fmu" and "linux64" in str(err.value) and "darwin64" in str(err.value)
 
@@ -155,7 +157,7 @@ def test_not_an_fmu_and_missing_file(tmp_path):
     bad = tmp_path / "notes.fmu"
     bad.write_text("not a zip")
     for path, fragment in ((bad, "not an FMU"), (tmp_path / "absent.fmu", "file not found")):
-        with pytest.raises(FmuError) as err:
+        with pytest.raises(FieldError) as err:
             read(path)
         assert fragment in str(err.value)
     res = _usvx("validate", _scenario(tmp_path, tmp_path / "absent.fmu"))

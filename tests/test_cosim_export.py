@@ -4,10 +4,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from usvx import experiment, metrics
-from usvx.fmu.export import export_fmu
-from usvx.loader import load_model
-from usvx.scenario import Scenario
+from usvx import experiment
+from usvx.errors import FieldError
+from usvx.io import metrics
+from usvx.fmi.export import export_fmu
+from usvx.spec.loader import load_model
+from usvx.spec.scenario import Scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -58,7 +60,7 @@ def test_fmi_version_the_fmu_lacks(builtin, tmp_path):
     fmu = export_fmu(sc, tmp_path / "p2.fmu", fmi_version=2)
     data = sc.model_dump(mode="json")
     data["plant"] = {"kind": "fmu", "fmu": str(fmu), "fmi_version": "3"}
-    with pytest.raises(experiment.DesignError) as err:
+    with pytest.raises(FieldError) as err:
         experiment.build(Scenario.model_validate(data))
     assert err.value.field == "plant.fmi_version" and "FMI 2.0" in str(err.value)
 
@@ -71,7 +73,7 @@ def test_fmu_failing_mid_run_keeps_the_partial_timeseries(builtin, tmp_path, mon
     from typer.testing import CliRunner
 
     from usvx.cli import app
-    from usvx.cosim.fmu import FmuSession
+    from usvx.fmi.session import FmuSession
 
     sc, _, _ = builtin
     fmu = export_fmu(sc, tmp_path / "p2.fmu", fmi_version=2)

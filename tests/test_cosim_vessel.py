@@ -6,9 +6,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from usvx import experiment, metrics
-from usvx.loader import load_model
-from usvx.scenario import Scenario
+from usvx import experiment
+from usvx.errors import FieldError
+from usvx.io import metrics
+from usvx.spec.loader import load_model
+from usvx.spec.scenario import Scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -69,6 +71,6 @@ def test_initial_pose_mismatch_is_an_error(vessel_fmu):
     data = sc.model_dump(mode="json")
     data["plant"]["pose_parameters"] = None
     data["vessel"]["initial_pose"] = [1.0, 0.0, 0.0]
-    with pytest.raises(experiment.DesignError) as err:
+    with pytest.raises(FieldError) as err:
         experiment.build(Scenario.model_validate(data))
     assert err.value.field == "vessel.initial_pose" and "pose_parameters" in str(err.value)

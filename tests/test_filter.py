@@ -17,7 +17,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
-from usvx.pipeline.command_filter import filter_command, step_response
+from usvx.control.reference import filter_command
+
+
+def step_response(t: np.ndarray, zeta: float, wn: float) -> tuple[np.ndarray, np.ndarray]:
+    """Analytic unit-step response (value, rate) of the second-order filter for 0 < zeta < 1."""
+    wd = wn * np.sqrt(1 - zeta**2)
+    decay = np.exp(-zeta * wn * t)
+    y = 1 - decay * (np.cos(wd * t) + zeta * wn / wd * np.sin(wd * t))
+    ydot = decay * wn**2 / wd * np.sin(wd * t)
+    return y, ydot
 
 ZETA_WN = [(0.5, 4.0), (0.1, 1.0), (0.3, 2.5), (0.707, 4.0), (0.9, 10.0), (0.99, 0.7)]
 

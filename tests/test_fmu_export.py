@@ -3,7 +3,8 @@ ecospy and its `ecos` program), FMU state save/restore, tunable disturbance para
 
 Every master drives the same piecewise-constant input sequence (u, v, r change every 0.5 s, 10 s,
 communication step 0.1 s); its x, y, psi must match usvx's own integration of the same plant with
-the same held inputs (`kinematics_function` + `disturbances.evaluate`).
+the same held inputs, written here from the equations (eq. 1 and the disturbance formulas) without
+usvx's own model code, so a wrong rotation or disturbance in usvx cannot hide in the reference.
 """
 from __future__ import annotations
 
@@ -23,9 +24,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from conftest import variant
-from usvx.fmu.export import GCC_FLAGS, ExportError, export_fmu
-from usvx.models import disturbances
-from usvx.models.vessel import kinematics_function
+from usvx.errors import FieldError
+from usvx.fmi.export import GCC_FLAGS, ExportError, export_fmu
 
 fmpy = pytest.importorskip("fmpy", reason="fmpy cannot be imported")
 from fmpy.fmi2 import FMU2Slave  # noqa: E402
@@ -43,16 +43,36 @@ def nu_at(step: int) -> np.ndarray:
 
 
 # -------------------------------------------------------------------------------- reference
+def kinematics(eta, nu, d) -> np.ndarray:
+    """eta_dot = R(psi) nu + d, R the body-to-earth rotation about the vertical axis."""
+    c, s = math.cos(eta[2]), math.sin(eta[2])
+    return np.array([c * nu[0] - s * nu[1], s * nu[0] + c * nu[1], nu[2]]) + d
+
+
+def disturbance_of(model):
+    """d(t) of a scenario's disturbance section (none, sinusoid, current, sum), from its fields."""
+    if model.kind == "none":
+        return lambda t: np.zeros(3)
+    if model.kind == "sinusoid":
+        a, w, ph = (np.asarray(v, float) for v in (model.amplitude, model.frequency, model.phase))
+        return lambda t: a * np.sin(w * t + ph)
+    if model.kind == "current":
+        return lambda t: model.speed * np.array([math.cos(model.direction), math.sin(model.direction), 0.0])
+    assert model.kind == "sum"
+    terms = [disturbance_of(m) for m in model.terms]
+    return lambda t: sum(f(t) for f in terms)
+
+
 def reference_rk4(d, max_step: float = 0.01) -> np.ndarray:
     """eta at t = 0, DT, ..., N DT: classical RK4 with ceil(DT / max_step) sub-steps, inputs held.
     d(t, step) is the disturbance during communication step `step`."""
-    f = kinematics_function()
+    f = kinematics
     n = math.ceil(DT / max_step - 1e-9)
     h = DT / n
     eta, out = np.zeros(3), [np.zeros(3)]
     for step in range(N):
         nu = nu_at(step)
-        rhs = lambda e, nu, t: np.asarray(f(e, nu, d(t, step))).ravel()  # noqa: E731
+        rhs = lambda e, nu, t: f(e, nu, d(t, step))  # noqa: E731
         for j in range(n):
             t = step * DT + j * h
             k1 = rhs(eta, nu, t)
@@ -66,12 +86,12 @@ def reference_rk4(d, max_step: float = 0.01) -> np.ndarray:
 
 def reference_ivp(d) -> np.ndarray:
     """eta at t = 0, DT, ..., N DT with solve_ivp (rtol 1e-12), one call per constant-input segment."""
-    f = kinematics_function()
+    f = kinematics
     eta, out = np.zeros(3), [np.zeros(3)]
     for seg, nu in enumerate(INPUTS):
         t0 = seg * HOLD * DT
         grid = t0 + DT * np.arange(1, HOLD + 1)
-        sol = solve_ivp(lambda t, e: np.asarray(f(e, nu, d(t, seg * HOLD))).ravel(), (t0, grid[-1]), eta,
+        sol = solve_ivp(lambda t, e: f(e, nu, d(t, seg * HOLD)), (t0, grid[-1]), eta,
                         method="DOP853", t_eval=grid, rtol=1e-12, atol=1e-12)
         out.extend(sol.y.T)
         eta = sol.y[:, -1]
@@ -79,7 +99,8 @@ def reference_ivp(d) -> np.ndarray:
 
 
 def scenario_d(model):
-    return lambda t, step=0: disturbances.evaluate(model, np.array([t]))[0]
+    d = disturbance_of(model)
+    return lambda t, step=0: d(t)
 
 
 @pytest.fixture(scope="module")
@@ -404,10 +425,11 @@ def test_ecos_command_line(fmus, ref, version, tmp_path):
 # ------------------------------------------------------------------------- the request
 def test_random_disturbance_is_refused(paper, tmp_path):
     sc = variant(paper, disturbance={"kind": "random", "amplitude": [0.1, 0.1, 0.05]})
-    with pytest.raises(ExportError, match="disturbance kind 'random' cannot be exported: "):
+    with pytest.raises(FieldError, match="disturbance kind 'random' cannot be exported: ") as err:
         export_fmu(sc, tmp_path / "x.fmu")
+    assert err.value.field == "disturbance"
     two = variant(paper, disturbance={"kind": "sum", "terms": [{"kind": "sinusoid"}, {"kind": "sinusoid"}]})
-    with pytest.raises(ExportError, match="more than one 'sinusoid'"):
+    with pytest.raises(FieldError, match="more than one 'sinusoid'"):
         export_fmu(two, tmp_path / "x.fmu")
     with pytest.raises(ExportError, match="FMI version 4"):
         export_fmu(paper, tmp_path / "x.fmu", fmi_version=4)
@@ -415,10 +437,10 @@ def test_random_disturbance_is_refused(paper, tmp_path):
 
 
 def test_several_currents_add_up():
-    from usvx.fmu.export import disturbance_start
-    from usvx.scenario import Current, SumOf
+    from usvx.fmi.export import disturbance_start
+    from usvx.model.disturbances import Current, SumOf
 
-    start = disturbance_start(SumOf(terms=[Current(speed=0.3, direction=0.0), Current(speed=0.4, direction=math.pi / 2)]))
+    start = disturbance_start(SumOf((Current(speed=0.3, direction=0.0), Current(speed=0.4, direction=math.pi / 2))))
     assert (start["current_speed"], start["current_direction"]) == pytest.approx((0.5, math.atan2(0.4, 0.3)))
     assert start["sin_amplitude_x"] == 0.0
 
@@ -434,7 +456,7 @@ def test_sum_of_sinusoid_and_current(paper, tmp_path):
     assert (start["x0"], start["y0"], start["psi0"]) == (1.0, -2.0, 0.3)
     s, get, _ = slave(path, 2)
     assert get("x", "y", "psi") == [1.0, -2.0, 0.3]
-    d = disturbances.evaluate(sc.disturbance, np.array([0.0]))[0]
+    d = disturbance_of(sc.disturbance)(0.0)
     assert get("d_x", "d_y", "d_psi") == pytest.approx(list(d), abs=1e-15)
     s.terminate()
     s.freeInstance()

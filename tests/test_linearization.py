@@ -15,8 +15,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
-from usvx.models.vessel import kinematics_sym, rotation
-from usvx.pipeline.linearization import A_matrix, K_matrix, discretize_sym
+from usvx.model.vessel import kinematics_sym, rotation
+from usvx.control.linearization import A_matrix, K_matrix, discretize_sym
 
 SETTINGS = settings(max_examples=50, deadline=None)
 finite = dict(allow_nan=False, allow_infinity=False)

@@ -7,7 +7,7 @@ from typing import Annotated, Literal, Optional, Union
 import pytest
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from usvx.loader import InputError, LineMap, load_model, load_yaml, validate
+from usvx.spec.loader import InputError, LineMap, load_model, load_yaml, validate
 
 
 # ------------------------------------------------------------------ test models

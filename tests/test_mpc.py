@@ -2,9 +2,11 @@
 import numpy as np
 import pytest
 
-from usvx import experiment, metrics
-from usvx.pipeline.linearization import K_matrix
-from usvx.pipeline.mpc import Plan, TubeMpc
+from usvx import experiment
+from usvx.errors import FieldError
+from usvx.io import metrics
+from usvx.control.linearization import K_matrix
+from usvx.control.mpc import Plan, TubeMpc
 
 from conftest import variant
 
@@ -47,7 +49,7 @@ def test_plan_satisfies_dynamics_and_tightened_constraints(exp):
     assert np.all(np.abs(plan.e_bar) <= pb.error_max - tube.halfwidth + 1e-9)
     assert np.all(np.abs(plan.e_bar[-1]) <= pb.terminal_box + 1e-9)
     # eq. 17, recomputed here at every node of every interval
-    S = exp.S
+    S = exp.substeps
     for j in range(pb.horizon):
         for node in (2 * j, 2 * j + 1, 2 * j + 2):
             g = k * 2 * S + node * S
@@ -62,9 +64,9 @@ def test_prediction_matches_the_continuous_nominal(exp):
     e = np.array([0.1, -0.05, 0.03])
     for k in (0, 2, 5, 30):
         plan = exp.controller.mpc.solve(e, exp.window(k))
-        eta = exp.ref.eta_bar[k * 2 * exp.S] + e
-        out = exp.interval(eta, plan.e_bar[0], plan.omega_bar[0], 1.0, exp.nodes(k))
-        carried = np.asarray(out[1])[:, -1]
+        eta = exp.ref.eta_bar[k * 2 * exp.substeps] + e
+        out = exp.plant.step(eta, plan.e_bar[0], plan.omega_bar[0], 1.0, exp.nodes(k))
+        carried = out.e_bar[:, -1]
         assert np.allclose(carried, plan.e_bar[1], atol=1e-6)
 
 
@@ -73,9 +75,9 @@ def test_euler_discretization_is_less_accurate(paper):
     e = np.array([0.1, -0.05, 0.03])
     k = 2  # during the fast transient of the reference
     plan = exp_e.controller.mpc.solve(e, exp_e.window(k))
-    eta = exp_e.ref.eta_bar[k * 2 * exp_e.S] + e
-    out = exp_e.interval(eta, plan.e_bar[0], plan.omega_bar[0], 1.0, exp_e.nodes(k))
-    assert np.abs(np.asarray(out[1])[:, -1] - plan.e_bar[1]).max() > 1e-4
+    eta = exp_e.ref.eta_bar[k * 2 * exp_e.substeps] + e
+    out = exp_e.plant.step(eta, plan.e_bar[0], plan.omega_bar[0], 1.0, exp_e.nodes(k))
+    assert np.abs(out.e_bar[:, -1] - plan.e_bar[1]).max() > 1e-4
 
 
 def test_failed_qp_falls_back_to_the_shifted_plan(paper, monkeypatch):
@@ -110,6 +112,6 @@ def test_failed_qp_falls_back_to_the_shifted_plan(paper, monkeypatch):
 def test_infeasible_first_step_is_a_design_error(paper):
     sc = variant(paper, vessel={"initial_pose": [4.4, 2.0, 0.78]}, filter={"start": "command"})
     exp = experiment.build(sc)
-    with pytest.raises(experiment.DesignError) as err:
+    with pytest.raises(FieldError) as err:
         experiment.first_step(exp)
     assert err.value.field == "vessel.initial_pose"

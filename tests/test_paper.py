@@ -2,8 +2,9 @@
 import numpy as np
 import pytest
 
-from usvx import experiment, metrics
-from usvx.terminal import check, lyapunov_P
+from usvx import experiment
+from usvx.io import metrics
+from usvx.control.terminal import check, lyapunov_P
 
 from conftest import variant
 
@@ -70,7 +71,7 @@ def test_paper_P_violates_condition_22_and_lyapunov_P_satisfies_it(paper):
     assert conds["22"].holds and conds["22-sampled"].holds
     # independent re-check of eq. 22 at a dense set of reference points
     Lam = np.diag(exp.problem.Lambda)
-    from usvx.pipeline.linearization import K_matrix
+    from usvx.control.linearization import K_matrix
 
     ref = exp.ref
     K = K_matrix(exp.problem.Lambda, ref.eta_bar[:, 2], ref.nu_bar[:, 0], ref.nu_bar[:, 1])

@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from usvx.plots import write_plots
+from usvx.io.plots import write_plots
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 EXPECTED = [

@@ -18,7 +18,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
-from usvx.pipeline.simulator import interval_function
+from usvx.plant.builtin import interval_function
 
 DT, S = 0.1, 10
 LAMBDA = np.array([-0.5, -0.8, -1.2])

@@ -32,10 +32,10 @@ import pytest
 from usvx import __version__ as USVX_VERSION
 import yaml
 
-from usvx.loader import InputError
-from usvx.scenario import Scenario
+from usvx.spec.loader import InputError
+from usvx.spec.scenario import Scenario
 from usvx.sweep import grid, report
-from usvx.sweep.grid import Arange, Linspace, SweepFile
+from usvx.spec.sweep import Arange, Linspace, SweepFile
 from conftest import console_script
 
 ROOT = Path(__file__).resolve().parents[1]

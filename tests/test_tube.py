@@ -19,8 +19,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.linalg import expm
 
-from usvx.pipeline.linearization import K_matrix
-from usvx.pipeline.tube import TubeError, design, linearization_error_bound
+from usvx.control.linearization import K_matrix
+from usvx.control.tube import design, linearization_error_bound
+from usvx.errors import FieldError
 
 SETTINGS = settings(max_examples=50, deadline=None)
 lam_st = st.lists(st.floats(-3.0, -0.2), min_size=3, max_size=3)
@@ -161,7 +162,7 @@ def test_ball_radius_minimal_at_eps_equal_lambda(Lambda, w_max, eps_frac):
 
 @pytest.mark.parametrize("eps", [0.0, -0.1, 1.0, 1.5])
 def test_ball_epsilon_out_of_range_is_rejected(eps):
-    with pytest.raises(TubeError) as info:
+    with pytest.raises(FieldError) as info:
         design("ball", [-0.5, -1.0, -2.0], None, 0.1, epsilon=eps)  # 2 lambda = 1
     assert info.value.field == "tube.epsilon"
 

@@ -1,19 +1,20 @@
-"""The `usvx` command line: run, validate, schema, bench.
+"""The `usvx` command line: parse, call, print, exit.
 
+Commands: run, validate, schema, bench, sweep, report, export-fmu, inspect.
 Exit codes: 0 success, 1 a run (or a sweep point) that failed, 2 bad input (nothing is run),
 130 a sweep interrupted by Ctrl-C (its finished points are kept).
 """
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 from typing import Optional
 
 import typer
 
-from .loader import InputError, LineMap, load_yaml, validate as validate_model
-from .scenario import Scenario, with_paths_from
+from .errors import FieldError, InputError
+from .spec.loader import LineMap
+from .spec.scenario import Scenario, load_scenario
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Tube MPC experiments for unmanned surface vessels.")
@@ -22,11 +23,6 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
 def _fail(message: str, code: int = 2):
     typer.echo(f"error: {message}", err=True)
     raise typer.Exit(code)
-
-
-def load_scenario(path: Path) -> tuple[Scenario, LineMap]:
-    data, lines = load_yaml(path)
-    return with_paths_from(validate_model(path, Scenario, data, lines), Path(path).parent), lines
 
 
 def _design_message(path: Path, lines: LineMap, err) -> str:
@@ -47,9 +43,9 @@ def _build(path: Path, solver: Optional[str] = None):
         experiment.first_step(exp)
     except InputError as err:
         _fail(str(err))
-    except experiment.DesignError as err:
+    except FieldError as err:
         if exp is not None:
-            experiment.close(exp)
+            exp.close()
         _fail(_design_message(path, lines, err))
     return exp
 
@@ -62,10 +58,8 @@ def _warnings(exp) -> list[str]:
 @app.command()
 def validate(file: Path = typer.Argument(..., help="Scenario YAML file.")):
     """Check a scenario: schema, consistency (tube, terminal set, first QP) and terminal conditions 20-22."""
-    from . import experiment
-
     exp = _build(file)
-    experiment.close(exp)
+    exp.close()
     for w in _warnings(exp):
         typer.echo(w, err=True)
     t = exp.tube
@@ -110,8 +104,8 @@ def run(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No summary on the terminal."),
 ):
     """Run one experiment and write timeseries, metrics, the resolved scenario and plots."""
-    from . import outputs
-    from .runner import run_and_write
+    from .io import outputs
+    from .io.runner import run_and_write
 
     if solver is not None and solver not in ("daqp", "hpipm", "osqp", "qpoases"):
         _fail(f"--solver: {solver!r} is not one of daqp, hpipm, osqp, qpoases")
@@ -142,9 +136,8 @@ def bench(
                                          "scenario (e.g. the same with an FMU plant), median of 7 runs."),
 ):
     """Print the controller time per step (linearization, tightening and QP) by horizon and solver."""
-    from .bench import bench_controller, bench_run
-
-    from .solvers.qp import SOLVERS
+    from .control.qp import SOLVERS
+    from .experiment.bench import bench_controller, bench_run
 
     try:
         sc, _ = load_scenario(file)
@@ -160,11 +153,9 @@ def bench(
     if bad:
         _fail(f"--solvers: {', '.join(bad)} not among {', '.join(SOLVERS)}")
     if other is not None:
-        from . import experiment
-
         try:
             a, b = bench_run(sc), bench_run(other)
-        except experiment.DesignError as err:
+        except FieldError as err:
             _fail(f"{err.field}: {err}")
         typer.echo(f"{'scenario':<28} {'plant':<8} {'run median s':>12} {'min s':>8} {'per step us':>12}")
         for s_, r in ((sc, a), (other, b)):
@@ -174,19 +165,13 @@ def bench(
                    f"{1e6 * (b['median_s'] - a['median_s']) / a['steps']:.1f} us")
         return
     typer.echo(f"{'solver':<8} {'N':>4} {'median us':>10} {'p95 us':>10} {'steps':>6} {'ok':>5}")
-    from . import experiment
-
     for s in solvers.split(","):
         for h in hs:
             try:
                 r = bench_controller(sc, h, s.strip())
-            except experiment.DesignError as err:
+            except FieldError as err:
                 _fail(f"{file}: horizon {h}: {err.field}: {err}")
             typer.echo(f"{s:<8} {h:>4} {r['median_us']:>10.1f} {r['p95_us']:>10.1f} {r['steps']:>6} {r['ok']:>5}")
-
-
-def main():  # pragma: no cover
-    sys.exit(app())
 
 
 @app.command()
@@ -205,6 +190,7 @@ def sweep(
     import os
 
     from .sweep import execute, grid, report
+    from .sweep.store import Store
 
     try:
         sw, points = grid.load(file)
@@ -216,7 +202,7 @@ def sweep(
         typer.echo(f"{len(points)} points")
         return
     dest = out or Path("runs") / "sweeps" / sw.name
-    store = execute.Store(dest)
+    store = Store(dest)
     try:
         store.write_manifest(str(file), sw, points)
     except OSError as err:
@@ -296,11 +282,12 @@ def report(
 @app.command()
 def inspect(fmu: Path = typer.Argument(..., help="FMU file.")):
     """Print an FMU's interfaces and variables (name, causality, type, unit, start) to write a plant mapping."""
-    from .cosim.fmu import FmuError, describe, interfaces, read
+    from .fmi.session import read
+    from .fmi.variables import describe, interfaces
 
     try:
         md = read(fmu, field="FMU")
-    except FmuError as err:
+    except FieldError as err:
         _fail(str(err))
     typer.echo(f"{fmu}: FMI {md.fmiVersion}, model {md.modelName!r}, interfaces: "
                f"{', '.join({'cs': 'Co-Simulation', 'me': 'Model Exchange'}[i] for i in interfaces(md)) or 'none'}")
@@ -321,13 +308,15 @@ def export_fmu_cmd(
     """Export the plant (eq. 1 with the scenario's disturbance model as parameters) as a native FMU."""
     if fmi not in (2, 3):
         _fail(f"--fmi: {fmi} is not an FMI version usvx exports (allowed: 2, 3)")
-    from .fmu.export import ExportError, export_fmu
+    from .fmi.export import ExportError, export_fmu
 
     try:
-        sc, _ = load_scenario(file)
+        sc, lines = load_scenario(file)
         path = export_fmu(sc, out, fmi_version=fmi)
     except InputError as err:
         _fail(str(err))
+    except FieldError as err:
+        _fail(_design_message(file, lines, err))
     except ExportError as err:
         _fail(f"{file}: {err}")
     typer.echo(f"{path}: FMI {fmi}.0 FMU of {sc.name}'s plant")

@@ -1,5 +1,6 @@
 """Sweeps: parameter grids and Monte-Carlo studies over a base scenario.
 
-grid.py (sweep files -> resolved points), execute.py (local processes or Dask),
-report.py (summary table, robustness fractions, plots).
+grid.py (sweep files -> resolved points; the format is usvx.spec.sweep), store.py (the per-point
+results on disk), execute.py (local processes or Dask), report.py (summary table, robustness
+fractions, plots).
 """

@@ -1,9 +1,6 @@
-"""Sweep files and their expansion into points (a plain description, no running).
+"""A sweep file's expansion into points: every point resolved and validated before anything runs.
 
-A sweep names a base scenario and axes by dotted field path (`gains.Lambda`, `mpc.horizon`,
-`disturbance.terms.0.amplitude`); values are lists or ranges; axes combine as a `product`
-(default) or `zip`; `repeat: N` runs each combination N times with seeds seed, seed+1, ...,
-written into `seed_fields` and used to draw the `random` axes.
+The file format is usvx.spec.sweep; a point's id is the hash of its resolved scenario.
 """
 from __future__ import annotations
 
@@ -13,80 +10,13 @@ import itertools
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from ..loader import InputError, load_model, load_yaml, validate
-from ..scenario import Scenario, with_paths_from
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
-class Linspace(_Strict):
-    linspace: tuple[float, float, int] = Field(description="[start, stop, num], both ends included.")
-
-    def values(self) -> list:
-        a, b, n = self.linspace
-        if n < 1:
-            raise ValueError("linspace: num must be >= 1")
-        return [float(x) for x in np.linspace(a, b, n)]
-
-
-class Arange(_Strict):
-    arange: tuple[float, float, float] = Field(description="[start, stop, step], stop excluded (as numpy.arange).")
-
-    def values(self) -> list:
-        a, b, step = self.arange
-        if step == 0 or (b - a) / step < 0:
-            raise ValueError("arange: step must be non-zero and point from start towards stop")
-        n = int(np.ceil((b - a) / step - 1e-9))  # stop excluded, robust to rounding of float steps
-        ints = all(float(v).is_integer() for v in (a, b, step))
-        return [int(round(a + i * step)) if ints else float(a + i * step) for i in range(n)]
-
-
-class Uniform(_Strict):
-    uniform: tuple[Union[float, list[float]], Union[float, list[float]]] = Field(
-        description="[low, high]: numbers or equal-length lists, drawn per repeat from its seed.")
-
-
-Axis = Union[list[Any], Linspace, Arange]
-
-
-class SweepFile(_Strict):
-    """A parameter grid and/or Monte-Carlo study over a base scenario."""
-
-    name: str = Field(default="sweep", pattern=r"^[A-Za-z0-9_.-]+$")
-    description: str = ""
-    base: str = Field(description="Base scenario file, relative to the sweep file.")
-    axes: dict[str, Axis] = Field(default_factory=dict, description="Dotted field path -> values.")
-    combine: Literal["product", "zip"] = "product"
-    repeat: int = Field(default=1, ge=1, le=100000, description="Runs per combination, with seeds seed, seed+1, ...")
-    seed: int = Field(default=0, ge=0, description="First seed.")
-    seed_fields: Union[list[str], None] = Field(
-        default=None, description="Fields set to each repeat's seed; default: every field named 'seed' in the base.")
-    random: dict[str, Uniform] = Field(default_factory=dict, description="Fields drawn per repeat (seeded).")
-    sort_by: str = Field(default="iae", description="Metric the summary table ranks points by (smaller is better).")
-
-    @model_validator(mode="after")
-    def _check(self):
-        if not self.axes and self.repeat == 1 and not self.random:
-            raise ValueError("a sweep needs axes, repeat > 1 or random fields")
-        for key, ax in self.axes.items():
-            vals = ax if isinstance(ax, list) else ax.values()
-            if not vals:
-                raise ValueError(f"axes.{key}: no values")
-        if self.combine == "zip":
-            lens = {k: len(ax if isinstance(ax, list) else ax.values()) for k, ax in self.axes.items()}
-            if len(set(lens.values())) > 1:
-                raise ValueError(f"combine: zip needs axes of equal length, got {lens}")
-        return self
-
-    def axis_values(self) -> dict[str, list]:
-        return {k: (ax if isinstance(ax, list) else ax.values()) for k, ax in self.axes.items()}
+from ..errors import InputError
+from ..spec.loader import load_model, validate
+from ..spec.scenario import Scenario, load_scenario
+from ..spec.sweep import SweepFile, Uniform
 
 
 @dataclass(frozen=True)
@@ -238,8 +168,5 @@ def load(path: str | Path) -> tuple[SweepFile, list[Point]]:
     """Load a sweep file and its base scenario; expand and validate every point."""
     path = Path(path)
     sw = load_model(path, SweepFile)
-    base_path = (path.parent / sw.base)
-    base_data, base_lines = load_yaml(base_path)
-    base_sc = with_paths_from(validate(base_path, Scenario, base_data, base_lines), base_path.parent)
-    base = base_sc.model_dump(mode="json")
+    base = load_scenario(path.parent / sw.base)[0].model_dump(mode="json")
     return sw, expand(sw, base, path)

@@ -3,11 +3,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
+from ..io.atomic import atomic_write
 
 # metrics plotted against every axis (column names of the summary)
 PLOTTED = ["iae", "rms_error_x", "rms_error_y", "rms_error_psi", "max_abs_error_x", "max_abs_error_y",
@@ -64,11 +65,7 @@ def summary_frame(records: list[dict], axes: list[str]) -> pd.DataFrame:
 
 
 def write_summary(out: Path, df: pd.DataFrame) -> Path:
-    path = Path(out) / "summary.parquet"
-    tmp = path.with_name(".summary.parquet.tmp")
-    df.to_parquet(tmp, index=False)
-    os.replace(tmp, path)
-    return path
+    return atomic_write(Path(out) / "summary.parquet", lambda p: df.to_parquet(p, index=False))
 
 
 def robustness(df: pd.DataFrame) -> dict:

@@ -1,0 +1,63 @@
+"""Stage 4, the receding-horizon logic (docs/method.md sections 5.4-5.5): what the controller
+applies over each interval, with Theorem 1's shifted plan as the fallback when a QP fails.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .linearization import K_matrix
+from .mpc import Plan, TubeMpc
+
+
+@dataclass
+class Decision:
+    """What the controller applies over one interval, and how it got there."""
+
+    e_bar0: np.ndarray
+    omega_bar: np.ndarray
+    status: str  # 'ok', 'fallback:<reason>' or 'feedback'
+    cost: float
+    solve_time_us: float
+    plan: Plan | None = None
+
+
+@dataclass
+class Controller:
+    """Receding-horizon logic around a TubeMpc: the feasible fallback of Theorem 1.
+
+    kind: 'tube' | 'nominal' | 'feedback'. If a QP fails, the shifted previous plan is applied
+    (its omega_bar beyond the horizon is the terminal law K(t) e_bar), starting from the
+    nominal state e_bar*(t_k) that the simulator carried over from the last interval.
+    """
+
+    kind: str
+    mpc: TubeMpc | None
+    Lambda: np.ndarray
+    _plan: Plan | None = field(default=None, repr=False)
+    _shift: int = 0
+
+    def decide(self, e: np.ndarray, window: np.ndarray, e_bar_carried: np.ndarray | None) -> Decision:
+        if self.kind == "feedback" or self.mpc is None:
+            return Decision(np.zeros(3), np.zeros(3), "feedback", np.nan, 0.0)
+        plan = self.mpc.solve(e, window)
+        if plan.status == "ok":
+            self._plan, self._shift = plan, 0
+            return Decision(plan.e_bar[0], plan.omega_bar[0], "ok", plan.cost, plan.solve_time_us, plan)
+        reason = plan.status
+        if self._plan is None or e_bar_carried is None:
+            raise InfeasibleStart(f"the first MPC problem is {reason}")
+        self._shift += 1
+        N = self.mpc.problem.horizon
+        e_bar0 = e_bar_carried if self.kind == "tube" else e
+        if self._shift < N:
+            omega = self._plan.omega_bar[self._shift]
+        else:
+            K = K_matrix(self.Lambda, window[0, 0], window[0, 1], window[0, 2])
+            omega = K @ e_bar0
+        return Decision(e_bar0, omega, f"fallback:{reason}", np.nan, plan.solve_time_us)
+
+
+class InfeasibleStart(RuntimeError):
+    """The QP at t = 0 has no solution: there is no feasible plan to fall back on."""

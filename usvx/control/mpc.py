@@ -1,0 +1,177 @@
+"""Stage 4: the tube MPC's QP (docs/method.md section 5.1, paper eq. 15-26), built once, solved every sample.
+
+QP over the horizon (N intervals of dt), variables ordered for HPIPM
+x = [e_bar_0, omega_bar_0, e_bar_1, ..., omega_bar_{N-1}, e_bar_N]:
+    min  sum_k dt/2 (e_bar_k' Q e_bar_k + omega_bar_k' R omega_bar_k) + 1/2 e_bar_N' P e_bar_N
+    s.t. e_bar_{k+1} = Ad_k e_bar_k + Bd_k omega_bar_k           (linearization along the reference)
+         e - e_bar_0 in Omega (polytope)                          (eq. 24: e_bar_0 is free)
+         |e_bar_k| <= E - h                                       (E (-) Omega, eq. 16)
+         omega_bar_k in V (-) K(t) Omega at the interval's nodes  (eq. 17)
+         e_bar_N in the box inscribed in E_f                      (eq. 18)
+The stage cost uses the rectangle rule at the samples. The linearization (Ad, Bd) and the
+input tightening are computed inside one CasADi Function of the reference window, so a
+solve is two calls into C++: data(p) and the QP.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from . import qp as qp_factory
+from .linearization import K_sym, discretize_sym
+from .tube import TubeDesign
+
+NX = NU = 3
+BIG = 1e9  # stands in for an absent bound
+
+
+@dataclass(frozen=True)
+class MpcProblem:
+    """Plain description of the receding-horizon problem (no numerics)."""
+
+    horizon: int
+    dt: float
+    Q: np.ndarray
+    R: np.ndarray
+    P: np.ndarray
+    Lambda: np.ndarray
+    error_max: np.ndarray
+    velocity_min: np.ndarray
+    velocity_max: np.ndarray
+    bounds_on: str  # 'deviation' | 'absolute'
+    tube: TubeDesign | None  # None: the nominal MPC (no tightening, e_bar_0 = e)
+    terminal_box: np.ndarray  # half-widths of the box inscribed in E_f
+    discretization: str = "exact"
+
+    @property
+    def state_bound(self) -> np.ndarray:
+        """Tightened state limits E (-) Omega."""
+        return self.error_max - (self.tube.halfwidth if self.tube else 0.0)
+
+
+@dataclass
+class Plan:
+    """One solution: nominal errors (N+1, 3), nominal inputs (N, 3)."""
+
+    e_bar: np.ndarray
+    omega_bar: np.ndarray
+    cost: float
+    status: str  # 'ok', or the solver's failure
+    solve_time_us: float = 0.0
+
+
+def window_width(horizon: int) -> int:
+    """Number of reference nodes (half-sample spacing) a solve needs."""
+    return 2 * horizon + 1
+
+
+class TubeMpc:
+    """The QP of an MpcProblem, built once. `solve(e, window)` per sample.
+
+    window: reference at the nodes t_k + j dt/2, j = 0..2N, columns (psi_bar, u_bar, v_bar, r_bar).
+    """
+
+    def __init__(self, problem: MpcProblem, solver: str = "daqp"):
+        self.problem = problem
+        N = problem.horizon
+        self.nv = NX * (N + 1) + NU * N
+        self.data, A_sparsity = self._build_data_function()
+        self.H = self._hessian()
+        self.qp = qp_factory.make(solver, self.H.sparsity(), A_sparsity, N, NX, NU)
+        self.ie = np.array([[k * (NX + NU) + i for i in range(NX)] for k in range(N + 1)])
+        self.iw = np.array([[k * (NX + NU) + NX + i for i in range(NU)] for k in range(N)])
+        self.step = None if solver == "hpipm" else self._build_step_function()
+
+    # ------------------------------------------------------------------ build
+    def _hessian(self) -> ca.DM:
+        pb, N = self.problem, self.problem.horizon
+        H = ca.DM(self.nv, self.nv)
+        for k in range(N):
+            o = k * (NX + NU)
+            H[o:o + NX, o:o + NX] = pb.dt * pb.Q
+            H[o + NX:o + NX + NU, o + NX:o + NX + NU] = pb.dt * pb.R
+        o = N * (NX + NU)
+        H[o:o + NX, o:o + NX] = pb.P
+        return ca.sparsify(H)
+
+    def _build_data_function(self):
+        pb, N = self.problem, self.problem.horizon
+        e = ca.SX.sym("e", NX)
+        ref = ca.SX.sym("ref", 4, window_width(N))  # rows psi_bar, u_bar, v_bar, r_bar
+        A = ca.SX(NX * N, self.nv)
+        lbx, ubx = [], []
+        xb = pb.state_bound
+        tube = pb.tube
+        vmin, vmax = ca.DM(pb.velocity_min), ca.DM(pb.velocity_max)
+        for k in range(N):
+            nodes = [(ref[0, j], ref[1, j], ref[2, j]) for j in (2 * k, 2 * k + 1, 2 * k + 2)]
+            Ad, Bd = discretize_sym(nodes, pb.dt, pb.discretization)
+            r, c = k * NX, k * (NX + NU)
+            A[r:r + NX, c:c + NX] = Ad
+            A[r:r + NX, c + NX:c + NX + NU] = Bd
+            A[r:r + NX, c + NX + NU:c + 2 * NX + NU] = -ca.SX.eye(NX)
+            # state bounds on e_bar_k
+            if k == 0:
+                if tube is None:
+                    lo, hi = e, e
+                else:
+                    lo = ca.fmax(-xb, e - tube.initial_box)
+                    hi = ca.fmin(xb, e + tube.initial_box)
+                lbx.append(lo), ubx.append(hi)
+            else:
+                lbx.append(ca.DM(-xb)), ubx.append(ca.DM(xb))
+            # input bounds on omega_bar_k, tightest over the interval's three nodes
+            lo, hi = -BIG * ca.DM.ones(NU), BIG * ca.DM.ones(NU)
+            for j in (2 * k, 2 * k + 1, 2 * k + 2):
+                s = tube.support_K_sym(K_sym(pb.Lambda, ref[0, j], ref[1, j], ref[2, j])) if tube else ca.DM.zeros(NU)
+                nu_bar = ref[1:4, j] if pb.bounds_on == "absolute" else ca.DM.zeros(NU)
+                lo = ca.fmax(lo, vmin - nu_bar + s)
+                hi = ca.fmin(hi, vmax - nu_bar - s)
+            lbx.append(lo), ubx.append(hi)
+        term = np.minimum(xb, pb.terminal_box)
+        lbx.append(ca.DM(-term)), ubx.append(ca.DM(term))
+        lb, ub = ca.vertcat(*lbx), ca.vertcat(*ubx)
+        empty = ca.mmax(lb - ub)  # > 0: some bound pair is crossed, the QP is infeasible as posed
+        f = ca.Function("tube_mpc_data", [e, ref], [A, lb, ca.fmax(lb, ub), empty],
+                        ["e", "ref"], ["A", "lbx", "ubx", "empty"])
+        return f, A.sparsity()
+
+    def _build_step_function(self) -> ca.Function:
+        """data + QP in one Function: (e, ref) -> (x, cost, constraint violation, crossed bounds)."""
+        e, ref = ca.MX.sym("e", NX), ca.MX.sym("ref", 4, window_width(self.problem.horizon))
+        A, lb, ub, empty = self.data(e, ref)
+        sol = self.qp(h=self.H, a=A, lba=0, uba=0, lbx=lb, ubx=ub)
+        x = sol["x"]
+        viol = ca.mmax(ca.vertcat(lb - x, x - ub, ca.fabs(A @ x)))
+        return ca.Function("tube_mpc_step", [e, ref], [x, sol["cost"], viol, empty])
+
+    # ------------------------------------------------------------------ solve
+    def solve(self, e: np.ndarray, window: np.ndarray) -> Plan:
+        """Solve at one sample: e the current error (3,), window (2N+1, 4).
+
+        Status 'ok' when the returned point is finite and satisfies every constraint to 1e-6
+        (checked here, whatever the solver says); else 'infeasible' (crossed bounds) or 'failed'.
+        """
+        t0 = time.perf_counter()
+        if self.step is not None:
+            x, cost, viol, empty = self.step(e, window.T)
+        else:  # HPIPM crashes when nested in a CasADi Function: call it directly
+            A, lb, ub, empty = self.data(e, window.T)
+            sol = self.qp(h=self.H, a=A, lba=0, uba=0, lbx=lb, ubx=ub)
+            x, cost = sol["x"], sol["cost"]
+            viol = max(float(ca.mmax(lb - x)), float(ca.mmax(x - ub)), float(ca.mmax(ca.fabs(A @ x))))
+        x = np.asarray(x).ravel()
+        if float(empty) > 1e-12:
+            status = "infeasible"
+        elif np.all(np.isfinite(x)) and float(viol) <= 1e-6:
+            status = "ok"
+        else:
+            status = "failed"
+        dt_us = (time.perf_counter() - t0) * 1e6
+        N = self.problem.horizon
+        if status != "ok":
+            return Plan(np.full((N + 1, NX), np.nan), np.full((N, NU), np.nan), np.nan, status, dt_us)
+        return Plan(x[self.ie], x[self.iw], float(cost), "ok", dt_us)

@@ -1,0 +1,29 @@
+"""QP solver factory (docs/method.md section 5.1): min 1/2 x'Hx s.t. A x = 0, lbx <= x <= ubx,
+as a CasADi conic plugin.
+
+Solvers are built once per problem structure and called every step. HPIPM gets the
+optimal-control block structure (variables ordered x0, u0, x1, u1, ..., xN).
+"""
+from __future__ import annotations
+
+import casadi as ca
+
+SOLVERS = ("daqp", "hpipm", "osqp", "qpoases")
+
+
+def make(name: str, H: ca.Sparsity, A: ca.Sparsity, horizon: int, nx: int = 3, nu: int = 3) -> ca.Function:
+    """A conic Function for the given sparsity patterns."""
+    if name not in SOLVERS:
+        raise ValueError(f"unknown QP solver {name!r} (allowed: {', '.join(SOLVERS)})")
+    opts: dict = {"error_on_fail": False}
+    if name == "hpipm":
+        opts.update(N=horizon, nx=[nx] * (horizon + 1), nu=[nu] * horizon + [0], ng=[0] * (horizon + 1),
+                    hpipm={"mode": "balance", "iter_max": 100, "res_g_max": 1e-10, "res_b_max": 1e-10,
+                           "res_d_max": 1e-10, "res_m_max": 1e-10})
+    elif name == "osqp":
+        opts.update(osqp={"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9, "polish": True, "max_iter": 20000})
+    elif name == "qpoases":
+        opts.update(printLevel="none", sparse=True)
+    elif name == "daqp":
+        opts.update(daqp={"iter_limit": 2000})
+    return ca.conic("tube_mpc_qp", name, {"h": H, "a": A}, opts)

@@ -1,1 +1,0 @@
-"""Co-simulation: the plant of a scenario as an FMU, driven through fmpy."""

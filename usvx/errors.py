@@ -1,0 +1,20 @@
+"""The two kinds of user-facing error usvx raises; the CLI prints them without a traceback.
+
+- InputError: bad input found while reading a file; str(err) is the complete message.
+- FieldError: a value that is valid on its own but cannot work (a tube too large for the
+  constraints, an FMU without the mapped variable, ...); `field` is the dotted scenario path,
+  so the CLI can add the file and the line.
+"""
+from __future__ import annotations
+
+
+class InputError(Exception):
+    """Bad user input. str(err) is the complete message to print (no traceback)."""
+
+
+class FieldError(ValueError):
+    """An inconsistent setting; `field` names the scenario field at fault (dotted path)."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(message)
+        self.field = field

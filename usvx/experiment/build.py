@@ -1,0 +1,149 @@
+"""Resolve a scenario into its pipeline (docs/method.md sections 2-6): the only place that turns the
+scenario schema (usvx.spec) into the typed arguments of the model, control and plant layers.
+
+build(scenario) -> Experiment: the time grid, the reference (command filter), the disturbance on
+the grid, the tube, the terminal weight P, the MPC (its solver built once), the controller and the
+plant. The consistency checks run here too (usvx.experiment.checks); building and running are
+separate steps (usvx.experiment.run).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..control import reference, terminal, tube as tube_stage
+from ..control.controller import Controller
+from ..control.mpc import MpcProblem, TubeMpc
+from ..errors import FieldError
+from ..model import commands as cm, disturbances as dm
+from ..plant import Plant
+from ..spec.scenario import Scenario, as_matrix
+from . import checks
+
+
+@dataclass
+class Experiment:
+    """A built pipeline, ready to run. Times in s; arrays on the fine grid of dt / (2 substeps)."""
+
+    scenario: Scenario
+    grid_t: np.ndarray  # fine grid, spacing dt / (2 substeps), s
+    ref: reference.Reference
+    d: np.ndarray  # disturbance on the grid (n, 3), earth frame
+    tube: tube_stage.TubeDesign
+    problem: MpcProblem
+    P: np.ndarray
+    controller: Controller
+    plant: Plant
+    n_steps: int
+    checks: list[terminal.Check] = field(default_factory=list)
+
+    @property
+    def substeps(self) -> int:
+        return self.scenario.simulation.substeps
+
+    def window(self, k: int) -> np.ndarray:
+        """Reference (psi_bar, u_bar, v_bar, r_bar) at the MPC's nodes from sample k on."""
+        return self._ref4[k * 2 * self.substeps + self._offsets]
+
+    def nodes(self, k: int) -> np.ndarray:
+        """Plant inputs (eta_bar, nu_bar, d) at the half-substep nodes of interval k: (9, 2S+1)."""
+        i = k * 2 * self.substeps
+        return self._nodes9[i:i + 2 * self.substeps + 1].T
+
+    def __post_init__(self):
+        self._ref4 = np.column_stack([self.ref.eta_bar[:, 2], self.ref.nu_bar])
+        self._offsets = np.arange(2 * self.problem.horizon + 1) * self.substeps
+        self._nodes9 = np.ascontiguousarray(np.column_stack([self.ref.eta_bar, self.ref.nu_bar, self.d]))
+
+    def close(self) -> None:
+        """Release what the plant holds outside Python (an FMU instance)."""
+        self.plant.close()
+
+
+# ------------------------------------------------------------- schema -> model objects
+COMMANDS = {"setpoint": cm.Setpoint, "schedule": cm.Schedule, "waypoints": cm.Waypoints, "line": cm.Line,
+            "circle": cm.Circle, "lemniscate": cm.Lemniscate}
+DISTURBANCES = {"none": dm.NoDisturbance, "sinusoid": dm.Sinusoid, "current": dm.Current,
+                "random": dm.RandomBounded}
+
+
+def _fields(spec) -> dict:
+    return {k: v for k, v in spec.model_dump().items() if k != "kind"}
+
+
+def command_model(spec):
+    """The model of a scenario's `command` section."""
+    return COMMANDS[spec.kind](**_fields(spec))
+
+
+def disturbance_model(spec):
+    """The model of a scenario's `disturbance` section."""
+    if spec.kind == "sum":
+        return dm.SumOf(tuple(disturbance_model(term) for term in spec.terms))
+    return DISTURBANCES[spec.kind](**_fields(spec))
+
+
+# ----------------------------------------------------------------------------- build
+def build(sc: Scenario, solver: str | None = None) -> Experiment:
+    """Resolve the scenario into its pipeline. Raises FieldError on inconsistent settings."""
+    m, S = sc.mpc, sc.simulation.substeps
+    n_steps = int(round(sc.simulation.duration / m.dt))
+    G = (n_steps + m.horizon) * 2 * S + 1
+    t = np.arange(G) * (m.dt / (2 * S))
+    eta0 = np.asarray(sc.vessel.initial_pose, float)
+    eta_com = command_model(sc.command).evaluate(t)
+    start = eta0 if sc.filter.start == "vessel" else eta_com[0]
+    ref = reference.filter_command(t, eta_com, sc.filter.zeta, sc.filter.wn, start)
+    disturbance = disturbance_model(sc.disturbance)
+    d = disturbance.evaluate(t)
+    Lambda = np.asarray(sc.gains.Lambda, float)
+    error_max = np.asarray(sc.constraints.error_max, float)
+    kind = sc.controller.kind
+    is_tube = kind == "tube"
+
+    if sc.tube.w_max == "auto":
+        speed = float(np.linalg.norm(ref.nu_bar[:, :2], axis=1).max())
+        tube = tube_stage.auto(sc.tube.shape, Lambda, disturbance.bound(), speed, eta0 - ref.eta_bar[0],
+                               error_max, sc.tube.auto_margin, sc.tube.epsilon)
+    else:
+        w_axes, w_norm = tube_stage.given_bounds(sc.tube.shape, sc.tube.w_max)
+        tube = tube_stage.design(sc.tube.shape, Lambda, w_axes, w_norm, sc.tube.epsilon)
+    if is_tube:
+        checks.tube_fits(tube, error_max)
+    c = sc.constraints
+    vmin, vmax = np.asarray(c.velocity_min, float), np.asarray(c.velocity_max, float)
+    half_nodes = np.arange(2 * (n_steps + m.horizon) + 1) * S  # the QP's nodes: samples and mid-intervals
+    tightening = tube if is_tube else tube_stage.design("box", Lambda, np.zeros(3), 0.0)
+    lo, hi = checks.input_set(tightening, ref, Lambda, vmin, vmax, c.velocity_bounds_on, half_nodes, m.dt)
+
+    Q, R = as_matrix(sc.gains.Q), as_matrix(sc.gains.R)
+    ref3 = np.column_stack([ref.eta_bar[half_nodes, 2], ref.nu_bar[half_nodes, :2]])
+    P = (terminal.lyapunov_P(Q, R, Lambda, ref3, m.dt, m.discretization) if sc.gains.P == "lyapunov"
+         else as_matrix(sc.gains.P))
+    problem = MpcProblem(m.horizon, m.dt, Q, R, P, Lambda, error_max, vmin, vmax, c.velocity_bounds_on,
+                         tube if is_tube else None, terminal.terminal_box(P, sc.gains.terminal_level),
+                         m.discretization)
+    if is_tube:
+        checks.terminal_set_fits(P, sc.gains.terminal_level, problem.state_bound)
+    found = terminal.check(P, Q, R, Lambda, sc.gains.terminal_level, ref3, m.dt, m.discretization,
+                           problem.state_bound, lo, hi)
+    mpc = None if kind == "feedback" else TubeMpc(problem, solver or m.qp_solver)
+    controller = Controller(kind, mpc, Lambda)
+    return Experiment(sc, t, ref, d, tube, problem, P, controller, make_plant(sc, Lambda), n_steps, found)
+
+
+def make_plant(sc: Scenario, Lambda) -> Plant:
+    """The plant stage: the built-in kinematics, or an FMU driven through fmpy."""
+    m, S = sc.mpc, sc.simulation.substeps
+    if sc.plant.kind == "builtin":
+        from ..plant.builtin import BuiltinPlant
+
+        return BuiltinPlant(Lambda, m.dt, S)
+    from ..plant.fmu import FmuPlant
+
+    options = sc.plant.model_dump(exclude={"kind", "fmu"})
+    return FmuPlant(sc.plant.fmu, initial_pose=sc.vessel.initial_pose, Lambda=Lambda, dt=m.dt, substeps=S, **options)
+
+
+__all__ = ["Experiment", "FieldError", "build", "command_model", "disturbance_model", "make_plant"]

@@ -1,0 +1,84 @@
+"""Run a built experiment (docs/method.md section 6): the closed loop, one sampling interval at a time.
+
+At each sample t_k the controller decides (e_bar*_0, omega_bar*_0) from the measured error
+e = eta - eta_bar, and the plant (the Plant protocol) runs the interval under the law of eq. 27.
+A failure mid-run ends the run with the partial result and `error` set: nothing computed is lost.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from ..control.controller import InfeasibleStart
+from ..io.columns import COLUMNS, timeseries
+from .build import Experiment
+
+
+@dataclass
+class RunResult:
+    """Timeseries (one row per sample, plus the final state), substep traces and the run's outcome."""
+
+    timeseries: pd.DataFrame
+    substeps: dict  # 'z_ratio' and 'w' at every substep, (n_steps, S+1[, 3])
+    plans: list  # (k, cost, stage cost of the first interval) for each solved step
+    wall_time_s: float
+    error: str | None = None  # set when the run stopped early
+
+
+def run(exp: Experiment) -> RunResult:
+    """Simulate the closed loop; the plant is released at the end, on every path."""
+    sc, S, n_steps = exp.scenario, exp.substeps, exp.n_steps
+    pb = exp.problem
+    anc = 0.0 if sc.controller.kind == "nominal" else 1.0
+    eta = np.asarray(sc.vessel.initial_pose, float).copy()
+    carried = None
+    rows = {k: np.full((n_steps + 1, 3), np.nan) for k in COLUMNS}
+    status, solve_us, cost = [""] * (n_steps + 1), np.full(n_steps + 1, np.nan), np.full(n_steps + 1, np.nan)
+    z_ratio, w_sub = np.full((n_steps, S + 1), np.nan), np.full((n_steps, S + 1, 3), np.nan)
+    plans, error, done = [], None, 0
+    t0 = time.perf_counter()
+    try:
+        for k in range(n_steps):
+            i = k * 2 * S
+            e = eta - exp.ref.eta_bar[i]
+            dec = exp.controller.decide(e, exp.window(k), carried)
+            out = exp.plant.step(eta, dec.e_bar0, dec.omega_bar, anc, exp.nodes(k))
+            if not np.all(np.isfinite(out.eta)):
+                raise FloatingPointError(f"the plant state became non-finite in [{k * pb.dt:g}, {(k + 1) * pb.dt:g}] s")
+            rows["eta"][k], rows["e"][k], rows["e_bar"][k] = eta, e, dec.e_bar0
+            rows["nu"][k], rows["omega"][k] = out.nu[:, 0], out.omega[:, 0]
+            rows["omega_bar"][k], rows["w"][k] = dec.omega_bar, out.w[:, 0]
+            status[k], solve_us[k], cost[k] = dec.status, dec.solve_time_us, dec.cost
+            e_sub = out.eta - exp.ref.eta_bar[i:i + 2 * S + 1:2].T
+            z_ratio[k] = exp.tube.ratio((e_sub - out.e_bar).T)
+            w_sub[k] = out.w.T
+            if dec.plan is not None:
+                eb, ob = dec.plan.e_bar[0], dec.plan.omega_bar[0]
+                plans.append((k, dec.plan.cost, pb.dt / 2 * float(eb @ pb.Q @ eb + ob @ pb.R @ ob)))
+            eta, carried = out.eta[:, -1], out.e_bar[:, -1]
+            done = k + 1
+    except InfeasibleStart as err:
+        error = str(err)
+    except Exception as err:  # the run never crashes: keep what was computed
+        error = f"{type(err).__name__}: {err}"
+    # final state row
+    rows["eta"][done] = eta
+    rows["e"][done] = eta - exp.ref.eta_bar[done * 2 * S]
+    if carried is not None:
+        rows["e_bar"][done] = carried
+    status[done] = "end"
+    n = done + 1
+    idx = np.arange(n) * 2 * S
+    rows["eta_bar"][:n], rows["eta_com"][:n], rows["nu_bar"][:n] = exp.ref.eta_bar[idx], exp.ref.eta_com[idx], exp.ref.nu_bar[idx]
+    signals = {k: v[:n] for k, v in rows.items()}
+    scalars = {"z_ratio": exp.tube.ratio(signals["e"] - signals["e_bar"]), "qp_status": status[:n],
+               "solve_time_us": solve_us[:n], "cost": cost[:n]}
+    try:
+        extra = exp.plant.extra_columns(n)
+    finally:
+        exp.close()
+    df = timeseries(exp.grid_t[idx], signals, scalars, extra)
+    return RunResult(df, {"z_ratio": z_ratio[:done], "w": w_sub[:done]}, plans, time.perf_counter() - t0, error)

@@ -1,0 +1,36 @@
+"""The timeseries columns: their names and their one owner (README, "Outputs").
+
+One row per sample t_k plus a final row (qp_status 'end') with the state at the end.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+# signal -> its three columns; earth frame for poses and errors, body frame for velocities
+COLUMNS = {
+    "eta": ("x", "y", "psi"), "eta_bar": ("x_bar", "y_bar", "psi_bar"), "eta_com": ("x_com", "y_com", "psi_com"),
+    "e": ("e_x", "e_y", "e_psi"), "e_bar": ("ebar_x", "ebar_y", "ebar_psi"),
+    "nu": ("u", "v", "r"), "nu_bar": ("u_bar", "v_bar", "r_bar"),
+    "omega": ("omega_u", "omega_v", "omega_r"), "omega_bar": ("omegabar_u", "omegabar_v", "omegabar_r"),
+    "w": ("w_x", "w_y", "w_psi"),
+}
+SCALARS = ("z_ratio", "qp_status", "solve_time_us", "cost")
+
+
+def columns(signal: str) -> list[str]:
+    """The column names of one signal, e.g. columns('e') == ['e_x', 'e_y', 'e_psi']."""
+    return list(COLUMNS[signal])
+
+
+def timeseries(t: np.ndarray, signals: dict, scalars: dict, extra: dict | None = None) -> pd.DataFrame:
+    """The timeseries table. signals: name -> (n, 3) arrays (keys of COLUMNS); scalars: the
+    SCALARS -> (n,) arrays; extra: further columns (an FMU plant's logged outputs)."""
+    data = {"t": t}
+    for key, names in COLUMNS.items():
+        for j, name in enumerate(names):
+            data[name] = signals[key][:, j]
+    data["w_norm"] = np.linalg.norm(signals["w"], axis=1)
+    data.update({k: scalars[k] for k in SCALARS})
+    data.update(extra or {})
+    return pd.DataFrame(data)

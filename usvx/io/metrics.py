@@ -1,0 +1,98 @@
+"""Metrics of one run, from its timeseries and substep traces (README "Outputs"; docs/method.md
+sections 5 and 6.3 for the tube ratio, the lumped w and the cost decrease)."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..experiment import Experiment, RunResult
+from .columns import columns
+
+TOL = 1e-9
+
+
+def _violation(values: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Per-row largest excursion outside [lo, hi] (0 inside)."""
+    return np.nan_to_num(np.maximum(values - hi, lo - values).max(axis=1).clip(min=0.0), nan=0.0)
+
+
+def compute(exp: Experiment, res: RunResult) -> dict:
+    """The run's metrics as a JSON-ready dict."""
+    sc, ts, tube = exp.scenario, res.timeseries, exp.tube
+    dt = exp.problem.dt
+    e = ts[columns("e")].to_numpy()
+    c = sc.constraints
+    emax = np.asarray(c.error_max, float)
+    state_v = _violation(e, -emax, emax)
+    controlled = ts["qp_status"].to_numpy() != "end"
+    inputs = ts[columns("omega" if c.velocity_bounds_on == "deviation" else "nu")].to_numpy()[controlled]
+    input_v = _violation(inputs, np.asarray(c.velocity_min), np.asarray(c.velocity_max))
+    viol = np.concatenate([np.maximum(state_v[controlled], input_v), state_v[~controlled]])
+    W = res.substeps["w"].reshape(-1, 3)
+    w_axes_seen = np.nanmax(np.abs(W), axis=0) if W.size else np.zeros(3)
+    w_norm_seen = float(np.nanmax(np.linalg.norm(W, axis=1))) if W.size else 0.0
+    if tube.shape == "ball":
+        exceeded = w_norm_seen > tube.w_norm * (1 + 1e-9)
+    else:
+        exceeded = bool(np.any(w_axes_seen > tube.w_axes * (1 + 1e-9)))
+    status = ts["qp_status"].to_numpy()[controlled]
+    st = ts["solve_time_us"].to_numpy()[controlled]
+    st = st[np.isfinite(st) & (st > 0)]
+    z = res.substeps["z_ratio"]
+    costs = np.array([p[1] for p in res.plans])
+    stage = np.array([p[2] for p in res.plans])
+    steps = np.array([p[0] for p in res.plans])
+    consecutive = np.diff(steps) == 1 if len(steps) > 1 else np.zeros(0, bool)
+    decrease = (np.diff(costs) + stage[:-1])[consecutive] if len(costs) > 1 else np.zeros(0)
+    return {
+        "scenario": sc.name,
+        "controller": sc.controller.kind,
+        "completed": res.error is None,
+        "error": res.error,
+        "steps": int(controlled.sum()),
+        "duration_s": float(ts["t"].iloc[-1]),
+        "rms_error": np.sqrt(np.mean(e**2, axis=0)).tolist(),
+        "max_abs_error": np.abs(e).max(axis=0).tolist(),
+        "final_error": e[-1].tolist(),
+        "iae": float(np.sum(np.abs(e[:-1]).sum(axis=1)) * dt),
+        "iae_axes": (np.abs(e[:-1]).sum(axis=0) * dt).tolist(),
+        "constraint_violations": int(np.sum(viol > TOL)),
+        "max_constraint_violation": float(viol.max(initial=0.0)),
+        "tube_max_ratio": float(np.nanmax(z)) if z.size else float("nan"),
+        "final_error_in_tube": bool(tube.ratio(e[-1]) <= 1.0),
+        "w_max_seen": w_axes_seen.tolist(),
+        "w_norm_max_seen": w_norm_seen,
+        "w_bound_exceeded": bool(exceeded),
+        "infeasible_steps": int(np.sum([s.startswith("fallback") for s in status])),
+        "solve_time_us": {
+            "median": float(np.median(st)) if st.size else 0.0,
+            "p95": float(np.percentile(st, 95)) if st.size else 0.0,
+            "max": float(st.max()) if st.size else 0.0,
+        },
+        "cost_decrease_violations": int(np.sum(decrease > 1e-8)),
+        "tube_size": {
+            "shape": tube.shape,
+            "halfwidth": tube.halfwidth.tolist(),
+            "radius": tube.radius,
+            "w_bound": tube.w_axes.tolist() if tube.shape == "box" else tube.w_norm,
+            "w_bound_source": tube.source,
+        },
+        "terminal_P": exp.P.tolist(),
+        "terminal_conditions": {ch.name: bool(ch.holds) for ch in exp.checks},
+        "wall_time_s": res.wall_time_s,
+    }
+
+
+def plot_info(exp: Experiment) -> dict:
+    """What plots.write_plots needs besides the timeseries."""
+    sc, tube = exp.scenario, exp.tube
+    return {
+        "title": sc.name,
+        "e_max": list(sc.constraints.error_max),
+        "input_lower": list(sc.constraints.velocity_min),
+        "input_upper": list(sc.constraints.velocity_max),
+        "input_bounds_on": sc.constraints.velocity_bounds_on,
+        "tube_shape": tube.shape,
+        "tube_halfwidth": tube.halfwidth.tolist(),
+        "w_bound": tube.w_axes.tolist(),
+        "w_norm_bound": tube.w_norm,
+    }

@@ -1,1 +1,0 @@
-"""Problem description: the vessel's kinematics, disturbances and commands."""

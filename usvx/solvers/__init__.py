@@ -1,1 +1,0 @@
-"""Numerics behind one factory: QP solvers (CasADi conic plugins)."""

@@ -1,0 +1,259 @@
+"""Load YAML scenario files and turn every problem into a short, user-facing message.
+
+Messages name the file, the line (where possible), the field path and what is allowed, e.g.::
+
+    scenarios/bad.yaml:12: gains.Lambda.1: Input should be less than 0 (got 0.3)
+"""
+from __future__ import annotations
+
+import inspect
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from types import UnionType
+from typing import Annotated, Union, get_args, get_origin
+
+import yaml
+from pydantic import BaseModel, ValidationError
+from yaml.nodes import MappingNode, ScalarNode, SequenceNode
+
+from ..errors import InputError
+
+__all__ = ["InputError", "LineMap", "load_yaml", "validate", "load_model"]
+
+_MERGE_TAG = "tag:yaml.org,2002:merge"
+
+
+class LineMap:
+    """1-based line numbers of the nodes of a loaded YAML document, keyed by path."""
+
+    def __init__(self, lines: dict[tuple, int]):
+        self._lines = lines
+
+    def line(self, loc: tuple) -> int | None:
+        """Line of the node at `loc`, else of its deepest existing parent."""
+        loc = tuple(loc)
+        while loc and loc not in self._lines:
+            loc = loc[:-1]
+        return self._lines.get(loc)
+
+
+# --------------------------------------------------------------------------- YAML
+
+
+def load_yaml(path) -> tuple[dict, LineMap]:
+    """Read a YAML mapping from `path`; return the data and its LineMap."""
+    try:
+        text = Path(path).read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise InputError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a directory, expected a YAML file") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a UTF-8 text file") from None
+    except OSError as e:
+        raise InputError(f"{path}: cannot read file ({e.strerror or e})") from None
+
+    try:
+        loader = yaml.SafeLoader(text)
+        node = loader.get_single_node()
+        if node is None:
+            raise InputError(f"{path}: file is empty (expected a mapping of 'key: value' entries)")
+        if not isinstance(node, MappingNode):
+            got = "a list" if isinstance(node, SequenceNode) else "a single value"
+            raise InputError(f"{path}:{node.start_mark.line + 1}: top level must be a mapping "
+                             f"of 'key: value' entries, got {got}")
+        lines = {(): node.start_mark.line + 1}
+        _index(loader, node, (), lines, set(), path)  # before construction: it rewrites merges
+        data = loader.construct_document(node)
+    except yaml.MarkedYAMLError as e:
+        raise InputError(_yaml_message(path, e)) from None
+    except yaml.YAMLError as e:
+        raise InputError(f"{path}: invalid YAML: {e}") from None
+    return data, LineMap(lines)
+
+
+def _index(loader, node, path: tuple, lines: dict, seen: set, filename) -> None:
+    """Record the line of every key / list item below `node`; reject duplicate keys."""
+    if node in seen:  # aliases: index each node once (also guards recursive documents)
+        return
+    seen.add(node)
+    if isinstance(node, MappingNode):
+        first: dict = {}
+        for key_node, value_node in node.value:
+            if key_node.tag == _MERGE_TAG or not isinstance(key_node, ScalarNode):
+                continue
+            key = loader.construct_object(key_node)
+            line = key_node.start_mark.line + 1
+            if key in first:
+                raise InputError(f"{filename}:{line}: duplicate key '{key}' "
+                                 f"(first defined at line {first[key]})")
+            first[key] = lines[path + (key,)] = line
+            _index(loader, value_node, path + (key,), lines, seen, filename)
+    elif isinstance(node, SequenceNode):
+        for i, item in enumerate(node.value):
+            lines[path + (i,)] = item.start_mark.line + 1
+            _index(loader, item, path + (i,), lines, seen, filename)
+
+
+def _yaml_message(path, e: yaml.MarkedYAMLError) -> str:
+    """'file:line:col: invalid YAML: problem (context at line N)'."""
+    mark = e.problem_mark or e.context_mark
+    where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark else str(path)
+    text = e.problem or e.context or "unknown problem"
+    if e.problem and e.context:
+        cm = e.context_mark
+        text += f" ({e.context}" + (f" at line {cm.line + 1}" if cm else "") + ")"
+    return f"{where}: invalid YAML: {text}"
+
+
+# --------------------------------------------------------------------- validation
+
+
+def validate(path, model_cls, data: dict, lines: LineMap | None = None, context: str = ""):
+    """model_cls.model_validate(data); on failure raise InputError listing all errors."""
+    try:
+        return model_cls.model_validate(data)
+    except ValidationError as exc:
+        found = []
+        for err in exc.errors(include_url=False):
+            loc = _data_loc(data, err)
+            line = lines.line(loc) if lines else None
+            where = f"{path}:{line}" if line else str(path)
+            field = ".".join(map(str, loc))
+            text = _describe(err, model_cls, data, loc)
+            found.append((line or 0, f"{context}{where}: {field + ': ' if field else ''}{text}"))
+        messages = dict.fromkeys(m for _, m in sorted(found, key=lambda f: f[0]))
+        raise InputError("\n".join(messages)) from None
+
+
+def load_model(path, model_cls):
+    """load_yaml + validate."""
+    data, lines = load_yaml(path)
+    return validate(path, model_cls, data, lines)
+
+
+def _data_loc(data, err: dict) -> tuple:
+    """Error location reduced to keys that exist in the data (drops union tag segments).
+
+    The last segment of a 'missing' error is kept: it names the absent key.
+    """
+    loc, out, cur = err["loc"], [], data
+    for i, seg in enumerate(loc):
+        if isinstance(cur, dict) and seg in cur:
+            out.append(seg)
+            cur = cur[seg]
+        elif isinstance(cur, list) and type(seg) is int and 0 <= seg < len(cur):
+            out.append(seg)
+            cur = cur[seg]
+        elif i == len(loc) - 1 and err["type"] == "missing" and isinstance(cur, dict):
+            out.append(seg)
+    if err["type"] == "union_tag_invalid" and isinstance(cur, dict):
+        key = str(err.get("ctx", {}).get("discriminator", "")).strip("'")
+        if key in cur:  # point at the offending 'kind: ...' line
+            out.append(key)
+    return tuple(out)
+
+
+def _describe(err: dict, model_cls, data, loc: tuple) -> str:
+    """The message part of one error line."""
+    kind = err["type"]
+    if kind == "extra_forbidden":
+        model = _model_at(model_cls, data, loc[:-1])
+        if model is None:
+            return "unknown field"
+        return f"unknown field (allowed: {', '.join(_field_names(model))})"
+    if kind == "missing":
+        return "missing required field"
+    text = err["msg"].removeprefix("Value error, ").removeprefix("Assertion failed, ")
+    value = err.get("input")
+    if value is None or isinstance(value, (str, int, float, bool)):
+        text += f" (got {_show(value)})"
+    return text
+
+
+def _show(value) -> str:
+    """Scalar as the user would write it in YAML, at most 60 chars."""
+    if value is None:
+        s = "null"
+    elif isinstance(value, bool):
+        s = str(value).lower()
+    elif isinstance(value, str):
+        s = repr(value)
+    else:
+        s = str(value)
+    return s if len(s) <= 60 else s[:57] + "..."
+
+
+# ----------------------------------------------------------- model introspection
+
+
+def _is_model(tp) -> bool:
+    return inspect.isclass(tp) and issubclass(tp, BaseModel)
+
+
+def _field_names(model) -> list[str]:
+    return [f.alias or name for name, f in model.model_fields.items()]
+
+
+def _discriminator(meta) -> str | None:
+    """String discriminator of a FieldInfo / Discriminator, if any."""
+    d = getattr(meta, "discriminator", None)
+    d = getattr(d, "discriminator", d)  # pydantic.Discriminator wraps the field name
+    return d if isinstance(d, str) else None
+
+
+def _resolve(tp, value, disc: str | None = None):
+    """Unwrap Annotated / Optional / unions to the single type that applies to `value`."""
+    while True:
+        origin = get_origin(tp)
+        if origin is Annotated:
+            tp, *meta = get_args(tp)
+            disc = next((d for m in meta if (d := _discriminator(m))), disc)
+        elif origin in (Union, UnionType):
+            members = [m for m in get_args(tp) if m is not type(None)]
+            if len(members) > 1:
+                members = [m for m in members if _matches(m, value, disc)]
+            if len(members) != 1:
+                return None
+            tp = members[0]
+        else:
+            return tp
+
+
+def _matches(member, value, disc: str | None) -> bool:
+    """Whether union `member` is the model picked for `value` (by its discriminator)."""
+    member = _resolve(member, value)
+    if not _is_model(member):
+        return False
+    if disc is None:
+        return True
+    field = member.model_fields.get(disc)
+    return (field is not None and isinstance(value, dict)
+            and value.get(field.alias or disc) in get_args(field.annotation))
+
+
+def _model_at(model_cls, data, loc: tuple):
+    """The BaseModel class that validates the data at `loc`, or None if unknown."""
+    tp, cur, disc = model_cls, data, None
+    for seg in loc:
+        tp, disc = _resolve(tp, cur, disc), None
+        origin, args = get_origin(tp), get_args(tp)
+        if _is_model(tp):
+            field = next((f for n, f in tp.model_fields.items() if seg in (n, f.alias)), None)
+            if field is None:
+                return None
+            tp, disc = field.annotation, _discriminator(field)
+        elif origin is tuple and args and Ellipsis not in args:
+            tp = args[seg] if isinstance(seg, int) and seg < len(args) else None
+        elif origin in (list, tuple, set, frozenset, Sequence) and args:
+            tp = args[0]
+        elif origin in (dict, Mapping) and len(args) == 2:
+            tp = args[1]
+        else:
+            return None
+        try:
+            cur = cur[seg]
+        except (KeyError, IndexError, TypeError):
+            cur = None
+    tp = _resolve(tp, cur, disc)
+    return tp if _is_model(tp) else None
