@@ -18,6 +18,8 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 MODEL = HERE / "vessel3dof.py"
+# usvx's own standalone files the model imports inside the FMU (packed into its resources/)
+PROJECT_FILES = [ROOT / "usvx" / "model" / "integrate.py", ROOT / "usvx" / "fmi" / "units.py"]
 NAME = "Vessel3DOF.fmu"
 
 
@@ -30,7 +32,7 @@ def build(outdir: str | os.PathLike = ROOT / "build" / "fmu", check: bool = Fals
         target.unlink()
     # no __pycache__ next to the model source: pythonfmu imports the script to write the XML
     env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
-    cmd = [sys.executable, "-m", "pythonfmu", "build", "-f", str(MODEL), "-d", str(outdir)]
+    cmd = [sys.executable, "-m", "pythonfmu", "build", "-f", str(MODEL), "-d", str(outdir), *map(str, PROJECT_FILES)]
     res = subprocess.run(cmd, cwd=outdir, env=env, capture_output=True, text=True)
     if res.returncode != 0 or not target.is_file():
         raise RuntimeError(f"pythonfmu build failed ({res.returncode}):\n{res.stdout}\n{res.stderr}")

@@ -23,8 +23,10 @@ the plant), turning the commanded body velocities (inputs u_ref, v_ref, r_ref) i
 
 where nu_ref,r is the reference expressed relative to the water (nu_ref itself by default).
 
-Run-time imports: math and pythonfmu (packed into the FMU) only; the FMU runs inside the importing Python
-process. xml.etree (standard library) is used when pythonfmu writes the model description.
+Run-time imports: math, numpy and pythonfmu, and two of usvx's own standalone files that fmu/build.py packs
+into the FMU's resources: usvx/model/integrate.py (the one RK4 step) and usvx/fmi/units.py (the unit table).
+The FMU runs inside the importing Python process. xml.etree (standard library) is used when pythonfmu writes
+the model description.
 """
 
 from __future__ import annotations
@@ -32,29 +34,17 @@ from __future__ import annotations
 import math
 from xml.etree.ElementTree import Element, SubElement
 
+import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.variables import Boolean, Real
 
-# SI units used by the variables: name -> base-unit exponents (FMI 2.0 BaseUnit attributes)
-UNITS = {
-    "m": {"m": 1},
-    "rad": {"rad": 1},
-    "s": {"s": 1},
-    "m/s": {"m": 1, "s": -1},
-    "rad/s": {"rad": 1, "s": -1},
-    "kg": {"kg": 1},
-    "kg.m": {"kg": 1, "m": 1},
-    "kg.m2": {"kg": 1, "m": 2},
-    "N": {"kg": 1, "m": 1, "s": -2},
-    "N.m": {"kg": 1, "m": 2, "s": -2},
-    "kg/s": {"kg": 1, "s": -1},
-    "kg.m/s": {"kg": 1, "m": 1, "s": -1},
-    "kg.m2/s": {"kg": 1, "m": 2, "s": -1},
-    "1/s": {"s": -1},
-    "1/s2": {"s": -2},
-}
-
+try:  # inside the FMU: packed into resources/ by fmu/build.py
+    from integrate import rk4_step
+    from units import BASE_UNITS as UNITS
+except ImportError:  # pythonfmu importing this file from the source tree at build time
+    from usvx.fmi.units import BASE_UNITS as UNITS
+    from usvx.model.integrate import rk4_step
 
 class UnitReal(Real):
     """pythonfmu's Real with a ``unit`` attribute (defined in the model's UnitDefinitions)."""
@@ -196,14 +186,9 @@ class Vessel3DOF(Fmi2Slave):
         h_max = self.max_step if self.max_step > 0.0 else 0.005
         n = max(1, int(math.ceil(step_size / h_max - 1e-9)))
         h = step_size / n
-        s = self._state
-        f = self._rhs
-        for _ in range(n):
-            k1 = f(s)
-            k2 = f([a + 0.5 * h * b for a, b in zip(s, k1)])
-            k3 = f([a + 0.5 * h * b for a, b in zip(s, k2)])
-            k4 = f([a + h * b for a, b in zip(s, k3)])
-            s = [a + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4)]
+        s = np.asarray(self._state, float)
+        for i in range(n):
+            s = rk4_step(lambda t, x: np.asarray(self._rhs(x)), current_time + i * h, s, h)
         if not all(math.isfinite(a) for a in s):
             return False
         self._state = s

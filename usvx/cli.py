@@ -1,4 +1,4 @@
-"""The `usvx` command line: parse, call, print, exit.
+"""The `usvx` command line: parse, call, print, exit (the method it runs: docs/method.md).
 
 Commands: run, validate, schema, bench, sweep, report, export-fmu, inspect.
 Exit codes: 0 success, 1 a run (or a sweep point) that failed, 2 bad input (nothing is run),

@@ -1,5 +1,7 @@
 """The two kinds of user-facing error usvx raises; the CLI prints them without a traceback.
 
+The consistency conditions behind FieldError are those of docs/method.md sections 4.3 and 5.2.
+
 - InputError: bad input found while reading a file; str(err) is the complete message.
 - FieldError: a value that is valid on its own but cannot work (a tube too large for the
   constraints, an FMU without the mapped variable, ...); `field` is the dotted scenario path,

@@ -1,4 +1,5 @@
-"""An experiment: build (the scenario resolved into its pipeline), checks, run.
+"""An experiment (docs/method.md sections 2-6): build (the scenario resolved into its pipeline),
+checks, run.
 
     exp = build(scenario)      # usvx.experiment.build: grid, reference, tube, P, MPC, plant
     first_step(exp)            # usvx.experiment.checks: the QP at t = 0 is feasible

@@ -1,4 +1,5 @@
-"""Benchmarks: the controller's time per step (linearization, tightening and QP together) and the
+"""Benchmarks (docs/method.md section 5.1 for the QP timed): the controller's time per step
+(linearization, tightening and QP together) and the
 run time of a whole closed loop. Figures are printed by `usvx bench`, never asserted by tests."""
 from __future__ import annotations
 

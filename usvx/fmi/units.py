@@ -1,4 +1,5 @@
-"""FMI unit definitions: unit name -> SI base-unit exponents, for <UnitDefinitions>.
+"""FMI unit definitions (docs/method.md section 7): unit name -> SI base-unit exponents, for
+<UnitDefinitions>.
 
 Standalone (no imports): fmu/build.py packs this file into the CyberShip II FMU, whose model
 imports it. The unit of each of usvx's signals is usvx.model.vessel.UNITS.

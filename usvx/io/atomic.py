@@ -1,4 +1,5 @@
-"""Atomic file writes: write to a temporary name unique to this process, then rename into place,
+"""Atomic file writes (used for every output; docs/method.md is not involved): write to a temporary name unique
+to this process, then rename into place,
 so a reader never sees half a file and two writers never share a temporary file."""
 from __future__ import annotations
 

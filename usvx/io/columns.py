@@ -1,4 +1,5 @@
-"""The timeseries columns: their names and their one owner (README, "Outputs").
+"""The timeseries columns: their names and their one owner (README, "Outputs"; the signals are
+defined in docs/method.md sections 3, 5.3 and 6.3).
 
 One row per sample t_k plus a final row (qp_status 'end') with the state at the end.
 """

@@ -1,4 +1,5 @@
-"""Writing a run's results: timeseries (Parquet, CSV), metrics.json, the resolved scenario, plots.
+"""Writing a run's results (docs/method.md section 6): timeseries (Parquet, CSV), metrics.json,
+the resolved scenario, plots.
 
 Every file is written atomically (usvx.io.atomic), so a reader never sees half a file.
 """

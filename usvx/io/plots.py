@@ -1,4 +1,4 @@
-"""Figures of one tube-MPC run (after Wang, Sun, Yu 2016).
+"""Figures of one tube-MPC run (after Wang, Sun, Yu 2016; docs/method.md sections 4-6).
 
 The only public function is :func:`write_plots`, which draws the run's
 figures as PNG files:

@@ -1,4 +1,5 @@
-"""One experiment from a built pipeline to its files: the code path shared by `usvx run` and sweeps."""
+"""One experiment from a built pipeline to its files (docs/method.md section 6): the code path shared
+by `usvx run` and sweeps."""
 from __future__ import annotations
 
 from pathlib import Path

@@ -29,6 +29,12 @@ def current(speed, direction):
     return speed * np.array([np.cos(direction), np.sin(direction), 0.0])
 
 
+def _amplitude_bound(amplitude) -> tuple[np.ndarray, float]:
+    """(|a_i|, ||a||): the bounds of a term that never exceeds its amplitude on any axis."""
+    a = np.abs(np.asarray(amplitude, float))
+    return a, float(np.linalg.norm(a))
+
+
 @dataclass(frozen=True)
 class NoDisturbance:
     def evaluate(self, t):
@@ -40,6 +46,8 @@ class NoDisturbance:
 
 @dataclass(frozen=True)
 class Sinusoid:
+    """d_i(t) = amplitude_i sin(frequency_i t + phase_i): [m/s, m/s, rad/s], rad/s, rad."""
+
     amplitude: tuple
     frequency: tuple
     phase: tuple
@@ -49,12 +57,13 @@ class Sinusoid:
         return sinusoid(np.asarray(t, float)[:, None], a, w, ph)
 
     def bound(self):
-        a = np.abs(np.asarray(self.amplitude, float))
-        return a, float(np.linalg.norm(a))
+        return _amplitude_bound(self.amplitude)
 
 
 @dataclass(frozen=True)
 class Current:
+    """Constant drift of `speed` m/s towards `direction` rad (earth frame)."""
+
     speed: float
     direction: float
 
@@ -82,12 +91,13 @@ class RandomBounded:
         return np.column_stack([np.interp(t, knots_t, knots[:, i]) for i in range(3)])
 
     def bound(self):
-        a = np.abs(np.asarray(self.amplitude, float))
-        return a, float(np.linalg.norm(a))
+        return _amplitude_bound(self.amplitude)
 
 
 @dataclass(frozen=True)
 class SumOf:
+    """The sum of several terms; its bounds are the sums of theirs."""
+
     terms: tuple
 
     def evaluate(self, t):

@@ -1,4 +1,5 @@
-"""Load YAML scenario files and turn every problem into a short, user-facing message.
+"""Load YAML scenario files and turn every problem into a short, user-facing message (no method:
+the fields' meaning is docs/method.md's).
 
 Messages name the file, the line (where possible), the field path and what is allowed, e.g.::
 

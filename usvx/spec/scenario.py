@@ -1,4 +1,5 @@
-"""Scenario schema: the plain, serializable description of one experiment.
+"""Scenario schema: the plain, serializable description of one experiment (each section's meaning:
+docs/method.md sections 1-6).
 
 Units are SI throughout: metres, seconds, radians, m/s, rad/s. Poses are
 earth-frame ``[x, y, psi]``; velocities are body-frame ``[u, v, r]``.
@@ -315,7 +316,8 @@ class Plant(Strict):
         default="auto", description="FMI version the FMU must implement ('auto': whichever it has)."
     )
     interface: Literal["auto", "cs", "me"] = Field(
-        default="auto", description="'cs' (Co-Simulation), 'me' (Model Exchange, RK4 in usvx) or 'auto' (CS if present)."
+        default="auto", description="'cs' (Co-Simulation), 'me' (Model Exchange, integrated by usvx with me_solver) or 'auto' "
+        "(CS if present)."
     )
     inputs: dict[Literal["u", "v", "r"], str] = Field(
         default={"u": "u", "v": "v", "r": "r"}, description="usvx's velocity commands -> FMU input names."

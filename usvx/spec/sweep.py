@@ -1,4 +1,5 @@
-"""The sweep file format: a base scenario, axes by dotted field path, repeats and random draws.
+"""The sweep file format: a base scenario, axes by dotted field path, repeats and random draws
+(every point is one experiment of docs/method.md sections 1-6).
 
 Values are lists or ranges; axes combine as a `product` (default) or `zip`; `repeat: N` runs
 each combination N times with seeds seed, seed+1, ..., written into `seed_fields` and used to

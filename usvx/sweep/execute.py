@@ -1,4 +1,5 @@
-"""Running sweep points: locally in worker processes or on a Dask distributed cluster.
+"""Running sweep points (docs/method.md sections 1-6 per point): locally in worker processes or on
+a Dask distributed cluster.
 
 Every point runs the same code path as `usvx run` (experiment.build, first_step, run, metrics).
 The driver hands each finished point to its callback (the CLI saves it in usvx.sweep.store at

@@ -1,4 +1,5 @@
-"""A sweep file's expansion into points: every point resolved and validated before anything runs.
+"""A sweep file's expansion into points: every point resolved and validated before anything runs
+(each point one experiment of docs/method.md sections 1-6).
 
 The file format is usvx.spec.sweep; a point's id is the hash of its resolved scenario.
 """

@@ -1,4 +1,5 @@
-"""A finished (or partial) sweep as one table: summary.parquet, the terminal table, and plots."""
+"""A finished (or partial) sweep as one table: summary.parquet, the terminal table, and plots
+(the metrics: docs/method.md sections 5-6)."""
 from __future__ import annotations
 
 import json

@@ -1,4 +1,5 @@
-"""A sweep's results on disk: OUT/points/<id>.json per finished point (written atomically),
+"""A sweep's results on disk (the metrics: docs/method.md sections 5-6): OUT/points/<id>.json per
+finished point (written atomically),
 OUT/runs/<id>/metrics.json, and the manifest OUT/sweep.json. A rerun skips the points whose
 resolved scenario (its hash, the id) is already stored."""
 from __future__ import annotations

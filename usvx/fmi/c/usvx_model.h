@@ -1,4 +1,4 @@
-/* Plant of usvx (METHOD.md eq. 1): eta_dot = R(psi) nu + d(t), shared by the FMI 2.0 and 3.0 wrappers.
+/* Plant of usvx (docs/method.md sections 1 and 7): eta_dot = R(psi) nu + d(t), shared by the FMI 2.0 and 3.0 wrappers.
  *
  * eta = [x, y, psi] (states and outputs), nu = [u, v, r] (inputs), d(t) the disturbance
  *   d_i = a_i sin(w_i t + phi_i) + [Vc cos beta, Vc sin beta, 0]_i
