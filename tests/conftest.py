@@ -1,13 +1,45 @@
+import os
 import pathlib
 import shutil
 import sys
 
 import pytest
+from hypothesis import settings
 
 from usvx.spec.loader import load_model
 from usvx.spec.scenario import Scenario
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+# Hypothesis profiles. `ci` (the default, also for the README's plain `python -m pytest -q`): the
+# examples are derived from each test's own source (derandomize), no example database, so every
+# run tests the same cases. `explore` (HYPOTHESIS_PROFILE=explore): many random examples, to hunt
+# for counterexamples by hand; whatever it finds becomes an @example of the test. The property
+# tests set no max_examples of their own, so the profile's count applies to each of them.
+settings.register_profile("ci", max_examples=50, derandomize=True, database=None, deadline=None, print_blob=True)
+settings.register_profile("explore", max_examples=2000, derandomize=False, deadline=None, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+def in_ci() -> bool:
+    """True under CI (.ci/run sets CI): a dependency or file that CI provides must then be there."""
+    return os.environ.get("CI", "").strip().lower() not in ("", "0", "false", "no")
+
+
+def unavailable(reason: str, module_level: bool = False):
+    """Skip with a one-line reason on a developer's machine; fail under CI, which installs it."""
+    reason = " ".join(str(reason).split())
+    if in_ci():
+        pytest.fail(f"{reason} (CI provides it, so this is an error there)", pytrace=False)
+    pytest.skip(reason, allow_module_level=module_level)
+
+
+def need_module(name: str, hint: str, module_level: bool = True):
+    """Import `name`, else unavailable(...) naming what to install (`hint`)."""
+    try:
+        return __import__(name)
+    except (ImportError, OSError) as err:  # OSError: a native library of the package is missing
+        unavailable(f"{name} cannot be imported ({type(err).__name__}: {err}); {hint}", module_level)
 
 
 @pytest.fixture(scope="session")

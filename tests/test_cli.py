@@ -315,7 +315,7 @@ class Bad:
     fragments: tuple[str, ...] = ()  # more text the message must contain
 
 
-BAD_CASES = [
+VALIDATE_CASES = [
     Bad("yaml_syntax", ("validate", "{f}"), "syntax_error.yaml", ("{f}:5:6: invalid YAML: ",),
         ("mapping values are not allowed",)),
     Bad("wrong_type", ("validate", "{f}"), "wrong_type.yaml", ("{f}:5: mpc.horizon: ",),
@@ -337,15 +337,21 @@ BAD_CASES = [
     Bad("infeasible_start", ("validate", "{f}"), "infeasible_start.yaml", ("{f}:5: vessel.initial_pose: ",),
         ("infeasible",)),
     Bad("missing_file_validate", ("validate", "{f}"), "does_not_exist.yaml", ("{f}: file not found",)),
-    # `run` stops at the same checks, before writing anything
-    Bad("run_wrong_type", ("run", "{f}", "--out", "{out}"), "wrong_type.yaml", ("{f}:5: mpc.horizon: ",)),
-    Bad("run_tube_too_large", ("run", "{f}", "--out", "{out}"), "tube_too_large.yaml", ("{f}:7: tube.w_max: ",)),
-    Bad("run_infeasible_start", ("run", "{f}", "--out", "{out}"), "infeasible_start.yaml",
-        ("{f}:5: vessel.initial_pose: ",)),
-    Bad("missing_file_run", ("run", "{f}", "--out", "{out}"), "does_not_exist.yaml", ("{f}: file not found",)),
+]
+# `run` stops at the same checks, before writing anything: every bad file again, with --out pointing
+# into the case's own empty working folder (a good file would have written there)
+RUN_CASES = [
+    Bad("run_" + c.id.removesuffix("_validate"), ("run", "{f}", "--out", "{out}"), c.file, c.where, c.fragments)
+    for c in VALIDATE_CASES
+] + [
     Bad("unknown_solver", ("run", str(PAPER), "--out", "{out}", "--solver", "foo"), None,
         ("--solver: ",), ("'foo'", "daqp", "hpipm", "osqp", "qpoases")),
+    # without --out the run would write its default output.dir, runs/{name}, in the working folder
+    Bad("run_default_out_tube_too_large", ("run", "{f}"), "tube_too_large.yaml", ("{f}:7: tube.w_max: ",)),
+    Bad("run_default_out_infeasible_start", ("run", "{f}"), "infeasible_start.yaml", ("{f}:5: vessel.initial_pose: ",)),
+    Bad("run_default_out_unknown_solver", ("run", str(PAPER), "--solver", "foo"), None, ("--solver: ",)),
 ]
+BAD_CASES = VALIDATE_CASES + RUN_CASES
 
 
 def _bad_path(case: Bad) -> str:
@@ -354,12 +360,14 @@ def _bad_path(case: Bad) -> str:
 
 @pytest.fixture(scope="module")
 def bad_results(work) -> dict[str, tuple[Out, Path]]:
-    """Run every bad-input case once, in parallel."""
+    """Run every bad-input case once, in parallel, each in its own empty working folder
+    (`{out}` is the folder `out` inside it); returns the result and that folder."""
 
     def one(case: Bad):
-        out = work / f"out_{case.id}"
-        args = [a.replace("{f}", _bad_path(case)).replace("{out}", str(out)) for a in case.args]
-        return case.id, (cli(*args, cwd=work), out)
+        cwd = work / f"bad_{case.id}"
+        cwd.mkdir()
+        args = [a.replace("{f}", _bad_path(case)).replace("{out}", str(cwd / "out")) for a in case.args]
+        return case.id, (cli(*args, cwd=cwd), cwd)
 
     with ThreadPoolExecutor(max_workers=max(2, min(8, os.cpu_count() or 2))) as pool:
         return dict(pool.map(one, BAD_CASES))
@@ -367,14 +375,14 @@ def bad_results(work) -> dict[str, tuple[Out, Path]]:
 
 def test_bad_fixtures_exist():
     for case in BAD_CASES:
-        if case.file and not case.id.startswith("missing"):
+        if case.file and not case.id.startswith(("missing", "run_missing")):
             assert (BAD / case.file).is_file(), case.file
     assert not (BAD / "does_not_exist.yaml").exists()
 
 
 @pytest.mark.parametrize("case", BAD_CASES, ids=[c.id for c in BAD_CASES])
 def test_bad_input_exits_2_with_one_short_message(case, bad_results):
-    res, out = bad_results[case.id]
+    res, cwd = bad_results[case.id]
     f = _bad_path(case)
     assert res.rc == 2, (res.rc, res.stdout, res.stderr)
     assert "Traceback" not in res.stderr and "Traceback" not in res.stdout
@@ -390,8 +398,9 @@ def test_bad_input_exits_2_with_one_short_message(case, bad_results):
     assert any(msg.startswith("error: " + p) for p in prefixes), (msg, prefixes)
     for frag in case.fragments:
         assert frag in msg, (frag, msg)
-    # nothing was run, nothing written
-    assert not out.exists()
+    if case.args[0] == "run":
+        # nothing was run, nothing written: neither the --out folder nor the default runs/{name}
+        assert sorted(p.name for p in cwd.iterdir()) == [], sorted(cwd.rglob("*"))
 
 
 def test_velocity_limits_message_points_at_the_limit_line(bad_results):
@@ -399,9 +408,28 @@ def test_velocity_limits_message_points_at_the_limit_line(bad_results):
     assert f"{BAD / 'velocity_min_above_max.yaml'}:6: constraints.velocity_max: the limit on v (3)" in res.stderr
 
 
-def test_no_output_in_working_directory(bad_results, work):
-    # bad input never falls back to the scenario's default output dir (runs/{name})
-    assert not (work / "runs").exists()
+def test_no_output_in_working_directory(bad_results):
+    """Bad input never falls back to the scenario's default output dir (runs/{name}, relative to the
+    working folder); the control run below shows that a good file run the same way writes there."""
+    default_out = [c.id for c in RUN_CASES if "{out}" not in c.args]
+    assert len(default_out) == 3
+    for case_id in default_out:
+        assert not (bad_results[case_id][1] / "runs").exists(), case_id
+
+
+def test_run_without_out_writes_the_default_output_dir(work):
+    """The control for the checks above: a valid scenario run without --out writes runs/{name}."""
+    data = _paper_data()
+    data["name"] = "short"
+    data["simulation"]["duration"] = 0.2
+    data.pop("output", None)
+    cwd = work / "default_out"
+    cwd.mkdir()
+    (cwd / "short.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
+    res = cli("run", "short.yaml", "--no-plots", "--quiet", cwd=cwd)
+    assert res.rc == 0, res.stderr
+    assert (cwd / "runs" / "short" / "metrics.json").is_file()
+    assert len(pd.read_parquet(cwd / "runs" / "short" / "timeseries.parquet")) == 3
 
 
 # ------------------------------------------------------- exit 1: failure mid-run

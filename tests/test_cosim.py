@@ -1,4 +1,4 @@
-"""The FMU driver (usvx.cosim) against the Modelica Reference FMUs: FMI 2.0 and 3.0, CS and ME,
+"""The FMU driver (usvx.fmi, docs/method.md section 6.2) against the Modelica Reference FMUs: FMI 2.0 and 3.0, CS and ME,
 and the mapping errors reported before a run starts (exit code 2)."""
 import os
 import shutil
@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import yaml
 
+from conftest import unavailable
 from usvx.errors import FieldError
 from usvx.fmi.session import FmuSession, read
 from usvx.fmi.variables import check_mapping
@@ -18,19 +19,23 @@ from usvx.fmi.variables import check_mapping
 ROOT = Path(__file__).resolve().parents[1]
 
 
+# the Reference FMUs these tests drive (the Van der Pol files differ in case between FMI 2 and 3)
+REFERENCE_FMUS = ("Dahlquist_fmi2.fmu", "Dahlquist_fmi3.fmu", "*der_Pol*_fmi2.fmu", "*der_Pol*_fmi3.fmu",
+                  "BouncingBall_fmi2.fmu", "BouncingBall_fmi3.fmu", "Feedthrough_fmi3.fmu")
+SETUP = "bash fmu/reference_fmus.sh DIR && export USVX_REFERENCE_FMUS=DIR"
+
+
 @pytest.fixture(scope="session")
-def ref_fmus(tmp_path_factory) -> Path:
-    """USVX_REFERENCE_FMUS (set by .ci/run), else fetched now with fmu/reference_fmus.sh."""
+def ref_fmus() -> Path:
+    """The folder $USVX_REFERENCE_FMUS (.ci/run fetches the FMUs and sets it). Nothing is downloaded
+    here: without it the tests skip, naming the set-up command, and under CI they fail."""
     env = os.environ.get("USVX_REFERENCE_FMUS")
-    if env and Path(env, "Dahlquist_fmi2.fmu").is_file():
-        return Path(env)
-    out = tmp_path_factory.mktemp("reference_fmus")
-    res = subprocess.run(["bash", str(ROOT / "fmu" / "reference_fmus.sh"), str(out)], capture_output=True, text=True)
-    if res.returncode != 0:
-        if os.environ.get("CI"):
-            pytest.fail(f"cannot fetch the Reference FMUs in CI: {res.stderr[-500:]}")
-        pytest.skip(f"Reference FMUs not available (no package index?): {res.stderr[-200:]}")
-    return out
+    if not env:
+        unavailable(f"USVX_REFERENCE_FMUS is not set: {SETUP}")
+    missing = [name for name in REFERENCE_FMUS if not any(Path(env).glob(name))]
+    if missing:
+        unavailable(f"USVX_REFERENCE_FMUS={env} lacks {', '.join(missing)}: {SETUP}")
+    return Path(env)
 
 
 @pytest.mark.parametrize("version", [2, 3])

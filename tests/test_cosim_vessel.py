@@ -42,7 +42,23 @@ def test_tube_mpc_tracks_with_the_dynamic_vessel(vessel_fmu, name):
     assert m["constraint_violations"] == 0
     # the ship follows: the error is dominated by the uncompensated current (0.02 m/s / 0.5 1/s = 0.04 m)
     assert max(m["max_abs_error"][:2]) < 0.05
-    assert m["final_error_in_tube"] is not None
+    # The tube is left on the way (README, 'Co-simulation': max ratio 13.3 on the paper's command,
+    # 1.25 on the circle): the ship's velocity lag adds lumped w that 'auto', sized for the current
+    # alone, does not allow for...
+    assert m["w_bound_exceeded"] is True
+    assert m["tube_max_ratio"] > 1.2
+    # ...but the run ends inside it: at the end only the uncompensated current acts, so e_y settles
+    # at V_c / |a_22| = 0.04 m (no integral action), while the box's y half-width is
+    # margin (V_c + linearization bound) / |a_22| >= 1.1 x 0.04 m, a ratio just under 1 / 1.1.
+    sc = exp.scenario
+    current = sc.plant.parameters["current_speed"]
+    assert sc.plant.parameters["current_direction"] == pytest.approx(np.pi / 2)  # the drift is along y
+    steady = current / abs(sc.gains.Lambda[1])
+    assert m["final_error"][1] == pytest.approx(steady, abs=1e-3)
+    assert exp.tube.halfwidth[1] >= sc.tube.auto_margin * steady
+    assert exp.tube.ratio(np.asarray(m["final_error"])) == pytest.approx(m["final_error"][1] / exp.tube.halfwidth[1], rel=1e-3)
+    assert 0.85 < exp.tube.ratio(np.asarray(m["final_error"])) < 1 / sc.tube.auto_margin + 1e-3
+    assert m["final_error_in_tube"] is True
     # the extra outputs are logged, and the thrust stays within the limits set in the scenario
     for col in ("fmu_u", "fmu_v", "fmu_r", "fmu_tau_X", "fmu_tau_Y", "fmu_tau_N"):
         assert col in ts.columns

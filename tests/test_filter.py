@@ -1,4 +1,4 @@
-"""Tests for usvx.pipeline.command_filter (METHOD.md section 2).
+"""Tests for usvx.control.reference.filter_command (docs/method.md section 2).
 
 The filter is eta_bar_ddot = wn^2 (eta_com - eta_bar) - 2 zeta wn eta_bar_dot per channel,
 from eta_bar(t0) = eta0, eta_bar_dot(t0) = 0. It is checked against
@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
@@ -145,7 +145,6 @@ def test_piecewise_linear_command_with_kinks_on_grid():
     assert np.max(np.abs(ref.eta_bar_dot - rate)) < 1e-8
 
 
-@settings(max_examples=50, deadline=None)
 @given(
     zeta=st.floats(0.05, 0.98),
     wn=st.floats(0.3, 8.0),

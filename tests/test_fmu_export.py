@@ -1,4 +1,4 @@
-"""FMU export of the plant (usvx.fmu.export): validity, three independent masters (fmpy, libcosimpy,
+"""FMU export of the plant (usvx.fmi.export, docs/method.md section 7): validity, three independent masters (fmpy, libcosimpy,
 ecospy and its `ecos` program), FMU state save/restore, tunable disturbance parameters.
 
 Every master drives the same piecewise-constant input sequence (u, v, r change every 0.5 s, 10 s,
@@ -23,11 +23,12 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from conftest import variant
+from conftest import need_module, unavailable, variant
 from usvx.errors import FieldError
 from usvx.fmi.export import GCC_FLAGS, ExportError, export_fmu
 
-fmpy = pytest.importorskip("fmpy", reason="fmpy cannot be imported")
+fmpy = need_module("fmpy", "pip install -e '.[test]'")
+from fmpy.fmi1 import FMICallException  # noqa: E402  (fmpy's error for an FMI call that fails)
 from fmpy.fmi2 import FMU2Slave  # noqa: E402
 from fmpy.fmi3 import FMU3Slave  # noqa: E402
 
@@ -190,12 +191,16 @@ def test_every_fmi_function_is_exported(fmus, version, tmp_path):
     assert [n for n in names if not hasattr(lib, n)] == []
 
 
-def test_wrong_guid_is_refused(fmus):
+def test_wrong_guid_is_refused(fmus, capfd):
     md = fmpy.read_model_description(str(fmus[2]))
     slave = FMU2Slave(guid="{00000000-0000-0000-0000-000000000000}", unzipDirectory=str(unzipped(fmus[2])),
                       modelIdentifier=md.coSimulation.modelIdentifier)
-    with pytest.raises(Exception):
+    # fmi2Instantiate returns NULL; fmpy then raises a plain Exception (no FMICallException: no status)
+    with pytest.raises(Exception, match=r"^Failed to instantiate model$") as err:
         slave.instantiate()
+    assert type(err.value) is Exception
+    log = capfd.readouterr()
+    assert f"fmi2Instantiate: wrong GUID {{00000000-0000-0000-0000-000000000000}}, expected {md.guid}" in log.out + log.err
 
 
 # ------------------------------------------------------------------------------- fmpy
@@ -264,12 +269,19 @@ def test_max_step(fmus, paper, version):
 
 
 @pytest.mark.parametrize("version", [2, 3])
-def test_fixed_parameters_and_outputs_cannot_be_set(fmus, version):
+def test_fixed_parameters_and_outputs_cannot_be_set(fmus, version, capfd):
     s, get, set_ = slave(fmus[version], version, x0=1.5, psi0=-0.5)
     assert get("x", "y", "psi") == [1.5, 0.0, -0.5]
-    for bad in ({"x0": 2.0}, {"max_step": 0.05}, {"x": 1.0}, {"d_x": 0.0}):
-        with pytest.raises(Exception):
+    setter = {2: "fmi2SetReal", 3: "fmi3SetFloat64"}[version]
+    capfd.readouterr()
+    for bad, why in (({"x0": 2.0}, "are fixed: set them before the end of initialization"),
+                     ({"max_step": 0.05}, "are fixed: set them before the end of initialization"),
+                     ({"x": 1.0}, "the outputs cannot be set"), ({"d_x": 0.0}, "the outputs cannot be set")):
+        with pytest.raises(FMICallException, match=rf"^{setter} failed with status 3 \(error\)\.$") as err:
             set_(**bad)
+        assert err.value.function == setter and err.value.status == 3  # fmiError, not a warning or fatal
+        log = capfd.readouterr()
+        assert f"{setter}: " in log.out + log.err and why in log.out + log.err, (bad, log)
     set_(sin_amplitude_x=0.0, u=1.0)  # tunable parameters and inputs can
     assert get("x0", "max_step", "sin_amplitude_x", "u") == [1.5, 0.01, 0.0, 1.0]
     s.terminate()
@@ -343,8 +355,8 @@ def test_libcosimpy(fmus, ref):
         from libcosimpy.CosimManipulator import CosimManipulator
         from libcosimpy.CosimObserver import CosimObserver
         from libcosimpy.CosimSlave import CosimLocalSlave
-    except ImportError as e:
-        pytest.skip(f"libcosimpy cannot be imported: {e}")
+    except (ImportError, OSError) as e:
+        unavailable(f"libcosimpy cannot be imported ({type(e).__name__}: {e}); pip install -e '.[test]'")
     log_output_level(CosimLogLevel.ERROR)
     md = fmpy.read_model_description(str(fmus[2]))
     vr = {v.name: v.valueReference for v in md.modelVariables}
@@ -365,10 +377,13 @@ def test_libcosimpy(fmus, ref):
 
 # ----------------------------------------------------------------------------- ecospy
 def import_ecospy():
+    """ecospy, else a skip (a failure under CI, whose .ci/run installs it and libtbb12)."""
     try:
         return importlib.import_module("ecospy")
-    except (ImportError, OSError) as e:  # OSError: its native library misses libtbb.so.12 (Debian: libtbb12)
-        pytest.skip(f"ecospy cannot be imported: {e}")
+    except OSError as e:  # its native library needs libtbb.so.12
+        unavailable(f"ecospy's native library cannot be loaded ({e}); apt-get install libtbb12")
+    except ImportError as e:
+        unavailable(f"ecospy cannot be imported ({e}); pip install -e '.[test]'")
 
 
 @pytest.mark.parametrize("version", [2, 3])

@@ -1,4 +1,4 @@
-"""Tests for usvx.pipeline.linearization (METHOD.md section 3-4).
+"""Tests for usvx.control.linearization (docs/method.md sections 3 and 3.1).
 
 - A(t) + B(t) K(t) = diag(Lambda) with B = R(psi_bar), and A(t) A(s) = 0 (numpy, broadcasting);
 - A is the Jacobian of eta_dot = R(psi) nu with respect to eta and B the one with respect to nu
@@ -11,14 +11,13 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
 from usvx.model.vessel import kinematics_sym, rotation
 from usvx.control.linearization import A_matrix, K_matrix, discretize_sym
 
-SETTINGS = settings(max_examples=50, deadline=None)
 finite = dict(allow_nan=False, allow_infinity=False)
 angle = st.floats(-4 * np.pi, 4 * np.pi, **finite)
 speed = st.floats(-5.0, 5.0, **finite)
@@ -38,7 +37,6 @@ def my_A(psi, u, v):
     return A
 
 
-@SETTINGS
 @given(psi=angle, u=speed, v=speed, Lambda=st.lists(lam, min_size=3, max_size=3))
 def test_A_plus_BK_is_Lambda(psi, u, v, Lambda):
     Lambda = np.array(Lambda)
@@ -50,7 +48,6 @@ def test_A_plus_BK_is_Lambda(psi, u, v, Lambda):
     np.testing.assert_allclose(A, my_A(psi, u, v), rtol=0, atol=1e-12)
 
 
-@SETTINGS
 @given(
     psi=st.lists(angle, min_size=12, max_size=12),
     u=st.lists(speed, min_size=12, max_size=12),
@@ -71,7 +68,6 @@ def test_broadcast_over_leading_axes(psi, u, v, Lambda):
             np.testing.assert_allclose(K[i, j], K_matrix(Lambda, psi[i, j], u[i, j], v[i, j]), rtol=0, atol=1e-12)
 
 
-@SETTINGS
 @given(p1=angle, u1=speed, v1=speed, p2=angle, u2=speed, v2=speed)
 def test_A_products_vanish(p1, u1, v1, p2, u2, v2):
     A1, A2 = A_matrix(p1, u1, v1), A_matrix(p2, u2, v2)
@@ -79,7 +75,6 @@ def test_A_products_vanish(p1, u1, v1, p2, u2, v2):
     np.testing.assert_array_equal(A2 @ A1, np.zeros((3, 3)))
 
 
-@SETTINGS
 @given(x=speed, y=speed, psi=angle, u=speed, v=speed, r=speed)
 def test_linearization_is_the_jacobian(x, y, psi, u, v, r):
     eta, nu = np.array([x, y, psi]), np.array([u, v, r])
@@ -147,7 +142,6 @@ coef_strategy = st.tuples(
 )
 
 
-@SETTINGS
 @given(coef=coef_strategy, t0=st.floats(0.0, 0.5))
 def test_exact_discretization_against_solve_ivp(coef, t0):
     ref, dt = reference(coef), 0.1

@@ -1,4 +1,8 @@
-"""The tube MPC's QP: solvers agree, constraints are those of eq. 16-18/24, the fallback of Theorem 1 works."""
+"""The tube MPC's QP (docs/method.md sections 4.3, 5.1, 5.4): solvers agree, constraints are those of
+eq. 16-18/24 (recomputed here), the upper input tightening binds where it should, the fallback of
+Theorem 1 works."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -9,6 +13,10 @@ from usvx.control.linearization import K_matrix
 from usvx.control.mpc import Plan, TubeMpc
 
 from conftest import variant
+from usvx.spec.loader import load_model
+from usvx.spec.scenario import Scenario
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -57,6 +65,79 @@ def test_plan_satisfies_dynamics_and_tightened_constraints(exp):
             s = tube.support_K(K)
             assert np.all(plan.omega_bar[j] >= pb.velocity_min + s - 1e-8)
             assert np.all(plan.omega_bar[j] <= pb.velocity_max - s + 1e-8)
+
+
+# ------------------------------------------------- the tightened input set, written out here
+
+
+def _R(psi):
+    c, s = np.cos(psi), np.sin(psi)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _A(psi, u, v):
+    A = np.zeros((3, 3))
+    A[0, 2] = -u * np.sin(psi) - v * np.cos(psi)
+    A[1, 2] = u * np.cos(psi) - v * np.sin(psi)
+    return A
+
+
+def tightened_input_bounds(exp, k):
+    """Bounds on omega_bar_j (N, 3) from docs/method.md section 4.3, recomputed from the reference:
+    K(t) = R(psi_bar)^T (Lambda - A(t)); support s_j = rho ||K_j|| (ball) or sum_i |K_ji| h_i (box),
+    h_i = w_i / |a_ii|; with absolute limits nu_bar(t) is subtracted; the tightest of the three nodes
+    t_j, t_j + dt/2, t_j+1 of each interval."""
+    pb, tube, S = exp.problem, exp.tube, exp.substeps
+    Lam = np.diag(pb.Lambda)
+    lo, hi = np.full((pb.horizon, 3), -np.inf), np.full((pb.horizon, 3), np.inf)
+    for j in range(pb.horizon):
+        for node in (2 * j, 2 * j + 1, 2 * j + 2):
+            g = k * 2 * S + node * S  # the fine grid has 2 S points per sample
+            psi, u, v = exp.ref.eta_bar[g, 2], exp.ref.nu_bar[g, 0], exp.ref.nu_bar[g, 1]
+            K = _R(psi).T @ (Lam - _A(psi, u, v))
+            if tube.shape == "ball":  # Lemma 1: rho = w_max / sqrt(eps (2 lambda - eps))
+                lam = np.abs(pb.Lambda).min()
+                eps = exp.scenario.tube.epsilon or lam
+                s = tube.w_norm / np.sqrt(eps * (2 * lam - eps)) * np.sqrt((K**2).sum(axis=1))
+            else:
+                s = np.abs(K) @ (tube.w_axes / np.abs(pb.Lambda))
+            nb = exp.ref.nu_bar[g] if pb.bounds_on == "absolute" else np.zeros(3)
+            lo[j] = np.maximum(lo[j], pb.velocity_min - nb + s)
+            hi[j] = np.minimum(hi[j], pb.velocity_max - nb - s)
+    return lo, hi
+
+
+def _offset_start():
+    sc = load_model(ROOT / "scenarios" / "offset_start.yaml", Scenario)
+    return sc, 0, None  # e = the initial offset
+
+
+UPPER_BOUND_CASES = {
+    # box tube, fixed set point, 2 m and 0.1 rad off: omega_bar_u, _v at 1 - s = 0.611 m/s
+    "offset_start_box": _offset_start,
+    # ball tube during the reference's fast transient (K(t) varies): the sway input binds
+    "paper_ball_transient": lambda: (load_model(ROOT / "scenarios" / "paper.yaml", Scenario), 3, [-0.5, -1.2, -0.3]),
+    # absolute limits: the bound is v_max - nu_bar(t) - s(t)
+    "paper_absolute_limits": lambda: (variant(load_model(ROOT / "scenarios" / "paper.yaml", Scenario),
+                                              constraints={"velocity_max": [7.0, 7.0, 2.0], "velocity_bounds_on": "absolute"}),
+                                      0, [-0.5, -1.2, -0.3]),
+}
+
+
+@pytest.mark.parametrize("case", list(UPPER_BOUND_CASES))
+def test_upper_input_tightening_is_active_and_respected(case):
+    """omega_bar <= v_max (- nu_bar) - s(t) in the returned plan, with equality somewhere (so a QP
+    built without the tightening, or with a wrong support, would put omega_bar above it)."""
+    sc, k, e = UPPER_BOUND_CASES[case]()
+    exp = experiment.build(sc)
+    e = np.asarray(sc.vessel.initial_pose) - exp.ref.eta_bar[0] if e is None else np.asarray(e)
+    plan = exp.controller.mpc.solve(e, exp.window(k))
+    assert plan.status == "ok"
+    lo, hi = tightened_input_bounds(exp, k)
+    assert np.all(plan.omega_bar <= hi + 1e-8), (plan.omega_bar - hi).max()
+    assert np.all(plan.omega_bar >= lo - 1e-8), (lo - plan.omega_bar).max()
+    active = np.abs(plan.omega_bar - hi) <= 1e-6
+    assert active.any(), (hi - plan.omega_bar).min()
 
 
 def test_prediction_matches_the_continuous_nominal(exp):

@@ -1,4 +1,5 @@
-"""The paper's experiment end to end, and the claims of Theorem 1 / Proposition 1 on it."""
+"""The paper's experiment end to end (docs/method.md section 9), and the claims of Theorem 1 /
+Proposition 1 on it (section 8)."""
 import numpy as np
 import pytest
 
@@ -48,14 +49,62 @@ def test_every_applied_input_respects_the_input_set(paper_run):
     assert np.all(ob > np.asarray(c.velocity_min)) and np.all(ob < np.asarray(c.velocity_max))
 
 
+def _R(psi):
+    c, s = np.cos(psi), np.sin(psi)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _dR(psi):
+    """dR/dpsi."""
+    c, s = np.cos(psi), np.sin(psi)
+    return np.array([[-s, -c, 0.0], [c, -s, 0.0], [0.0, 0.0, 0.0]])
+
+
+def _A(psi, u, v):
+    A = np.zeros((3, 3))
+    A[0, 2] = -u * np.sin(psi) - v * np.cos(psi)
+    A[1, 2] = u * np.cos(psi) - v * np.sin(psi)
+    return A
+
+
 def test_lumped_w_log_matches_its_definition(paper_run):
-    """w = e_dot - A e - B omega, with e_dot from finite differences of the logged error."""
+    """w = e_dot - A e - B omega (docs/method.md section 3), on every axis at every sample, with e_dot
+    from finite differences of the error along the run's own trajectory, and against the closed form
+    w = d + [R(psi) - R(psi_bar) - R'(psi_bar) e_psi] nu_bar + [R(psi) - R(psi_bar)] omega.
+
+    e_dot jumps at the samples (omega_bar does), so it is taken one-sided, inside interval k: the
+    interval is re-traced by the plant from the logged state and decision (it reproduces the next
+    logged pose exactly) and differenced at its first 5 substeps (h = 0.01 s, error O(h^4))."""
     exp, res, _ = paper_run
     ts = res.timeseries
+    S = exp.substeps
+    h = exp.problem.dt / S
+    col = lambda row, *names: row[list(names)].to_numpy(float)  # noqa: E731
+    fd_err, closed_err = np.zeros(3), np.zeros(3)
+    for k in range(len(ts) - 1):
+        row, nxt = ts.iloc[k], ts.iloc[k + 1]
+        eta, e = col(row, "x", "y", "psi"), col(row, "e_x", "e_y", "e_psi")
+        out = exp.plant.step(eta, col(row, "ebar_x", "ebar_y", "ebar_psi"),
+                             col(row, "omegabar_u", "omegabar_v", "omegabar_r"), 1.0, exp.nodes(k))
+        assert np.array_equal(out.eta[:, -1], col(nxt, "x", "y", "psi"))  # the run's own trajectory
+        i = k * 2 * S
+        e_sub = out.eta[:, :5].T - exp.ref.eta_bar[i:i + 10:2]  # e at t_k + j h, j = 0..4
+        e_dot = (-25 * e_sub[0] + 48 * e_sub[1] - 36 * e_sub[2] + 16 * e_sub[3] - 3 * e_sub[4]) / (12 * h)
+        psi_bar, nu_bar = row["psi_bar"], col(row, "u_bar", "v_bar", "r_bar")
+        omega, w = col(row, "omega_u", "omega_v", "omega_r"), col(row, "w_x", "w_y", "w_psi")
+        w_fd = e_dot - _A(psi_bar, nu_bar[0], nu_bar[1]) @ e - _R(psi_bar) @ omega
+        fd_err = np.maximum(fd_err, np.abs(w - w_fd))
+        d = np.array([0.1, 0.1, 0.05]) * np.sin(0.1 * row["t"])  # the paper's disturbance
+        w_closed = (d + (_R(row["psi"]) - _R(psi_bar) - _dR(psi_bar) * e[2]) @ nu_bar
+                    + (_R(row["psi"]) - _R(psi_bar)) @ omega)
+        closed_err = np.maximum(closed_err, np.abs(w - w_closed))
+    assert np.all(fd_err < 2e-6), fd_err  # measured 2.5e-7 (x), 2.0e-7 (y), 2.5e-9 (psi)
+    assert np.all(closed_err < 1e-12), closed_err
+    # not vacuous: w is of the size of the disturbance on x and y
+    assert np.abs(ts.w_x.to_numpy()[:-1]).max() > 0.05 and np.abs(ts.w_y.to_numpy()[:-1]).max() > 0.05
     # in the psi channel A has no entry and B is the identity: w_psi = e_psi_dot - omega_r = d_psi
     t = ts.t.to_numpy()
-    d_psi = 0.05 * np.sin(0.1 * t[:-1])
-    assert np.allclose(ts.w_psi.to_numpy()[:-1], d_psi, atol=1e-9)
+    assert np.allclose(ts.w_psi.to_numpy()[:-1], 0.05 * np.sin(0.1 * t[:-1]), atol=1e-9)
 
 
 def _conditions(sc):

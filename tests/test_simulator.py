@@ -1,4 +1,5 @@
-"""Tests for usvx.pipeline.simulator.interval_function (METHOD.md sections 1, 3, 4).
+"""Tests for usvx.plant.builtin.interval_function and usvx.model.integrate.rk4_step (docs/method.md
+sections 1, 3, 5.3 and 6.1).
 
 The closed loop of one sampling interval is written here independently,
 
@@ -7,8 +8,10 @@ The closed loop of one sampling interval is written here independently,
 
 with an analytic, kinematically consistent reference (nu_bar = R(psi_bar)^T eta_bar_dot) and an
 analytic disturbance d, and integrated with scipy's DOP853 at tight tolerances. The CasADi interval
-function (RK4 on a half-substep node grid) must agree with it, the error must decay like
-exp(Lambda t) to first order when nothing else acts, and its reported w must equal
+function (RK4 on a half-substep node grid) must agree with it to what RK4 at 10 substeps achieves
+(about 1e-11), its error must fall like h^4 (16x per halving of the substep) against that solution,
+and so must rk4_step's on an ODE with a closed-form solution; the error must decay like
+exp(Lambda t) to first order when nothing else acts, and the reported w must equal
 e_dot - A e - B omega from finite differences of the independent solution.
 """
 from __future__ import annotations
@@ -18,6 +21,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
+from usvx.model.integrate import rk4_step
 from usvx.plant.builtin import interval_function
 
 DT, S = 0.1, 10
@@ -77,9 +81,9 @@ def closed_loop(omega_bar, anc, d):
     return rhs
 
 
-def nodes(t0, d):
+def nodes(t0, d, substeps=S):
     """9 x (2S+1): eta_bar, nu_bar, d at every half substep of [t0, t0 + DT]."""
-    ts = t0 + np.arange(2 * S + 1) * DT / (2 * S)
+    ts = t0 + np.arange(2 * substeps + 1) * DT / (2 * substeps)
     return np.array([np.concatenate([eta_bar(t), nu_bar(t), d(t)]) for t in ts]).T
 
 
@@ -134,7 +138,7 @@ def test_interval_function_matches_solve_ivp(interval, anc, t0):
     eta0 = eta_bar(t0) + np.array([0.3, -0.2, 0.15])
     e_bar0 = np.array([0.1, 0.05, -0.05])
     times, out = run_usvx(interval, t0, eta0, e_bar0, OMEGA_BARS, anc, disturbance)
-    pieces = run_scipy(t0, eta0, e_bar0, OMEGA_BARS, anc, disturbance, rtol=1e-10)
+    pieces = run_scipy(t0, eta0, e_bar0, OMEGA_BARS, anc, disturbance, rtol=1e-12)
     np.testing.assert_allclose(out["eta"][0], eta0, atol=1e-15)
     np.testing.assert_allclose(out["e_bar"][0], e_bar0, atol=1e-15)
     worst = 0.0
@@ -144,7 +148,9 @@ def test_interval_function_matches_solve_ivp(interval, anc, t0):
         omega, nu, _, _ = control(t, x[:3], x[3:], OMEGA_BARS[k], anc)
         for key, ref in (("eta", x[:3]), ("e_bar", x[3:]), ("omega", omega), ("nu", nu)):
             worst = max(worst, np.abs(out[key][i] - ref).max())
-    assert worst < 1e-6
+    # RK4 at h = 0.01 s gives 1.6e-11 (closed loop) and 1.1e-13 (open loop) here; DOP853 at rtol
+    # 1e-12 is two orders more accurate. A third-order step would give ~1e-8 (see the order tests).
+    assert worst < {1.0: 5e-11, 0.0: 5e-13}[anc], worst
     if anc == 0.0:  # open loop: omega is exactly the held omega_bar
         held = np.vstack([np.tile(w, (S, 1)) for w in OMEGA_BARS] + [OMEGA_BARS[-1]])
         np.testing.assert_allclose(out["omega"], held, atol=1e-15)
@@ -210,6 +216,67 @@ def test_w_is_the_disturbance_on_the_reference(interval):
     np.testing.assert_allclose(out["w"][0], disturbance(t0), atol=1e-14)
     np.testing.assert_allclose(out["nu"][0], nu_bar(t0), atol=1e-14)
     _, out0 = run_usvx(interval, t0, eta_bar(t0), np.zeros(3), [np.zeros(3)], 1.0, NO_DISTURBANCE)
-    # no disturbance, consistent reference: the vessel tracks it exactly (up to RK4 rounding)
-    np.testing.assert_allclose(out0["w"], 0.0, atol=1e-8)
-    np.testing.assert_allclose(out0["nu"][-1], nu_bar(t0 + DT), atol=1e-8)
+    # no disturbance, consistent reference: the vessel tracks it up to RK4's error (e ~ 1e-13 after
+    # one interval, so nu - nu_bar = K e ~ 6e-13) and w, quadratic in e, is rounding
+    np.testing.assert_allclose(out0["w"], 0.0, atol=1e-14)
+    np.testing.assert_allclose(out0["nu"][-1], nu_bar(t0 + DT), atol=5e-12)
+
+
+# ------------------------------------------------------------------ order of the integration
+
+
+def _ode(t, x):
+    """x0' = cos(t) x0, x1' = -x1 + sin(3 t): time-dependent, with the closed form below."""
+    return np.array([np.cos(t) * x[0], -x[1] + np.sin(3 * t)])
+
+
+def _ode_solution(t, t0, x0):
+    particular = lambda s: (np.sin(3 * s) - 3 * np.cos(3 * s)) / 10  # noqa: E731
+    return np.array([x0[0] * np.exp(np.sin(t) - np.sin(t0)),
+                     (x0[1] - particular(t0)) * np.exp(-(t - t0)) + particular(t)])
+
+
+def test_rk4_step_is_fourth_order():
+    """Global error at t1 falls 16x when h is halved (a 3rd-order step: 8x, a 2nd-order one: 4x)."""
+    t0, t1, x0 = 0.3, 2.3, np.array([1.5, -0.7])
+    errors = []
+    for n in (10, 20, 40, 80):
+        h, x = (t1 - t0) / n, x0.copy()
+        for i in range(n):
+            x = rk4_step(_ode, t0 + i * h, x, h)
+        errors.append(np.abs(x - _ode_solution(t1, t0, x0)).max())
+    ratios = [a / b for a, b in zip(errors[:-1], errors[1:])]
+    assert all(12 < r < 20 for r in ratios), (errors, ratios)
+    assert errors[-1] < 1e-7  # and small in absolute terms (C h^4 with h = 0.025)
+
+
+def test_rk4_step_of_a_scalar_linear_ode_is_the_taylor_polynomial():
+    """For x' = lam x one step is exactly x (1 + z + z^2/2 + z^3/6 + z^4/24), z = lam h."""
+    for lam, h in ((-0.7, 0.3), (2.0, 0.05), (-5.0, 0.4)):
+        z = lam * h
+        got = rk4_step(lambda t, x: lam * x, 1.0, 2.0, h)
+        assert got == pytest.approx(2.0 * (1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24), rel=1e-14)
+
+
+def _end_state(f, substeps, t0, eta0, e_bar0, anc):
+    eta, e_bar = np.array(eta0, float), np.array(e_bar0, float)
+    for k, wb in enumerate(OMEGA_BARS):
+        res = f(eta, e_bar, wb, anc, nodes(t0 + k * DT, disturbance, substeps))
+        eta, e_bar = np.array(res[0])[:, -1], np.array(res[1])[:, -1]
+    return np.concatenate([eta, e_bar])
+
+
+@pytest.mark.parametrize("anc", [1.0, 0.0])
+def test_interval_function_is_fourth_order_in_the_substep(anc):
+    """The closed loop over 5 intervals at S = 1, 2, 4 substeps against DOP853 (rtol 1e-12): the error
+    at the end falls about 16x per doubling of S (measured 16.0-16.9; at S = 4 it is still 1e-12
+    (open loop) and 4e-10 (closed loop), well above the reference's own error)."""
+    t0 = 0.7
+    eta0 = eta_bar(t0) + np.array([0.3, -0.2, 0.15])
+    e_bar0 = np.array([0.1, 0.05, -0.05])
+    pieces = run_scipy(t0, eta0, e_bar0, OMEGA_BARS, anc, disturbance, rtol=1e-12)
+    exact = pieces[-1](t0 + len(OMEGA_BARS) * DT)
+    errors = [np.abs(_end_state(interval_function(LAMBDA, DT, n), n, t0, eta0, e_bar0, anc) - exact).max()
+              for n in (1, 2, 4)]
+    ratios = [a / b for a, b in zip(errors[:-1], errors[1:])]
+    assert all(12 < r < 20 for r in ratios), (errors, ratios)

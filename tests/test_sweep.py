@@ -36,7 +36,7 @@ from usvx.spec.loader import InputError
 from usvx.spec.scenario import Scenario
 from usvx.sweep import grid, report
 from usvx.spec.sweep import Arange, Linspace, SweepFile
-from conftest import console_script
+from conftest import console_script, need_module
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
@@ -507,7 +507,7 @@ def _stop(proc: subprocess.Popen) -> None:
 @pytest.fixture(scope="module")
 def dask_scheduler(tmp_path_factory):
     """Address of a real Dask cluster: $USVX_DASK_SCHEDULER, else a scheduler and 2 workers on 127.0.0.1."""
-    pytest.importorskip("distributed")
+    need_module("distributed", "pip install -e . (dask[distributed] is a dependency)", module_level=False)
     from distributed import Client
 
     address = os.environ.get("USVX_DASK_SCHEDULER")
@@ -842,3 +842,45 @@ def test_monte_carlo_robustness_summary(tmp_path):
     worst = rep.stdout.splitlines()[rep.stdout.splitlines().index("worst by tube_max_ratio:") + 2]
     assert int(worst.split()[0]) == int(df.point[df.tube_max_ratio.idxmax()])
     assert (out / "plots" / "by_disturbance_amplitude.png").is_file() and (out / "plots" / "by_seed.png").is_file()
+
+
+# ----------------------------------------------------------- point records are written atomically
+_TORN_SAVE = r"""
+import resource, signal, sys
+from pathlib import Path
+from usvx.sweep.grid import Point
+from usvx.sweep.store import Store
+
+store = Store(Path(sys.argv[1]))
+point = Point(index=0, values={"mpc.horizon": 10}, repeat=0, seed=None, scenario={}, id="p0")
+store.save(point, {"status": "ok", "error": None, "metrics": None, "note": "first"})
+# From here on no file of this process may grow past 200 bytes: the second record (100 kB) is
+# written in part, then the write fails with EFBIG (SIGXFSZ ignored), as on a full disk.
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+resource.setrlimit(resource.RLIMIT_FSIZE, (200, resource.getrlimit(resource.RLIMIT_FSIZE)[1]))
+try:
+    store.save(point, {"status": "ok", "error": None, "metrics": None, "note": "x" * 100_000})
+except OSError as err:
+    print("save failed:", err.errno)
+else:
+    print("save succeeded")
+"""
+
+
+def test_a_point_record_interrupted_mid_write_leaves_the_previous_one_intact(tmp_path):
+    """A save that fails halfway (the file size limit hit after 200 bytes) must leave no torn
+    points/<id>.json: the earlier complete record survives and a resume reads it (a write straight
+    to the final path would leave 200 bytes of the new record there, which a resume discards)."""
+    import errno
+
+    from usvx.sweep.store import Store
+
+    proc = subprocess.run([sys.executable, "-c", _TORN_SAVE, str(tmp_path)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == f"save failed: {errno.EFBIG}"  # the write really failed part-way
+    points = tmp_path / "points"
+    assert [p.name for p in points.iterdir()] == ["p0.json"]  # nor is a temporary file left behind
+    first = {"index": 0, "values": {"mpc.horizon": 10}, "repeat": 0, "seed": None, "status": "ok", "error": None,
+             "metrics": None, "note": "first"}
+    assert json.loads((points / "p0.json").read_text()) == first
+    assert Store(tmp_path).done() == {"p0": first}

@@ -1,4 +1,4 @@
-"""Tests for usvx.pipeline.tube (METHOD.md section 4, Lemma 1 and the box tube).
+"""Tests for usvx.control.tube (docs/method.md sections 4.1-4.4: Lemma 1, the box tube, tightening, `auto`).
 
 The deviation z = e - e_bar obeys z_dot = Lambda z + w. The tubes are checked by simulation of
 that linear system, integrated exactly for piecewise-constant w (zero-order hold from
@@ -15,7 +15,7 @@ import itertools
 import casadi as ca
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given
 from hypothesis import strategies as st
 from scipy.linalg import expm
 
@@ -23,10 +23,16 @@ from usvx.control.linearization import K_matrix
 from usvx.control.tube import design, linearization_error_bound
 from usvx.errors import FieldError
 
-SETTINGS = settings(max_examples=50, deadline=None)
 lam_st = st.lists(st.floats(-3.0, -0.2), min_size=3, max_size=3)
 seed_st = st.integers(0, 2**32 - 1)
 TOL = 1 + 1e-9
+
+
+def scaled_norm(v) -> float:
+    """Euclidean norm without underflow or overflow: the vector is divided by its largest entry first."""
+    v = np.abs(np.asarray(v, float))
+    big = v.max()
+    return float(big * np.sqrt(np.sum((v / big) ** 2))) if big > 0 else 0.0
 
 
 def zoh(Lambda, h):
@@ -83,7 +89,6 @@ def ball_disturbance(mode, rng, Lambda, w_max, hold):
     return w_of
 
 
-@SETTINGS
 @given(
     Lambda=lam_st,
     w_max=st.floats(0.01, 2.0),
@@ -93,6 +98,10 @@ def ball_disturbance(mode, rng, Lambda, w_max, hold):
     on_slow_axis=st.booleans(),
     seed=seed_st,
 )
+# a start 1e-9 from the centre of the unit ball: the ratio must be 1e-9, not the 0 that the old
+# |z| <= 1e-9 cut (then applied on every axis) made of it
+@example(Lambda=[-1.0, -1.0, -1.0], w_max=1.0, eps_frac=1.0, r_frac=1e-9, mode="random", on_slow_axis=False, seed=0)
+@example(Lambda=[-1.0, -1.0, -1.0], w_max=1.0, eps_frac=1.0, r_frac=1e-9, mode="slow", on_slow_axis=True, seed=0)
 def test_ball_is_robustly_invariant(Lambda, w_max, eps_frac, r_frac, mode, on_slow_axis, seed):
     rng = np.random.default_rng(seed)
     Lambda = np.array(Lambda)
@@ -112,7 +121,6 @@ def test_ball_is_robustly_invariant(Lambda, w_max, eps_frac, r_frac, mode, on_sl
     assert mine.max() <= TOL
 
 
-@SETTINGS
 @given(Lambda=lam_st, w_max=st.floats(0.01, 2.0), excess=st.floats(1.02, 3.0))
 def test_ball_can_be_left_by_a_larger_w(Lambda, w_max, excess):
     """With ||w|| = excess * w_max along the slowest axis, z leaves the eps = lambda ball."""
@@ -143,7 +151,6 @@ def test_ball_radius_sized_on_the_fastest_axis_would_fail():
     assert design("ball", Lambda, None, w_max).ratio(z).max() <= TOL
 
 
-@SETTINGS
 @given(Lambda=lam_st, w_max=st.floats(1e-3, 10.0), eps_frac=st.floats(0.01, 1.99))
 def test_ball_radius_minimal_at_eps_equal_lambda(Lambda, w_max, eps_frac):
     lam = min(abs(x) for x in Lambda)
@@ -167,7 +174,6 @@ def test_ball_epsilon_out_of_range_is_rejected(eps):
     assert info.value.field == "tube.epsilon"
 
 
-@SETTINGS
 @given(Lambda=lam_st, w_max=st.floats(1e-3, 10.0), eps_frac=st.floats(0.01, 1.99), seed=seed_st)
 def test_initial_box_is_inside_the_ball(Lambda, w_max, eps_frac, seed):
     lam = min(abs(x) for x in Lambda)
@@ -184,7 +190,6 @@ def test_initial_box_is_inside_the_ball(Lambda, w_max, eps_frac, seed):
 # ------------------------------------------------------------------ box
 
 
-@SETTINGS
 @given(
     Lambda=lam_st,
     w_axes=st.lists(st.floats(0.01, 2.0), min_size=3, max_size=3),
@@ -218,7 +223,6 @@ def test_box_is_robustly_invariant(Lambda, w_axes, start, mode, seed):
     assert mine.max() <= TOL
 
 
-@SETTINGS
 @given(Lambda=lam_st, w_axes=st.lists(st.floats(0.01, 2.0), min_size=3, max_size=3),
        axis=st.integers(0, 2), excess=st.floats(1.02, 3.0), seed=seed_st)
 def test_box_can_be_left_by_a_larger_w(Lambda, w_axes, axis, excess, seed):
@@ -231,15 +235,31 @@ def test_box_can_be_left_by_a_larger_w(Lambda, w_axes, axis, excess, seed):
     assert tube.ratio(z).max() > 1 + 0.5 * (excess - 1) * (1 - np.exp(-np.abs(Lambda[axis]) * 12))
 
 
-@SETTINGS
 @given(Lambda=lam_st, w_axes=st.lists(st.floats(0.0, 2.0), min_size=3, max_size=3))
+@example(Lambda=[-3.0, -3.0, -3.0], w_axes=[0.0, 0.0, 2.0799558976563178e-158])  # found by the explore profile
 def test_box_is_inside_the_ball_of_the_same_norm_bound(Lambda, w_axes):
-    """|w_i| <= w_i_max implies ||w|| <= ||w_max||: the box fits in that ball (METHOD.md section 4)."""
+    """|w_i| <= w_i_max implies ||w|| <= ||w_max||: the box fits in that ball (docs/method.md section 4.2).
+
+    Norms in a scaled form (np.linalg.norm squares first: for w ~ 1e-158 the squares are subnormal
+    and the norm comes out 1e-8 short, which made the ball look smaller than the box)."""
     w_axes = np.array(w_axes)
-    box = design("box", Lambda, w_axes, float(np.linalg.norm(w_axes)))
-    ball = design("ball", Lambda, None, float(np.linalg.norm(w_axes)))
-    assert np.linalg.norm(box.halfwidth) <= ball.halfwidth[0] * (1 + 1e-12) + 1e-300
-    np.testing.assert_allclose(box.radius, np.linalg.norm(box.halfwidth))
+    box = design("box", Lambda, w_axes, scaled_norm(w_axes))
+    ball = design("ball", Lambda, None, scaled_norm(w_axes))
+    assert scaled_norm(box.halfwidth) <= ball.halfwidth[0] * (1 + 1e-12) + 1e-300
+    if np.max(w_axes) > 1e-150:  # TubeDesign.radius uses np.linalg.norm: exact only above underflow
+        np.testing.assert_allclose(box.radius, scaled_norm(box.halfwidth), rtol=1e-14)
+
+
+@pytest.mark.parametrize("shape", ["ball", "box"])
+@pytest.mark.parametrize("size", [1e-9, 1e-12, 1e-100])  # (below ~1e-154 the squares in a norm underflow)
+def test_ratio_of_a_tiny_deviation_is_not_rounded_to_zero(shape, size):
+    """On axes of non-zero width the ratio is |z| / rho (ball) or max |z_i| / h_i (box) however small
+    z is: the 1e-9 cut belongs to zero-width axes only."""
+    tube = design(shape, [-1.0, -1.0, -1.0], [1.0, 1.0, 1.0], 1.0)  # ball rho = 1, box h = 1
+    z = size * np.array([0.6, 0.0, 0.8])
+    expected = size * (1.0 if shape == "ball" else 0.8)
+    np.testing.assert_allclose(tube.ratio(z), expected, rtol=1e-12)
+    np.testing.assert_allclose(tube.ratio(np.stack([z, -z, np.zeros(3)])), [expected, expected, 0.0], rtol=1e-12)
 
 
 def test_box_ratio_with_a_zero_width_axis():
@@ -247,6 +267,8 @@ def test_box_ratio_with_a_zero_width_axis():
     np.testing.assert_allclose(tube.ratio(np.array([0.05, -0.1, 0.0])), 1.0)
     np.testing.assert_allclose(tube.ratio(np.array([0.05, 0.0, 1e-12])), 0.5)
     assert tube.ratio(np.array([0.0, 0.0, 1e-6])) == np.inf
+    point = design("ball", [-1.0, -1.0, -1.0], None, 0.0)  # a zero-radius ball: the same rule
+    assert point.ratio(np.array([1e-12, 0.0, 0.0])) == 0.0 and point.ratio(np.array([1e-6, 0.0, 0.0])) == np.inf
 
 
 # ------------------------------------------------------------------ support of K Omega
@@ -276,7 +298,6 @@ def support_sym(tube, K):
     return np.array(ca.Function("support", [k], [tube.support_K_sym(k)])(K)).ravel()
 
 
-@SETTINGS
 @given(Lambda=lam_st, w_max=st.floats(0.01, 2.0), eps_frac=st.floats(0.05, 1.95), seed=seed_st)
 def test_support_K_ball_against_sampled_maximum(Lambda, w_max, eps_frac, seed):
     lam = min(abs(x) for x in Lambda)
@@ -291,7 +312,6 @@ def test_support_K_ball_against_sampled_maximum(Lambda, w_max, eps_frac, seed):
     np.testing.assert_allclose(support_sym(tube, K), s, rtol=1e-12)
 
 
-@SETTINGS
 @given(Lambda=lam_st, w_axes=st.lists(st.floats(0.0, 2.0), min_size=3, max_size=3), seed=seed_st)
 def test_support_K_box_against_vertices(Lambda, w_axes, seed):
     tube = design("box", Lambda, np.array(w_axes), float(np.linalg.norm(w_axes)))
@@ -341,12 +361,21 @@ def disk(rng, n, radius):
     return np.stack([r * np.cos(ang), r * np.sin(ang)], axis=1)
 
 
-@SETTINGS
 @given(
     eps=st.floats(0.0, 1.5), speed=st.floats(0.0, 5.0), lam_xy=st.floats(0.0, 5.0),
     e_xy=st.floats(0.0, 3.0), seed=seed_st,
 )
+# a speed whose square is subnormal: np.linalg.norm of nu_bar came out up to 10% short there, so
+# the "unit" adversarial direction was longer than 1 and omega broke the bound the lemma assumes
+@example(eps=1.0, speed=1e-160, lam_xy=5.0, e_xy=3.0, seed=0)
+@example(eps=1.5, speed=5e-324, lam_xy=0.0, e_xy=0.0, seed=1)  # the smallest subnormal speed
 def test_linearization_error_bound_holds(eps, speed, lam_xy, e_xy, seed):
+    """The remainder of section 3 against the bound of section 4.4, at any scale of the speed.
+
+    Norms of planar vectors are taken with np.hypot (scaled internally, no underflow), and the
+    rounding allowance is relative to the size of the terms (speed, lam_xy e_xy), so the check
+    keeps its meaning for speeds down to the subnormal range instead of vanishing into an
+    absolute tolerance."""
     rng = np.random.default_rng(seed)
     n = 2000
     psi = rng.uniform(-np.pi, np.pi, n)
@@ -361,15 +390,21 @@ def test_linearization_error_bound_holds(eps, speed, lam_xy, e_xy, seed):
     # adversarial third: omega = |omega| J nu_bar / |nu_bar| adds in phase with the nu_bar term
     adv = slice(0, n // 3)
     J = np.array([[0.0, -1.0], [1.0, 0.0]])
-    nb = nu_bar[adv, :2]
-    nrm = np.linalg.norm(nb, axis=1, keepdims=True)
+    # unit vectors in a scaled form: divide by the largest component first, so that neither the
+    # square (underflow) nor the rounding of a subnormal norm can make them longer than 1
+    big = np.abs(nu_bar[adv, :2]).max(axis=1, keepdims=True)
+    nb = nu_bar[adv, :2] / np.where(big > 0, big, 1.0)
+    nrm = np.hypot(nb[:, 0], nb[:, 1])[:, None]
     dirs = np.where(nrm > 0, nb @ J.T / np.where(nrm > 0, nrm, 1), 0.0)
+    assert np.all(np.hypot(dirs[:, 0], dirs[:, 1]) <= 1 + 1e-15)  # omega within the lemma's assumption
     omega[adv, :2] = dirs * (lam_xy * e_xy + speed * np.abs(e[adv, 2]))[:, None]
     omega[:, 2] = rng.uniform(-2, 2, n)
     rem = remainder(psi, e, nu_bar, omega)
     bound = linearization_error_bound(eps, speed, lam_xy, e_xy)
     np.testing.assert_allclose(rem[:, 2], 0.0, atol=1e-12)  # the heading channel is linear
-    assert np.all(np.linalg.norm(rem[:, :2], axis=1) <= bound * (1 + 1e-9) + 1e-12)
+    # rounding in remainder(): a few ulps of the terms it subtracts, |nu_bar| + |omega|
+    rounding = 1e-14 * (speed * (1 + eps) + lam_xy * e_xy) + 1e-300
+    assert np.all(np.hypot(rem[:, 0], rem[:, 1]) <= bound * (1 + 1e-9) + rounding)
 
 
 def test_linearization_error_bound_is_tight_for_small_heading_error():

@@ -2,7 +2,6 @@
 interface and validation, rest, velocity steps, thrust saturation against an independent
 integration of the equations, drift with a current, and the circle of radius u/r."""
 import math
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -11,20 +10,13 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from conftest import need_module
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _need(module: str):
-    try:
-        return __import__(module)
-    except ImportError:
-        if os.environ.get("CI"):
-            pytest.fail(f"{module} is needed for the vessel FMU tests (test extras)")
-        pytest.skip(f"{module} not installed", allow_module_level=True)
-
-
-_need("pythonfmu")
-fmpy = _need("fmpy")
+need_module("pythonfmu", "pip install -e '.[test]'")
+fmpy = need_module("fmpy", "pip install -e '.[test]'")
 from fmpy import extract, read_model_description  # noqa: E402
 from fmpy.fmi2 import FMU2Slave  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
