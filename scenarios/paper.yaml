@@ -40,5 +40,6 @@ controller:
 simulation:
   duration: 20.0
   substeps: 10
+  steady_window: 5.0       # the metric steady_error_xy: max planar error over the last 5 s
 output:
   dir: runs/paper

@@ -1,8 +1,9 @@
 """Golden runs: every shipped scenario gives the results recorded before the layout change.
 
 The references in tests/golden/ were recorded by tests/golden/record.py on main at commit 28117a7
-(before issue 7 moved any code). Every column of the timeseries and every metric must agree to
-1e-12 (absolute), except the timings (solve_time_us, wall_time_s). The FMU scenarios build their
+(before issue 7 moved any code). Every recorded column of the timeseries and every recorded metric
+must agree to 1e-12 (absolute), except the timings (solve_time_us, wall_time_s); columns and
+metrics added later are not compared. The FMU scenarios build their
 FMUs first (usvx's exporter, pythonfmu for CyberShip II).
 """
 from __future__ import annotations
@@ -45,10 +46,14 @@ def _assert_close(a, b, where: str):
 @pytest.mark.parametrize("name", record.SCENARIOS)
 def test_scenario_reproduces_its_golden_run(name, work):
     out = record.run(name, work)
-    _assert_close(record.comparable_metrics(out), json.loads((GOLDEN / name / "metrics.json").read_text()), name)
+    golden = json.loads((GOLDEN / name / "metrics.json").read_text())
+    fresh = record.comparable_metrics(out)
+    # metrics added since the recording are not compared; every recorded one must be unchanged
+    _assert_close({k: fresh[k] for k in golden if k in fresh}, golden, name)
+    assert golden.keys() <= fresh.keys(), f"{name}: metrics gone: {sorted(golden.keys() - fresh.keys())}"
     new = pd.read_parquet(out / "timeseries.parquet").drop(columns=list(record.IGNORED & {"solve_time_us"}))
     old = pd.read_parquet(GOLDEN / name / "timeseries.parquet").drop(columns=["solve_time_us"])
-    assert list(new.columns) == list(old.columns)
+    assert list(new.columns[:len(old.columns)]) == list(old.columns)  # new columns may follow the recorded ones
     for col in old.columns:
         if not pd.api.types.is_numeric_dtype(old[col]):
             assert new[col].tolist() == old[col].tolist(), f"{name}: column {col}"

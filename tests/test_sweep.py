@@ -301,6 +301,20 @@ def test_load_resolves_the_base_relative_to_the_sweep_file(tmp_path, monkeypatch
     assert sw.name == "sweep" and pts[0].scenario["simulation"]["duration"] == 2.5
 
 
+def test_several_bases_run_the_grid_on_each(tmp_path):
+    """base: [a, b] gives every axis combination on each base, in order, with a 'base' value."""
+    write_base(tmp_path, name="a.yaml", duration=2.0)
+    write_base(tmp_path, name="b.yaml", duration=3.0)
+    write_sweep(tmp_path, base=["a.yaml", "b.yaml"], axes={"mpc.horizon": [10, 20], "tube.shape": ["ball", "box"]})
+    sw, pts = grid.load(tmp_path / "sweep.yaml")
+    assert sw.axis_names() == ["base", "mpc.horizon", "tube.shape"]
+    assert [p.index for p in pts] == list(range(8))
+    assert [(p.values["base"], p.values["mpc.horizon"], p.values["tube.shape"]) for p in pts] == [
+        (b, h, t) for b in ("a.yaml", "b.yaml") for h in (10, 20) for t in ("ball", "box")]
+    assert [p.scenario["simulation"]["duration"] for p in pts] == [2.0] * 4 + [3.0] * 4
+    assert len({p.id for p in pts}) == 8
+
+
 def test_axis_over_a_seed_field_is_kept():
     pts = grid.expand(sweep({"axes": {"disturbance.seed": [1, 2, 3]}}), resolved(PAPER_RANDOM), "s.yaml")
     assert [p.scenario["disturbance"]["seed"] for p in pts] == [1, 2, 3]

@@ -84,6 +84,7 @@ def _summary(m: dict) -> str:
         ("constraint violations", f"{m['constraint_violations']} (max {m['max_constraint_violation']:.3g})"),
         ("tube", f"{m['tube_size']['shape']}, half-widths {f(m['tube_size']['halfwidth'])}"),
         ("tube max ratio", f(m["tube_max_ratio"])),
+        (f"steady planar error (last {m['steady_window_s']:g} s)", f(m["steady_error_xy"])),
         ("w seen / bound", f"{m['w_norm_max_seen']:.4g} (norm) / {f(m['tube_size']['w_bound'])}"
                            f"{'  EXCEEDED' if m['w_bound_exceeded'] else ''}"),
         ("infeasible steps", str(m["infeasible_steps"])),
@@ -214,7 +215,7 @@ def sweep(
     if not quiet:
         typer.echo(f"{sw.name}: {len(points)} points, {len(points) - len(todo)} already done, {len(todo)} to run "
                    f"({'Dask at ' + scheduler if scheduler else f'{workers or os.cpu_count()} local workers'}) -> {dest}")
-    axes = list(sw.axes) + list(sw.random)
+    axes = sw.axis_names()
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     failed = [0]
@@ -263,6 +264,8 @@ def report(
     out: Path = typer.Argument(..., help="Output folder of a sweep."),
     sort_by: Optional[str] = typer.Option(None, "--sort-by", help="Metric the table ranks by."),
     plots: bool = typer.Option(True, "--plots/--no-plots", help="Re-draw OUT/plots."),
+    columns: Optional[str] = typer.Option(None, "--columns", help="Instead of the ranking: every point's values of "
+                                          "these summary columns (comma-separated), as a Markdown table."),
 ):
     """Re-print the table and re-draw the plots of a finished sweep."""
     import pandas as pd
@@ -274,6 +277,13 @@ def report(
         _fail(f"{out}: not a sweep output folder (needs sweep.json and summary.parquet)")
     meta = json.loads(manifest.read_text())
     df = pd.read_parquet(summary)
+    if columns is not None:
+        names = [c.strip() for c in columns.split(",") if c.strip()]
+        missing = [c for c in names if c not in df.columns]
+        if missing:
+            _fail(f"--columns: no column {', '.join(map(repr, missing))} in {summary} (it has: {', '.join(df.columns)})")
+        typer.echo(rep.markdown(df.sort_values("point")[names]))
+        return
     typer.echo(rep.table(df, meta["axes"], sort_by or meta["sort_by"]))
     if plots:
         rep.plots(df, meta["axes"], out / "plots")

@@ -9,6 +9,7 @@ import numpy as np
 
 from .linearization import K_matrix
 from .mpc import Plan, TubeMpc
+from .nmpc import Nmpc
 
 
 @dataclass
@@ -27,13 +28,13 @@ class Decision:
 class Controller:
     """Receding-horizon logic around a TubeMpc: the feasible fallback of Theorem 1.
 
-    kind: 'tube' | 'nominal' | 'feedback'. If a QP fails, the shifted previous plan is applied
+    kind: 'tube' | 'offset_free' | 'nominal' | 'nmpc' | 'feedback'. If a QP fails, the shifted previous plan is applied
     (its omega_bar beyond the horizon is the terminal law K(t) e_bar), starting from the
     nominal state e_bar*(t_k) that the simulator carried over from the last interval.
     """
 
     kind: str
-    mpc: TubeMpc | None
+    mpc: TubeMpc | Nmpc | None
     Lambda: np.ndarray
     _plan: Plan | None = field(default=None, repr=False)
     _shift: int = 0
@@ -50,7 +51,7 @@ class Controller:
             raise InfeasibleStart(f"the first MPC problem is {reason}")
         self._shift += 1
         N = self.mpc.problem.horizon
-        e_bar0 = e_bar_carried if self.kind == "tube" else e
+        e_bar0 = e_bar_carried if self.kind in ("tube", "offset_free") else e
         if self._shift < N:
             omega = self._plan.omega_bar[self._shift]
         else:

@@ -45,6 +45,7 @@ class MpcProblem:
     tube: TubeDesign | None  # None: the nominal MPC (no tightening, e_bar_0 = e)
     terminal_box: np.ndarray  # half-widths of the box inscribed in E_f
     discretization: str = "exact"
+    compensation: np.ndarray | None = None  # offset-free: bound on |d_hat_i| (earth frame), tightens V too
 
     @property
     def state_bound(self) -> np.ndarray:
@@ -68,6 +69,56 @@ def window_width(horizon: int) -> int:
     return 2 * horizon + 1
 
 
+def hessian(pb: MpcProblem) -> ca.DM:
+    """Cost Hessian over x = [e_bar_0, omega_bar_0, ..., e_bar_N]: blocks dt Q, dt R, ..., P."""
+    N = pb.horizon
+    nv = NX * (N + 1) + NU * N
+    H = ca.DM(nv, nv)
+    for k in range(N):
+        o = k * (NX + NU)
+        H[o:o + NX, o:o + NX] = pb.dt * pb.Q
+        H[o + NX:o + NX + NU, o + NX:o + NX + NU] = pb.dt * pb.R
+    o = N * (NX + NU)
+    H[o:o + NX, o:o + NX] = pb.P
+    return ca.sparsify(H)
+
+
+def input_bounds_sym(pb: MpcProblem, ref, k: int):
+    """Bounds on omega_bar_k: V (-) K(t) Omega (-) the compensation's support, the tightest over the
+    interval's three nodes (docs/method.md sections 4.3 and 5.6). ref: 4 x (2N+1) CasADi window."""
+    vmin, vmax = ca.DM(pb.velocity_min), ca.DM(pb.velocity_max)
+    tube = pb.tube
+    lo, hi = -BIG * ca.DM.ones(NU), BIG * ca.DM.ones(NU)
+    for j in (2 * k, 2 * k + 1, 2 * k + 2):
+        s = tube.support_K_sym(K_sym(pb.Lambda, ref[0, j], ref[1, j], ref[2, j])) if tube else ca.DM.zeros(NU)
+        if pb.compensation is not None:
+            s = s + compensation_support_sym(pb.compensation, ref[0, j])
+        nu_bar = ref[1:4, j] if pb.bounds_on == "absolute" else ca.DM.zeros(NU)
+        lo = ca.fmax(lo, vmin - nu_bar + s)
+        hi = ca.fmin(hi, vmax - nu_bar - s)
+    return lo, hi
+
+
+def compensation_support_sym(bound, psi):
+    """Support, per body-frame row, of B(t)^-1 d_hat = R(psi_bar)^T d_hat over the box |d_hat_i| <= bound_i."""
+    c, s = ca.fabs(ca.cos(psi)), ca.fabs(ca.sin(psi))
+    return ca.vertcat(c * bound[0] + s * bound[1], s * bound[0] + c * bound[1], bound[2])
+
+
+def terminal_bounds(pb: MpcProblem, lbx: list, ubx: list):
+    """Append the terminal box (inside the tightened state set) to the bounds; return them stacked."""
+    term = np.minimum(pb.state_bound, pb.terminal_box)
+    lbx.append(ca.DM(-term)), ubx.append(ca.DM(term))
+    return ca.vertcat(*lbx), ca.vertcat(*ubx)
+
+
+def plan_status(x: np.ndarray, viol: float, empty: float) -> str:
+    """'ok' when x is finite and satisfies every constraint to 1e-6; 'infeasible' for crossed bounds."""
+    if float(empty) > 1e-12:
+        return "infeasible"
+    return "ok" if np.all(np.isfinite(x)) and float(viol) <= 1e-6 else "failed"
+
+
 class TubeMpc:
     """The QP of an MpcProblem, built once. `solve(e, window)` per sample.
 
@@ -79,24 +130,13 @@ class TubeMpc:
         N = problem.horizon
         self.nv = NX * (N + 1) + NU * N
         self.data, A_sparsity = self._build_data_function()
-        self.H = self._hessian()
+        self.H = hessian(problem)
         self.qp = qp_factory.make(solver, self.H.sparsity(), A_sparsity, N, NX, NU)
         self.ie = np.array([[k * (NX + NU) + i for i in range(NX)] for k in range(N + 1)])
         self.iw = np.array([[k * (NX + NU) + NX + i for i in range(NU)] for k in range(N)])
         self.step = None if solver == "hpipm" else self._build_step_function()
 
     # ------------------------------------------------------------------ build
-    def _hessian(self) -> ca.DM:
-        pb, N = self.problem, self.problem.horizon
-        H = ca.DM(self.nv, self.nv)
-        for k in range(N):
-            o = k * (NX + NU)
-            H[o:o + NX, o:o + NX] = pb.dt * pb.Q
-            H[o + NX:o + NX + NU, o + NX:o + NX + NU] = pb.dt * pb.R
-        o = N * (NX + NU)
-        H[o:o + NX, o:o + NX] = pb.P
-        return ca.sparsify(H)
-
     def _build_data_function(self):
         pb, N = self.problem, self.problem.horizon
         e = ca.SX.sym("e", NX)
@@ -105,7 +145,6 @@ class TubeMpc:
         lbx, ubx = [], []
         xb = pb.state_bound
         tube = pb.tube
-        vmin, vmax = ca.DM(pb.velocity_min), ca.DM(pb.velocity_max)
         for k in range(N):
             nodes = [(ref[0, j], ref[1, j], ref[2, j]) for j in (2 * k, 2 * k + 1, 2 * k + 2)]
             Ad, Bd = discretize_sym(nodes, pb.dt, pb.discretization)
@@ -123,17 +162,9 @@ class TubeMpc:
                 lbx.append(lo), ubx.append(hi)
             else:
                 lbx.append(ca.DM(-xb)), ubx.append(ca.DM(xb))
-            # input bounds on omega_bar_k, tightest over the interval's three nodes
-            lo, hi = -BIG * ca.DM.ones(NU), BIG * ca.DM.ones(NU)
-            for j in (2 * k, 2 * k + 1, 2 * k + 2):
-                s = tube.support_K_sym(K_sym(pb.Lambda, ref[0, j], ref[1, j], ref[2, j])) if tube else ca.DM.zeros(NU)
-                nu_bar = ref[1:4, j] if pb.bounds_on == "absolute" else ca.DM.zeros(NU)
-                lo = ca.fmax(lo, vmin - nu_bar + s)
-                hi = ca.fmin(hi, vmax - nu_bar - s)
+            lo, hi = input_bounds_sym(pb, ref, k)
             lbx.append(lo), ubx.append(hi)
-        term = np.minimum(xb, pb.terminal_box)
-        lbx.append(ca.DM(-term)), ubx.append(ca.DM(term))
-        lb, ub = ca.vertcat(*lbx), ca.vertcat(*ubx)
+        lb, ub = terminal_bounds(pb, lbx, ubx)
         empty = ca.mmax(lb - ub)  # > 0: some bound pair is crossed, the QP is infeasible as posed
         f = ca.Function("tube_mpc_data", [e, ref], [A, lb, ca.fmax(lb, ub), empty],
                         ["e", "ref"], ["A", "lbx", "ubx", "empty"])
@@ -164,12 +195,7 @@ class TubeMpc:
             x, cost = sol["x"], sol["cost"]
             viol = max(float(ca.mmax(lb - x)), float(ca.mmax(x - ub)), float(ca.mmax(ca.fabs(A @ x))))
         x = np.asarray(x).ravel()
-        if float(empty) > 1e-12:
-            status = "infeasible"
-        elif np.all(np.isfinite(x)) and float(viol) <= 1e-6:
-            status = "ok"
-        else:
-            status = "failed"
+        status = plan_status(x, viol, empty)
         dt_us = (time.perf_counter() - t0) * 1e6
         N = self.problem.horizon
         if status != "ok":

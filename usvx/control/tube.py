@@ -91,25 +91,29 @@ def given_bounds(shape: str, w_max) -> tuple[np.ndarray, float]:
     return np.full(3, w), (w if shape == "ball" else float(np.sqrt(3) * w))
 
 
-def linearization_error_bound(eps_psi: float, speed: float, lam_xy: float, e_xy: float) -> float:
+def linearization_error_bound(eps_psi: float, speed: float, lam_xy: float, e_xy: float, extra_xy: float = 0.0) -> float:
     """Bound on ||(w_x, w_y)|| of the linearization remainder of eq. 1.
 
     w_lin = [R(psi_bar + e_psi) - R(psi_bar) - R'(psi_bar) e_psi] nu_bar + [R(psi_bar + e_psi) - R(psi_bar)] omega,
     with ||second-order remainder|| <= e_psi^2 / 2, ||R(a) - R(b)|| <= |a - b| and
     ||omega_uv|| <= lam_xy e_xy + speed |e_psi| (omega = K e along the nominal plus the tube):
     => ||w_lin|| <= 1.5 speed eps^2 + lam_xy e_xy eps. The psi channel is linear: no remainder.
+    extra_xy bounds any further planar term of omega (the offset-free compensation R^T d_hat): + extra_xy eps.
     """
-    return 1.5 * speed * eps_psi**2 + lam_xy * e_xy * eps_psi
+    bound = 1.5 * speed * eps_psi**2 + lam_xy * e_xy * eps_psi
+    return bound + extra_xy * eps_psi if extra_xy else bound
 
 
 def auto(shape: str, Lambda, disturbance_bound: tuple, speed: float, e0, error_max, margin: float = 1.1,
-         epsilon: float | None = None) -> TubeDesign:
+         epsilon: float | None = None, extra_xy: float = 0.0) -> TubeDesign:
     """Size the tube for w = disturbance + linearization error, by fixed-point iteration.
 
     Assumes |e_bar| stays within |e(0)| (the nominal error starts at the initial error and
     is driven to 0); every run checks the bound a posteriori against the w it saw.
-    disturbance_bound: (per-axis sup |d_i|, sup ||d||) of the disturbance model; speed:
-    sup ||(u_bar, v_bar)|| along the reference (m/s); e0: initial error e(0).
+    disturbance_bound: (per-axis sup |d_i|, sup ||d||) of the part of w that is not the linearization
+    error (the disturbance, or for the offset-free law the estimation error); speed:
+    sup ||(u_bar, v_bar)|| along the reference (m/s); e0: initial error e(0); extra_xy: see
+    linearization_error_bound.
     """
     d_axes, d_norm = disturbance_bound
     lam = np.abs(np.asarray(Lambda, float))
@@ -123,7 +127,7 @@ def auto(shape: str, Lambda, disturbance_bound: tuple, speed: float, e0, error_m
         h = tube.halfwidth
         if np.any(h >= np.asarray(error_max, float)):
             break
-        lin = linearization_error_bound(e0[2] + h[2], speed, lam[:2].max(), e0_xy + float(np.linalg.norm(h[:2])))
+        lin = linearization_error_bound(e0[2] + h[2], speed, lam[:2].max(), e0_xy + float(np.linalg.norm(h[:2])), extra_xy)
         new_axes = margin * (d_axes + np.array([lin, lin, 0.0]))
         new_norm = margin * (d_norm + lin)
         if np.allclose(new_axes, w_axes, rtol=1e-10, atol=1e-12) and abs(new_norm - w_norm) <= 1e-12 + 1e-10 * w_norm:

@@ -15,6 +15,8 @@ import numpy as np
 from ..control import reference, terminal, tube as tube_stage
 from ..control.controller import Controller
 from ..control.mpc import MpcProblem, TubeMpc
+from ..control.nmpc import Nmpc
+from ..control.observer import Observer
 from ..errors import FieldError
 from ..model import commands as cm, disturbances as dm
 from ..plant import Plant
@@ -37,6 +39,8 @@ class Experiment:
     plant: Plant
     n_steps: int
     checks: list[terminal.Check] = field(default_factory=list)
+    observer: Observer | None = None  # offset_free only
+    w_tilde_bound: np.ndarray | None = None  # offset_free: the a priori bound on |d - d_hat| per axis
 
     @property
     def substeps(self) -> int:
@@ -100,22 +104,38 @@ def build(sc: Scenario, solver: str | None = None) -> Experiment:
     Lambda = np.asarray(sc.gains.Lambda, float)
     error_max = np.asarray(sc.constraints.error_max, float)
     kind = sc.controller.kind
-    is_tube = kind == "tube"
+    is_tube = kind in ("tube", "offset_free")
+    offset_free = kind == "offset_free"
 
+    observer = w_tilde = compensation = None
+    d_bound = disturbance.bound()
+    if offset_free:  # the tube is sized for the estimation error, not for d (docs/method.md section 5.6)
+        observer, w_tilde, compensation = _observer(sc, disturbance)
+        d_bound = (w_tilde, float(np.linalg.norm(w_tilde)))
     if sc.tube.w_max == "auto":
         speed = float(np.linalg.norm(ref.nu_bar[:, :2], axis=1).max())
-        tube = tube_stage.auto(sc.tube.shape, Lambda, disturbance.bound(), speed, eta0 - ref.eta_bar[0],
-                               error_max, sc.tube.auto_margin, sc.tube.epsilon)
+        extra = float(np.linalg.norm(compensation[:2])) if offset_free else 0.0
+        try:
+            tube = tube_stage.auto(sc.tube.shape, Lambda, d_bound, speed, eta0 - ref.eta_bar[0],
+                                   error_max, sc.tube.auto_margin, sc.tube.epsilon, extra)
+        except FieldError as err:
+            if not offset_free:
+                raise
+            raise FieldError("observer.rate_bound", f"{err} The tube is sized for the observer's estimation-error "
+                             f"bound {np.round(w_tilde, 4).tolist()}, from observer.rate_bound and the disturbance "
+                             "bound: lower the rate bound or raise observer.bandwidth.") from None
     else:
         w_axes, w_norm = tube_stage.given_bounds(sc.tube.shape, sc.tube.w_max)
         tube = tube_stage.design(sc.tube.shape, Lambda, w_axes, w_norm, sc.tube.epsilon)
     if is_tube:
-        checks.tube_fits(tube, error_max)
+        checks.tube_fits(tube, error_max, "observer.rate_bound" if offset_free and sc.tube.w_max == "auto"
+                         else "tube.w_max")
     c = sc.constraints
     vmin, vmax = np.asarray(c.velocity_min, float), np.asarray(c.velocity_max, float)
     half_nodes = np.arange(2 * (n_steps + m.horizon) + 1) * S  # the QP's nodes: samples and mid-intervals
     tightening = tube if is_tube else tube_stage.design("box", Lambda, np.zeros(3), 0.0)
-    lo, hi = checks.input_set(tightening, ref, Lambda, vmin, vmax, c.velocity_bounds_on, half_nodes, m.dt)
+    lo, hi = checks.input_set(tightening, ref, Lambda, vmin, vmax, c.velocity_bounds_on, half_nodes, m.dt,
+                              compensation)
 
     Q, R = as_matrix(sc.gains.Q), as_matrix(sc.gains.R)
     ref3 = np.column_stack([ref.eta_bar[half_nodes, 2], ref.nu_bar[half_nodes, :2]])
@@ -123,23 +143,52 @@ def build(sc: Scenario, solver: str | None = None) -> Experiment:
          else as_matrix(sc.gains.P))
     problem = MpcProblem(m.horizon, m.dt, Q, R, P, Lambda, error_max, vmin, vmax, c.velocity_bounds_on,
                          tube if is_tube else None, terminal.terminal_box(P, sc.gains.terminal_level),
-                         m.discretization)
+                         m.discretization, compensation)
     if is_tube:
         checks.terminal_set_fits(P, sc.gains.terminal_level, problem.state_bound)
     found = terminal.check(P, Q, R, Lambda, sc.gains.terminal_level, ref3, m.dt, m.discretization,
                            problem.state_bound, lo, hi)
-    mpc = None if kind == "feedback" else TubeMpc(problem, solver or m.qp_solver)
+    if kind == "feedback":
+        mpc = None
+    elif kind == "nmpc":
+        mpc = Nmpc(problem, solver or m.qp_solver, m.nmpc_iterations)
+    else:
+        mpc = TubeMpc(problem, solver or m.qp_solver)
     controller = Controller(kind, mpc, Lambda)
-    return Experiment(sc, t, ref, d, tube, problem, P, controller, make_plant(sc, Lambda), n_steps, found)
+    return Experiment(sc, t, ref, d, tube, problem, P, controller, make_plant(sc, Lambda, observer), n_steps, found,
+                      observer, w_tilde)
 
 
-def make_plant(sc: Scenario, Lambda) -> Plant:
+def _observer(sc: Scenario, disturbance) -> tuple[Observer, np.ndarray, np.ndarray]:
+    """The observer, the bound on the estimation error |d - d_hat| and the compensation bound on |d_hat|."""
+    o = sc.observer
+    if o.gains is not None:
+        observer = Observer(np.asarray(o.gains.L1, float), np.asarray(o.gains.L2, float),
+                            np.asarray(o.initial_estimate, float))
+        for name, g in (("L1", observer.L1), ("L2", observer.L2)):
+            if np.any(g <= 0):
+                raise FieldError(f"observer.gains.{name}", f"the observer is unstable with {name} = {g.tolist()}: "
+                                 "its error obeys s^2 + L1 s + L2 = 0 per axis, stable only if L1 > 0 and L2 > 0")
+    else:
+        observer = Observer.from_bandwidth(o.bandwidth, o.damping, o.initial_estimate)
+    rate = disturbance.rate_bound() if o.rate_bound == "auto" else np.broadcast_to(np.asarray(o.rate_bound, float), 3)
+    d_axes = disturbance.bound()[0]
+    w_tilde = observer.error_bound(rate, d_axes + np.abs(observer.d_hat0))
+    compensation = (d_axes + w_tilde if o.compensation_bound == "auto"
+                    else np.broadcast_to(np.asarray(o.compensation_bound, float), 3).copy())
+    return observer, w_tilde, compensation
+
+
+def make_plant(sc: Scenario, Lambda, observer: Observer | None = None) -> Plant:
     """The plant stage: the built-in kinematics, or an FMU driven through fmpy."""
     m, S = sc.mpc, sc.simulation.substeps
     if sc.plant.kind == "builtin":
         from ..plant.builtin import BuiltinPlant
 
-        return BuiltinPlant(Lambda, m.dt, S)
+        return BuiltinPlant(Lambda, m.dt, S, observer, sc.vessel.initial_pose)
+    if observer is not None:
+        raise FieldError("controller.kind", "offset_free runs on the built-in plant only (plant.kind: builtin): the "
+                         "FMU plant does not integrate the disturbance observer yet")
     from ..plant.fmu import FmuPlant
 
     options = sc.plant.model_dump(exclude={"kind", "fmu"})

@@ -14,24 +14,35 @@ from ..control.linearization import K_matrix
 from ..errors import FieldError
 
 
-def tube_fits(tube, error_max: np.ndarray) -> None:
+def tube_fits(tube, error_max: np.ndarray, field: str = "tube.w_max") -> None:
     if np.any(tube.halfwidth >= error_max):
-        raise FieldError("tube.w_max", f"the tube (half-widths {np.round(tube.halfwidth, 4).tolist()}) does not fit "
+        raise FieldError(field, f"the tube (half-widths {np.round(tube.halfwidth, 4).tolist()}) does not fit "
                          f"inside constraints.error_max {error_max.tolist()}: lower w_max or make Lambda faster")
 
 
-def input_set(tube, ref, Lambda, vmin, vmax, bounds_on: str, idx: np.ndarray, dt: float):
-    """Tightened input bounds V (-) K Omega at the grid indices idx (samples and mid-intervals).
+def input_set(tube, ref, Lambda, vmin, vmax, bounds_on: str, idx: np.ndarray, dt: float, compensation=None):
+    """Tightened input bounds V (-) K Omega (-) R^T D_hat at the grid indices idx (samples and mid-intervals);
+    compensation: the offset-free law's bound D_hat on |d_hat_i|, or None.
 
     Raises FieldError where the set is empty; returns (lo, hi) at the samples (every other index).
     """
-    K = K_matrix(Lambda, ref.eta_bar[idx, 2], ref.nu_bar[idx, 0], ref.nu_bar[idx, 1])
+    psi = ref.eta_bar[idx, 2]
+    K = K_matrix(Lambda, psi, ref.nu_bar[idx, 0], ref.nu_bar[idx, 1])
     s = tube.support_K(K)
+    if compensation is not None:
+        c, n = np.abs(np.cos(psi)), np.abs(np.sin(psi))
+        s = s + np.column_stack([c * compensation[0] + n * compensation[1], n * compensation[0] + c * compensation[1],
+                                 np.full_like(psi, compensation[2])])
     nu_bar = ref.nu_bar[idx] if bounds_on == "absolute" else 0.0
     lo, hi = vmin - nu_bar + s, vmax - nu_bar - s
     bad = np.argwhere(lo > hi)
     if bad.size:
         k, j = bad[0]
+        if compensation is not None:
+            raise FieldError("observer.compensation_bound", f"the tightened input set V (-) K Omega (-) R^T D_hat is "
+                             f"empty for {'uvr'[j]} at t = {k * dt / 2:g} s ({lo[k, j]:.3g} > {hi[k, j]:.3g}): the "
+                             f"bound on the compensated disturbance ({np.round(compensation, 4).tolist()}) and the "
+                             "tube leave no room inside the velocity limits")
         raise FieldError("constraints.velocity_min", f"the tightened input set V (-) K Omega is empty for "
                          f"{'uvr'[j]} at t = {k * dt / 2:g} s ({lo[k, j]:.3g} > {hi[k, j]:.3g}): the tube is "
                          "too large for the velocity limits, or the reference is faster than they allow")

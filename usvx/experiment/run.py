@@ -22,7 +22,7 @@ class RunResult:
     """Timeseries (one row per sample, plus the final state), substep traces and the run's outcome."""
 
     timeseries: pd.DataFrame
-    substeps: dict  # 'z_ratio' and 'w' at every substep, (n_steps, S+1[, 3])
+    substeps: dict  # 'z_ratio', 'w' (and 'w_tilde' = w - d_hat, offset-free) at every substep, (n_steps, S+1[, 3])
     plans: list  # (k, cost, stage cost of the first interval) for each solved step
     wall_time_s: float
     error: str | None = None  # set when the run stopped early
@@ -32,10 +32,14 @@ def run(exp: Experiment) -> RunResult:
     """Simulate the closed loop; the plant is released at the end, on every path."""
     sc, S, n_steps = exp.scenario, exp.substeps, exp.n_steps
     pb = exp.problem
-    anc = 0.0 if sc.controller.kind == "nominal" else 1.0
+    anc = 0.0 if sc.controller.kind in ("nominal", "nmpc") else 1.0  # these hold omega_bar over the interval
     eta = np.asarray(sc.vessel.initial_pose, float).copy()
     carried = None
     rows = {k: np.full((n_steps + 1, 3), np.nan) for k in COLUMNS}
+    observed = exp.observer is not None
+    if observed:
+        rows["d_hat"] = np.full((n_steps + 1, 3), np.nan)
+        w_tilde = np.full((n_steps, S + 1, 3), np.nan)
     status, solve_us, cost = [""] * (n_steps + 1), np.full(n_steps + 1, np.nan), np.full(n_steps + 1, np.nan)
     z_ratio, w_sub = np.full((n_steps, S + 1), np.nan), np.full((n_steps, S + 1, 3), np.nan)
     plans, error, done = [], None, 0
@@ -55,6 +59,9 @@ def run(exp: Experiment) -> RunResult:
             e_sub = out.eta - exp.ref.eta_bar[i:i + 2 * S + 1:2].T
             z_ratio[k] = exp.tube.ratio((e_sub - out.e_bar).T)
             w_sub[k] = out.w.T
+            if observed:
+                rows["d_hat"][k] = out.d_hat[:, 0]
+                w_tilde[k] = (out.w - out.d_hat).T
             if dec.plan is not None:
                 eb, ob = dec.plan.e_bar[0], dec.plan.omega_bar[0]
                 plans.append((k, dec.plan.cost, pb.dt / 2 * float(eb @ pb.Q @ eb + ob @ pb.R @ ob)))
@@ -81,4 +88,7 @@ def run(exp: Experiment) -> RunResult:
     finally:
         exp.close()
     df = timeseries(exp.grid_t[idx], signals, scalars, extra)
-    return RunResult(df, {"z_ratio": z_ratio[:done], "w": w_sub[:done]}, plans, time.perf_counter() - t0, error)
+    subs = {"z_ratio": z_ratio[:done], "w": w_sub[:done]}
+    if observed:
+        subs["w_tilde"] = w_tilde[:done]
+    return RunResult(df, subs, plans, time.perf_counter() - t0, error)

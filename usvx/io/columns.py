@@ -17,11 +17,13 @@ COLUMNS = {
     "w": ("w_x", "w_y", "w_psi"),
 }
 SCALARS = ("z_ratio", "qp_status", "solve_time_us", "cost")
+# signals only some controllers have: offset_free's disturbance estimate (earth frame)
+OPTIONAL = {"d_hat": ("dhat_x", "dhat_y", "dhat_psi")}
 
 
 def columns(signal: str) -> list[str]:
     """The column names of one signal, e.g. columns('e') == ['e_x', 'e_y', 'e_psi']."""
-    return list(COLUMNS[signal])
+    return list(COLUMNS[signal] if signal in COLUMNS else OPTIONAL[signal])
 
 
 def timeseries(t: np.ndarray, signals: dict, scalars: dict, extra: dict | None = None) -> pd.DataFrame:
@@ -32,6 +34,9 @@ def timeseries(t: np.ndarray, signals: dict, scalars: dict, extra: dict | None =
         for j, name in enumerate(names):
             data[name] = signals[key][:, j]
     data["w_norm"] = np.linalg.norm(signals["w"], axis=1)
+    for key, names in OPTIONAL.items():
+        if key in signals:
+            data.update({name: signals[key][:, j] for j, name in enumerate(names)})
     data.update({k: scalars[k] for k in SCALARS})
     data.update(extra or {})
     return pd.DataFrame(data)

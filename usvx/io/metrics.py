@@ -27,13 +27,17 @@ def compute(exp: Experiment, res: RunResult) -> dict:
     inputs = ts[columns("omega" if c.velocity_bounds_on == "deviation" else "nu")].to_numpy()[controlled]
     input_v = _violation(inputs, np.asarray(c.velocity_min), np.asarray(c.velocity_max))
     viol = np.concatenate([np.maximum(state_v[controlled], input_v), state_v[~controlled]])
-    W = res.substeps["w"].reshape(-1, 3)
-    w_axes_seen = np.nanmax(np.abs(W), axis=0) if W.size else np.zeros(3)
-    w_norm_seen = float(np.nanmax(np.linalg.norm(W, axis=1))) if W.size else 0.0
+    w_axes_seen, w_norm_seen = _peak(res.substeps["w"])
+    # the signal the tube was sized for: w, or for the offset-free law w - d_hat
+    sized = "w_tilde" if "w_tilde" in res.substeps else "w"
+    s_axes, s_norm = _peak(res.substeps[sized])
     if tube.shape == "ball":
-        exceeded = w_norm_seen > tube.w_norm * (1 + 1e-9)
+        exceeded = s_norm > tube.w_norm * (1 + 1e-9)
     else:
-        exceeded = bool(np.any(w_axes_seen > tube.w_axes * (1 + 1e-9)))
+        exceeded = bool(np.any(s_axes > tube.w_axes * (1 + 1e-9)))
+    t = ts["t"].to_numpy()
+    window = min(sc.simulation.steady_window, float(t[-1]))
+    steady = np.linalg.norm(e[t >= t[-1] - window - 1e-9, :2], axis=1)
     status = ts["qp_status"].to_numpy()[controlled]
     st = ts["solve_time_us"].to_numpy()[controlled]
     st = st[np.isfinite(st) & (st > 0)]
@@ -61,7 +65,11 @@ def compute(exp: Experiment, res: RunResult) -> dict:
         "final_error_in_tube": bool(tube.ratio(e[-1]) <= 1.0),
         "w_max_seen": w_axes_seen.tolist(),
         "w_norm_max_seen": w_norm_seen,
+        "w_tilde_max_seen": s_axes.tolist() if sized == "w_tilde" else None,
+        "w_tilde_norm_max_seen": s_norm if sized == "w_tilde" else None,
         "w_bound_exceeded": bool(exceeded),
+        "steady_error_xy": float(steady.max()),
+        "steady_window_s": window,
         "infeasible_steps": int(np.sum([s.startswith("fallback") for s in status])),
         "solve_time_us": {
             "median": float(np.median(st)) if st.size else 0.0,
@@ -80,6 +88,14 @@ def compute(exp: Experiment, res: RunResult) -> dict:
         "terminal_conditions": {ch.name: bool(ch.holds) for ch in exp.checks},
         "wall_time_s": res.wall_time_s,
     }
+
+
+def _peak(W: np.ndarray) -> tuple[np.ndarray, float]:
+    """Per-axis sup |w_i| and sup ||w|| over every substep of a (n, S+1, 3) trace."""
+    W = W.reshape(-1, 3)
+    if not W.size:
+        return np.zeros(3), 0.0
+    return np.nanmax(np.abs(W), axis=0), float(np.nanmax(np.linalg.norm(W, axis=1)))
 
 
 def plot_info(exp: Experiment) -> dict:

@@ -1,6 +1,7 @@
 """Disturbance models d(t), earth frame [m/s, m/s, rad/s] (docs/method.md section 1).
 
-Each model evaluates d on a time grid (`evaluate`) and gives its a priori bound (`bound`).
+Each model evaluates d on a time grid (`evaluate`) and gives its a priori bounds on d (`bound`)
+and on its rate d_dot (`rate_bound`, per axis, [m/s^2, m/s^2, rad/s^2]).
 The closed-form terms (sinusoid, current) are written once, for numpy and CasADi alike: the
 exported plant FMU uses the same formulas with its parameters as symbols.
 """
@@ -43,6 +44,9 @@ class NoDisturbance:
     def bound(self):
         return np.zeros(3), 0.0
 
+    def rate_bound(self):
+        return np.zeros(3)
+
 
 @dataclass(frozen=True)
 class Sinusoid:
@@ -59,6 +63,9 @@ class Sinusoid:
     def bound(self):
         return _amplitude_bound(self.amplitude)
 
+    def rate_bound(self):
+        return np.abs(np.asarray(self.amplitude, float) * np.asarray(self.frequency, float))
+
 
 @dataclass(frozen=True)
 class Current:
@@ -72,6 +79,9 @@ class Current:
 
     def bound(self):
         return np.abs(current(self.speed, self.direction)), float(self.speed)
+
+    def rate_bound(self):
+        return np.zeros(3)
 
 
 @dataclass(frozen=True)
@@ -93,6 +103,10 @@ class RandomBounded:
     def bound(self):
         return _amplitude_bound(self.amplitude)
 
+    def rate_bound(self):
+        """Linear between knots of values in [-a, a] spaced `interval` apart: slope <= 2 a / interval."""
+        return 2 * np.abs(np.asarray(self.amplitude, float)) / self.interval
+
 
 @dataclass(frozen=True)
 class SumOf:
@@ -106,3 +120,6 @@ class SumOf:
     def bound(self):
         parts = [term.bound() for term in self.terms]
         return sum(p[0] for p in parts), float(sum(p[1] for p in parts))
+
+    def rate_bound(self):
+        return sum(term.rate_bound() for term in self.terms)

@@ -19,7 +19,8 @@ class Interval:
     """One sampling interval at its S+1 substep instants t_k + i dt/S: arrays (3, S+1).
 
     eta: pose (earth frame); e_bar: nominal error e_bar*(t); nu: applied body velocity;
-    omega = nu - nu_bar; w: lumped disturbance e_dot - A e - B omega (earth frame).
+    omega = nu - nu_bar; w: lumped disturbance e_dot - A e - B omega (earth frame); d_hat: the
+    observer's disturbance estimate (earth frame), for the offset-free law only.
     """
 
     eta: np.ndarray
@@ -27,6 +28,7 @@ class Interval:
     nu: np.ndarray
     omega: np.ndarray
     w: np.ndarray
+    d_hat: np.ndarray | None = None
 
 
 class Plant(Protocol):

@@ -12,7 +12,8 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from ..control.law import ancillary as ancillary_law, nominal_rate
+from ..control.law import ancillary as ancillary_law, compensate, nominal_rate
+from ..control.observer import rates as observer_rates
 from ..control.linearization import A_sym, K_sym
 from ..model.integrate import rk4_step
 from ..model.vessel import kinematics_sym, rotation_sym
@@ -22,13 +23,23 @@ SIGNALS = ("eta", "e_bar", "nu", "omega", "w")
 
 
 class BuiltinPlant:
-    """The kinematic plant of eq. 1 (d(t) from the reference nodes): a Plant."""
+    """The kinematic plant of eq. 1 (d(t) from the reference nodes): a Plant.
 
-    def __init__(self, Lambda, dt: float, substeps: int):
-        self.function = interval_function(Lambda, dt, substeps)
+    With an observer (controller.kind offset_free) the plant also integrates the disturbance
+    observer of docs/method.md section 5.6 and the law cancels its estimate; the observer's state
+    (eta_hat, d_hat) is carried from one interval to the next here, starting at (eta(0), d_hat(0)).
+    """
+
+    def __init__(self, Lambda, dt: float, substeps: int, observer=None, eta0=None):
+        self.function = interval_function(Lambda, dt, substeps, observer)
+        self._obs = None if observer is None else np.concatenate([np.asarray(eta0, float), observer.d_hat0])
 
     def step(self, eta0, e_bar0, omega_bar, ancillary, nodes) -> Interval:
-        return Interval(*(np.asarray(o) for o in self.function(eta0, e_bar0, omega_bar, ancillary, nodes)))
+        if self._obs is None:
+            return Interval(*(np.asarray(o) for o in self.function(eta0, e_bar0, omega_bar, ancillary, nodes)))
+        out = [np.asarray(o) for o in self.function(eta0, e_bar0, omega_bar, ancillary, nodes, self._obs)]
+        self._obs = out[5][:, -1].copy()
+        return Interval(*out[:5], d_hat=out[5][3:])
 
     def extra_columns(self, n: int) -> dict:
         return {}
@@ -37,14 +48,15 @@ class BuiltinPlant:
         pass
 
 
-def interval_function(Lambda, dt: float, substeps: int) -> ca.Function:
-    """CasADi Function for one sampling interval (built once per (Lambda, dt, substeps) and process).
+def interval_function(Lambda, dt: float, substeps: int, observer=None) -> ca.Function:
+    """CasADi Function for one sampling interval (built once per (Lambda, dt, substeps, observer) and process).
 
     Inputs: eta0 (3), e_bar0 (3), omega_bar (3), ancillary (1: apply K(t) z, 0: hold omega_bar only),
-            nodes (9 x 2S+1): per node eta_bar, nu_bar, d.
-    Outputs (S+1 columns, at the substep instants): eta, e_bar, nu, omega, w.
+            nodes (9 x 2S+1): per node eta_bar, nu_bar, d; with an observer also obs0 (6): eta_hat, d_hat.
+    Outputs (S+1 columns, at the substep instants): eta, e_bar, nu, omega, w; with an observer also obs (6).
     """
-    return _interval_function(tuple(float(x) for x in np.asarray(Lambda, float)), float(dt), int(substeps))
+    gains = None if observer is None else (tuple(map(float, observer.L1)), tuple(map(float, observer.L2)))
+    return _interval_function(tuple(float(x) for x in np.asarray(Lambda, float)), float(dt), int(substeps), gains)
 
 
 def _node(tau: float, h: float) -> int:
@@ -53,41 +65,49 @@ def _node(tau: float, h: float) -> int:
 
 
 @lru_cache(maxsize=32)
-def _interval_function(Lambda: tuple, dt: float, substeps: int) -> ca.Function:
+def _interval_function(Lambda: tuple, dt: float, substeps: int, gains: tuple | None = None) -> ca.Function:
     Lambda = np.asarray(Lambda)
     S = substeps
     h = dt / S
     eta0, ebar0, wbar = (ca.SX.sym(n, 3) for n in ("eta0", "e_bar0", "omega_bar"))
     anc = ca.SX.sym("ancillary")
     nodes = ca.SX.sym("nodes", 9, 2 * S + 1)
+    obs0 = ca.SX.sym("obs0", 6)
+    L = None if gains is None else (ca.DM(gains[0]), ca.DM(gains[1]))
 
     def signals(x, j):
-        eta, ebar = x[:3], x[3:]
+        eta, ebar = x[:3], x[3:6]
         eta_bar, nu_bar, d = nodes[0:3, j], nodes[3:6, j], nodes[6:9, j]
         psi_b, u_b, v_b = eta_bar[2], nu_bar[0], nu_bar[1]
         e = eta - eta_bar
+        A, B = A_sym(psi_b, u_b, v_b), rotation_sym(psi_b)
         omega = ancillary_law(wbar, K_sym(Lambda, psi_b, u_b, v_b), e, ebar, anc)
+        if L is not None:
+            omega = compensate(omega, B, x[9:12])
         nu = nu_bar + omega
         eta_dot = kinematics_sym(eta, nu, d)
-        A, B = A_sym(psi_b, u_b, v_b), rotation_sym(psi_b)
         e_dot = eta_dot - B @ nu_bar
         w = e_dot - A @ e - B @ omega
-        return ca.vertcat(eta_dot, nominal_rate(A, B, ebar, wbar)), nu, omega, w
+        rate = ca.vertcat(eta_dot, nominal_rate(A, B, ebar, wbar))
+        if L is not None:
+            rate = ca.vertcat(rate, *observer_rates(L, eta, x[6:9], x[9:12], eta_dot - d))
+        return rate, nu, omega, w
 
-    x = ca.vertcat(eta0, ebar0)
-    outs = {k: [] for k in SIGNALS}
+    x = ca.vertcat(eta0, ebar0) if L is None else ca.vertcat(eta0, ebar0, obs0)
+    outs = {k: [] for k in SIGNALS + (() if L is None else ("obs",))}
 
     def record(x, j):
         _, nu, omega, w = signals(x, j)
-        for k, v in zip(outs, (x[:3], x[3:], nu, omega, w)):
+        for k, v in zip(outs, (x[:3], x[3:6], nu, omega, w, x[6:])):
             outs[k].append(v)
 
     for i in range(S):
         record(x, 2 * i)
         x = rk4_step(lambda tau, y: signals(y, _node(tau, h))[0], i * h, x, h)
     record(x, 2 * S)
-    return ca.Function("usv_interval", [eta0, ebar0, wbar, anc, nodes], [ca.horzcat(*outs[k]) for k in outs],
-                       ["eta0", "e_bar0", "omega_bar", "ancillary", "nodes"], list(outs))
+    inputs = [eta0, ebar0, wbar, anc, nodes] + ([] if L is None else [obs0])
+    names = ["eta0", "e_bar0", "omega_bar", "ancillary", "nodes"] + ([] if L is None else ["obs0"])
+    return ca.Function("usv_interval", inputs, [ca.horzcat(*outs[k]) for k in outs], names, list(outs))
 
 
 @lru_cache(maxsize=32)

@@ -292,19 +292,63 @@ class Mpc(Strict):
         description="'exact': zero-order hold on omega_bar with the exact LTV transition over each interval "
         "(Simpson quadrature of the reference); 'euler': A and B frozen at the interval start, forward Euler.",
     )
+    nmpc_iterations: int = Field(
+        default=2, ge=1, le=50,
+        description="controller.kind: nmpc: Gauss-Newton SQP iterations per sample (multiple shooting, one RK4 step "
+        "per interval, warm-started from the shifted previous plan; three times as many at a cold start).",
+    )
 
 
 class Controller(Strict):
-    kind: Literal["tube", "nominal", "feedback"] = Field(
+    kind: Literal["tube", "offset_free", "nominal", "nmpc", "feedback"] = Field(
         default="tube",
-        description="'tube': the paper's tube MPC; 'nominal': the same LTV MPC with e_bar_0 = e, no tightening, "
-        "omega_bar held over each interval; 'feedback': the ancillary law omega = K(t) e alone.",
+        description="'tube': the paper's tube MPC; 'offset_free': the tube MPC with a disturbance observer whose "
+        "estimate the ancillary law cancels (section `observer`); 'nominal': the same LTV MPC with e_bar_0 = e, no "
+        "tightening, omega_bar held over each interval; 'nmpc': nonlinear MPC of the kinematic model, same cost and "
+        "constraints, by SQP (mpc.nmpc_iterations) on mpc.qp_solver; 'feedback': the ancillary law omega = K(t) e alone.",
     )
+
+
+ObserverVec = Union[Annotated[float, Field(gt=0, allow_inf_nan=False)], PositiveVec3]
+
+
+class ObserverGains(Strict):
+    """Explicit observer gains per earth-frame axis: eta_hat_dot = R nu + d_hat + L1 (eta - eta_hat),
+    d_hat_dot = L2 (eta - eta_hat). Stable if and only if L1 > 0 and L2 > 0 on every axis."""
+
+    L1: Vec3 = Field(description="Gain on the pose innovation in eta_hat_dot [1/s].")
+    L2: Vec3 = Field(description="Gain on the pose innovation in d_hat_dot [1/s^2].")
+
+
+class Observer(Strict):
+    """The disturbance observer of controller.kind: offset_free (docs/method.md section 5.6)."""
+
+    bandwidth: ObserverVec = Field(default=4.0, description="Observer bandwidth wo, rad/s (a number or per axis): "
+                                   "L1 = 2 damping wo, L2 = wo^2.")
+    damping: ObserverVec = Field(default=1.0, description="Damping of the observer poles (a number or per axis).")
+    gains: Union[ObserverGains, None] = Field(default=None, description="Explicit L1, L2 instead of bandwidth and damping.")
+    rate_bound: Union[Literal["auto"], Annotated[float, Field(ge=0, allow_inf_nan=False)], Vec3] = Field(
+        default="auto", description="Bound on |d_dot_i| [m/s^2, m/s^2, rad/s^2] the tube is sized for; 'auto': from "
+        "the disturbance model (sinusoid a w, current 0, random 2 a / interval).")
+    initial_estimate: Vec3 = Field(default=[0.0, 0.0, 0.0], description="d_hat(0) [m/s, m/s, rad/s], earth frame.")
+    compensation_bound: Union[Literal["auto"], Annotated[float, Field(ge=0, allow_inf_nan=False)], Vec3] = Field(
+        default="auto", description="Bound on |d_hat_i| used to tighten the input set [m/s, m/s, rad/s]; 'auto': the "
+        "disturbance bound plus the estimation-error bound.")
+
+    @field_validator("rate_bound", "compensation_bound")
+    @classmethod
+    def _nonnegative(cls, v):
+        if isinstance(v, list) and any(x < 0 for x in v):
+            raise ValueError("bounds must be >= 0")
+        return v
 
 
 class Simulation(Strict):
     duration: float = Field(default=20.0, gt=0, le=1e5, description="Simulated time, s.")
     substeps: int = Field(default=10, ge=1, le=1000, description="RK4 steps of the plant per sampling interval.")
+    steady_window: float = Field(default=20.0, gt=0, allow_inf_nan=False,
+                                 description="The metric steady_error_xy is taken over the last steady_window s "
+                                 "(at most the whole run).")
 
 
 class Plant(Strict):
@@ -369,6 +413,7 @@ class Scenario(Strict):
     tube: Tube = Tube()
     mpc: Mpc = Mpc()
     controller: Controller = Controller()
+    observer: Observer = Observer()
     simulation: Simulation = Simulation()
     plant: Plant = Plant()
     output: Output = Output()

@@ -7,7 +7,7 @@ draw the `random` axes. Expansion into points is usvx.sweep.grid's job.
 """
 from __future__ import annotations
 
-from typing import Any, Literal, Union
+from typing import Annotated, Any, Literal, Union
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -52,7 +52,9 @@ class SweepFile(_Strict):
 
     name: str = Field(default="sweep", pattern=r"^[A-Za-z0-9_.-]+$")
     description: str = ""
-    base: str = Field(description="Base scenario file, relative to the sweep file.")
+    base: Union[str, Annotated[list[str], Field(min_length=1)]] = Field(
+        description="Base scenario file, relative to the sweep file; or a list of them: the grid runs on each "
+        "(the summary's 'base' column names it).")
     axes: dict[str, Axis] = Field(default_factory=dict, description="Dotted field path -> values.")
     combine: Literal["product", "zip"] = "product"
     repeat: int = Field(default=1, ge=1, le=100000, description="Runs per combination, with seeds seed, seed+1, ...")
@@ -75,6 +77,14 @@ class SweepFile(_Strict):
             if len(set(lens.values())) > 1:
                 raise ValueError(f"combine: zip needs axes of equal length, got {lens}")
         return self
+
+    @property
+    def bases(self) -> list[str]:
+        return [self.base] if isinstance(self.base, str) else list(self.base)
+
+    def axis_names(self) -> list[str]:
+        """The summary's axis columns: 'base' for several bases, the axes, the random fields."""
+        return (["base"] if isinstance(self.base, list) else []) + list(self.axes) + list(self.random)
 
     def axis_values(self) -> dict[str, list]:
         return {k: (ax if isinstance(ax, list) else ax.values()) for k, ax in self.axes.items()}

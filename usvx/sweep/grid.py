@@ -112,20 +112,40 @@ def combinations(sw: SweepFile) -> list[dict]:
     return [dict(zip(keys, row)) for row in rows]
 
 
-def expand(sw: SweepFile, base: dict, path: str | Path = "sweep") -> list[Point]:
-    """Resolve every point; raise InputError listing every invalid point (nothing runs)."""
-    seed_fields = sw.seed_fields if sw.seed_fields is not None else _seed_paths(base)
-    if sw.repeat > 1 and not seed_fields and not sw.random:
-        raise InputError(f"{path}: repeat: {sw.repeat} would run identical copies: the base scenario has no "
-                         "'seed' field (e.g. a random disturbance) and the sweep draws no random fields")
+def expand(sw: SweepFile, base: dict | list[tuple[str, dict]], path: str | Path = "sweep") -> list[Point]:
+    """Resolve every point; raise InputError listing every invalid point (nothing runs).
+
+    base: the base scenario as plain data, or (name, data) per base for a sweep over several."""
+    bases = [(None, base)] if isinstance(base, dict) else list(base)
     points, errors = [], []
     index = 0
+    for name, data0 in bases:
+        seed_fields = sw.seed_fields if sw.seed_fields is not None else _seed_paths(data0)
+        if sw.repeat > 1 and not seed_fields and not sw.random:
+            raise InputError(f"{path}: repeat: {sw.repeat} would run identical copies: the base scenario "
+                             f"{name + ' ' if name else ''}has no 'seed' field (e.g. a random disturbance) and the sweep draws no "
+                             "random fields")
+        index = _expand_base(sw, name, data0, seed_fields, path, index, points, errors)
+    if errors:
+        n_bad = len({e.split(" ", 2)[1] for e in errors})
+        raise InputError(f"{n_bad} of {index} points are invalid; nothing was run:\n" + "\n".join(errors))
+    seen = {}
+    for p in points:
+        if p.id in seen:
+            raise InputError(f"{path}: points {seen[p.id]} and {p.index} resolve to the same scenario "
+                             f"({points[seen[p.id]].label()} and {p.label()}): remove the duplicate values")
+        seen[p.id] = p.index
+    return points
+
+
+def _expand_base(sw: SweepFile, name, base: dict, seed_fields, path, index: int, points: list, errors: list) -> int:
+    """Append the points of one base scenario (numbered from index on); return the next index."""
     for combo in combinations(sw):
         for r in range(sw.repeat):
             # seeds only for Monte-Carlo sweeps; an axis over a seed field wins over them
             seed = sw.seed + r if (sw.repeat > 1 or sw.random) else None
             data = copy.deepcopy(base)
-            values = dict(combo)
+            values = ({"base": name} if name is not None else {}) | dict(combo)
             try:
                 if seed is not None:
                     for key in seed_fields:
@@ -146,16 +166,7 @@ def expand(sw: SweepFile, base: dict, path: str | Path = "sweep") -> list[Point]
                 resolved = sc.model_dump(mode="json")
                 points.append(Point(index, values, r, seed, resolved, scenario_id(resolved)))
             index += 1
-    if errors:
-        n_bad = len({e.split(" ", 2)[1] for e in errors})
-        raise InputError(f"{n_bad} of {index} points are invalid; nothing was run:\n" + "\n".join(errors))
-    seen = {}
-    for p in points:
-        if p.id in seen:
-            raise InputError(f"{path}: points {seen[p.id]} and {p.index} resolve to the same scenario "
-                             f"({points[seen[p.id]].label()} and {p.label()}): remove the duplicate values")
-        seen[p.id] = p.index
-    return points
+    return index
 
 
 def _label(values: dict, seed) -> str:
@@ -166,8 +177,8 @@ def _label(values: dict, seed) -> str:
 
 
 def load(path: str | Path) -> tuple[SweepFile, list[Point]]:
-    """Load a sweep file and its base scenario; expand and validate every point."""
+    """Load a sweep file and its base scenario(s); expand and validate every point."""
     path = Path(path)
     sw = load_model(path, SweepFile)
-    base = load_scenario(path.parent / sw.base)[0].model_dump(mode="json")
-    return sw, expand(sw, base, path)
+    bases = [(b, load_scenario(path.parent / b)[0].model_dump(mode="json")) for b in sw.bases]
+    return sw, expand(sw, bases[0][1] if isinstance(sw.base, str) else bases, path)

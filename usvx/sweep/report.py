@@ -112,6 +112,18 @@ def table(df: pd.DataFrame, axes: list[str], sort_by: str, n: int = 5) -> str:
     return "\n".join(lines)
 
 
+def markdown(df: pd.DataFrame) -> str:
+    """The rows of df as a Markdown table (numbers to 4 significant digits)."""
+    def f(v):
+        if isinstance(v, float):
+            return "" if math.isnan(v) else f"{v:.4g}"
+        return str(v)
+
+    lines = ["| " + " | ".join(map(str, df.columns)) + " |", "|" + " --- |" * len(df.columns)]
+    lines += ["| " + " | ".join(f(v) for v in row) + " |" for row in df.itertuples(index=False)]
+    return "\n".join(lines)
+
+
 def _fmt(df: pd.DataFrame) -> str:
     def f(v):
         if isinstance(v, float):

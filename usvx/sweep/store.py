@@ -40,7 +40,7 @@ class Store:
 
     def write_manifest(self, sweep_path: str, sw, points: list[Point]) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
-        data = {"sweep": str(sweep_path), "name": sw.name, "axes": list(sw.axes) + list(sw.random),
+        data = {"sweep": str(sweep_path), "name": sw.name, "axes": sw.axis_names(),
                 "sort_by": sw.sort_by, "points": [{"index": p.index, "id": p.id} for p in points]}
         atomic_write_text(self.out / "sweep.json", json.dumps(data, indent=1))
 
