@@ -44,7 +44,9 @@ class Observer:
         return bool(np.all(self.L1 > 0) and np.all(self.L2 > 0))
 
     def error_bound(self, rate_bound, initial_error) -> np.ndarray:
-        """sup_t |d_tilde_i(t)| <= sup|g_i| c_i + rho_i ||g_i||_1, per axis (m/s, m/s, rad/s)."""
+        """sup_t |d_tilde_i(t)| <= sup|g_i| c_i + rho_i ||g_i||_1, per axis (m/s, m/s, rad/s); stable gains only."""
+        if not self.stable():
+            raise ValueError("the observer is unstable (L1 and L2 must be > 0 on every axis): its error is unbounded")
         peak, l1 = np.array([_impulse_norms(float(a), float(b)) for a, b in zip(self.L1, self.L2)]).T
         return peak * np.abs(np.asarray(initial_error, float)) + l1 * np.abs(np.asarray(rate_bound, float))
 
@@ -58,20 +60,29 @@ def rates(obs_gains, eta, eta_hat, d_hat, kinematic_rate):
 
 @lru_cache(maxsize=64)
 def _impulse_norms(L1: float, L2: float) -> tuple[float, float]:
-    """(sup |g|, integral |g|) of g, the impulse response of (s + L1) / (s^2 + L1 s + L2).
+    """(sup |g|, integral |g|) of g, the impulse response of (s + L1) / (s^2 + L1 s + L2), L1, L2 > 0.
 
-    Evaluated on a grid fine against the fastest pole and long against the slowest (until
-    |g| has decayed below 1e-12 of its peak); the analytic form is used per pole configuration.
+    Closed form. With real poles (L1^2 >= 4 L2) g > 0 and
+    decreasing, so sup|g| = 1 and ||g||_1 = G(0) = L1 / L2. With complex poles -sigma +- j w,
+    g = e^{-sigma t} (cos wt + (sigma / w) sin wt), whose extrema sit at wt = k pi with |g| = e^{-sigma k pi / w}
+    (so sup|g| = 1), and whose lobes between the zeros t_k (wt_k = pi - atan(w / sigma) + k pi) integrate by
+    the primitive F = e^{-sigma t} (a cos wt + b sin wt), a = -2 sigma / (sigma^2 + w^2),
+    b = 2 w / (sigma^2 + w^2) - 1 / w; |F(t_k)| falls by r = e^{-sigma pi / w} per lobe and alternates in sign.
     """
     disc = L1 * L1 - 4 * L2
-    slow = (L1 - np.sqrt(max(disc, 0.0))) / 2 if disc >= 0 else L1 / 2  # slowest decay rate
-    fast = (L1 + np.sqrt(max(disc, 0.0))) / 2 if disc >= 0 else np.sqrt(L2)
-    t = np.linspace(0.0, 40.0 / slow, 400001)
-    g = impulse_response(L1, L2, t)
-    dt = t[1] - t[0]
-    assert dt * fast < 0.05, "grid too coarse for the observer's fast pole"
-    a = np.abs(g)
-    return float(a.max()), float(dt * (a.sum() - 0.5 * (a[0] + a[-1])))
+    if disc >= 0:
+        return 1.0, L1 / L2
+    sigma, w = L1 / 2, np.sqrt(-disc) / 2
+    a = -2 * sigma / (sigma**2 + w**2)
+    b = 2 * w / (sigma**2 + w**2) - 1 / w
+
+    def F(t):
+        return np.exp(-sigma * t) * (a * np.cos(w * t) + b * np.sin(w * t))
+
+    t0 = (np.pi - np.arctan(w / sigma)) / w
+    r = np.exp(-sigma * np.pi / w)
+    f0 = abs(F(t0))
+    return 1.0, float(abs(F(t0) - F(0.0)) + f0 + 2 * f0 * r / (1 - r))
 
 
 def impulse_response(L1: float, L2: float, t: np.ndarray) -> np.ndarray:
