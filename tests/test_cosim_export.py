@@ -78,7 +78,9 @@ def test_fmu_failing_mid_run_keeps_the_partial_timeseries(builtin, tmp_path, mon
     sc, _, _ = builtin
     fmu = export_fmu(sc, tmp_path / "p2.fmu", fmi_version=2)
     data = sc.model_dump(mode="json")
-    data["plant"] = {"kind": "fmu", "fmu": str(fmu), "pose_parameters": {"x": "x0", "y": "y0", "psi": "psi0"}}
+    # isolation none: the patched FmuSession.step must run in this process (not in an FMU child process)
+    data["plant"] = {"kind": "fmu", "fmu": str(fmu), "pose_parameters": {"x": "x0", "y": "y0", "psi": "psi0"},
+                     "isolation": "none"}
     path = tmp_path / "s.yaml"
     path.write_text(yaml.safe_dump(data))
     real_step, calls = FmuSession.step, {"n": 0}

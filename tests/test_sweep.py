@@ -867,13 +867,13 @@ from usvx.sweep.store import Store
 
 store = Store(Path(sys.argv[1]))
 point = Point(index=0, values={"mpc.horizon": 10}, repeat=0, seed=None, scenario={}, id="p0")
-store.save(point, {"status": "ok", "error": None, "metrics": None, "note": "first"})
+store.save(point, {"status": "failed", "error": None, "metrics": None, "note": "first"})
 # From here on no file of this process may grow past 200 bytes: the second record (100 kB) is
 # written in part, then the write fails with EFBIG (SIGXFSZ ignored), as on a full disk.
 signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
 resource.setrlimit(resource.RLIMIT_FSIZE, (200, resource.getrlimit(resource.RLIMIT_FSIZE)[1]))
 try:
-    store.save(point, {"status": "ok", "error": None, "metrics": None, "note": "x" * 100_000})
+    store.save(point, {"status": "failed", "error": None, "metrics": None, "note": "x" * 100_000})
 except OSError as err:
     print("save failed:", err.errno)
 else:
@@ -894,7 +894,7 @@ def test_a_point_record_interrupted_mid_write_leaves_the_previous_one_intact(tmp
     assert proc.stdout.strip() == f"save failed: {errno.EFBIG}"  # the write really failed part-way
     points = tmp_path / "points"
     assert [p.name for p in points.iterdir()] == ["p0.json"]  # nor is a temporary file left behind
-    first = {"index": 0, "values": {"mpc.horizon": 10}, "repeat": 0, "seed": None, "status": "ok", "error": None,
+    first = {"index": 0, "values": {"mpc.horizon": 10}, "repeat": 0, "seed": None, "status": "failed", "error": None,
              "metrics": None, "note": "first"}
     assert json.loads((points / "p0.json").read_text()) == first
     assert Store(tmp_path).done() == {"p0": first}

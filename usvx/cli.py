@@ -13,7 +13,7 @@ from typing import Optional
 import typer
 
 from .errors import FieldError, InputError
-from .spec.loader import LineMap
+from .spec.loader import LineMap, load_yaml
 from .spec.scenario import Scenario, load_scenario
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -47,6 +47,10 @@ def _build(path: Path, solver: Optional[str] = None):
         if exp is not None:
             exp.close()
         _fail(_design_message(path, lines, err))
+    except KeyboardInterrupt:
+        if exp is not None:
+            exp.close()
+        _fail("interrupted before the run started; nothing was written", 130)
     return exp
 
 
@@ -103,8 +107,13 @@ def run(
     plots: Optional[bool] = typer.Option(None, "--plots/--no-plots", help="Draw the figures (default: output.plots)."),
     solver: Optional[str] = typer.Option(None, "--solver", help="Override mpc.qp_solver."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No summary on the terminal."),
+    force: bool = typer.Option(False, "--force", help="Replace an output folder that is not a usvx run folder."),
 ):
-    """Run one experiment and write timeseries, metrics, the resolved scenario and plots."""
+    """Run one experiment and write timeseries, metrics, the resolved scenario and plots.
+
+    The outputs are written into a fresh folder next to the destination and renamed into place when
+    the run ends (successful, failed or interrupted), replacing an earlier run folder as a whole.
+    """
     from .io import outputs
     from .io.runner import run_and_write
 
@@ -115,11 +124,22 @@ def run(
     for w in ([] if quiet else _warnings(exp)):
         typer.echo(w, err=True)
     dest = outputs.output_dir(sc, out)
+    if out is not None:
+        where = "--out"
+    else:
+        line = load_yaml(file)[1].line(("output", "dir"))
+        where = f"{file}:{line}: output.dir" if line and line > 1 else f"{file}: output.dir"
+    problem = outputs.check_destination(dest, force)
+    if problem is not None:
+        exp.close()
+        _fail(f"{where}: {problem}")
     try:
-        dest.mkdir(parents=True, exist_ok=True)
+        m, res = run_and_write(exp, dest, csv or sc.output.csv, plots if plots is not None else sc.output.plots)
     except OSError as err:
-        _fail(f"--out: cannot write to {dest}: {err.strerror}")
-    m, res = run_and_write(exp, dest, csv or sc.output.csv, plots if plots is not None else sc.output.plots)
+        _fail(f"{where}: cannot write to {dest}: {err.strerror or err}")
+    except KeyboardInterrupt:
+        typer.echo(f"error: interrupted; the partial timeseries and metrics are in {dest}", err=True)
+        raise typer.Exit(130)
     if not quiet:
         typer.echo(f"{sc.name}: {m['steps']} steps, controller {sc.controller.kind} -> {dest}")
         typer.echo(_summary(m))
@@ -186,15 +206,17 @@ def sweep(
     retry_failed: bool = typer.Option(False, "--retry-failed", help="Rerun points that failed in an earlier run."),
     sort_by: Optional[str] = typer.Option(None, "--sort-by", help="Metric the table ranks by (default: the file's sort_by)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar and no table."),
+    max_points: int = typer.Option(100_000, "--max-points", min=1, help="Refuse a grid with more points than this "
+                                   "(checked before anything is expanded)."),
+    wait_lock: bool = typer.Option(False, "--wait", help="If another sweep is writing to OUT, wait for it to end "
+                                   "(default: exit 2 naming its PID)."),
 ):
     """Run a parameter grid or Monte-Carlo sweep; resumable: finished points are never recomputed."""
-    import os
-
-    from .sweep import execute, grid, report
-    from .sweep.store import Store
+    from .sweep import grid
+    from .sweep.store import LockedError, Store
 
     try:
-        sw, points = grid.load(file)
+        sw, points = grid.load(file, max_points=max_points)
     except InputError as err:
         _fail(str(err))
     if dry_run:
@@ -202,13 +224,36 @@ def sweep(
             typer.echo(f"{p.index:>5}  {p.id}  {p.label()}")
         typer.echo(f"{len(points)} points")
         return
-    dest = out or Path("runs") / "sweeps" / sw.name
+    if out is None:
+        root = Path("runs") / "sweeps"
+        dest = root / sw.name
+        if dest.parent != root or dest.name in ("", ".", ".."):  # the schema's name pattern ensures it
+            _fail(f"{file}: name: {sw.name!r} would put the output outside {root}")
+    else:
+        dest = out
     store = Store(dest)
     try:
-        store.write_manifest(str(file), sw, points)
+        with store.lock(wait=wait_lock, on_wait=lambda msg: typer.echo(msg, err=True)):
+            _sweep_locked(file, sw, points, dest, store, workers, scheduler, keep_runs, retry_failed, sort_by, quiet)
+    except LockedError as err:  # another sweep is writing to OUT
+        _fail(str(err))
     except OSError as err:
-        _fail(f"--out: cannot write to {dest}: {err.strerror}")
+        _fail(f"{'--out' if out is not None else f'{file}: name'}: cannot write to {dest}: {err.strerror or err}")
+    except KeyboardInterrupt:  # outside the run itself (which reports what it saved): waiting for the lock
+        _fail(f"interrupted (the finished points are kept in {dest})", 130)
+
+
+def _sweep_locked(file, sw, points, dest, store, workers, scheduler, keep_runs, retry_failed, sort_by, quiet):
+    """The sweep proper, while this process holds OUT's lock."""
+    import os
+
+    from .sweep import execute, report
+
+    store.write_manifest(str(file), sw, points)
     done = store.done()
+    warning = store.rejected_message()
+    if warning:
+        typer.echo(warning, err=True)
     keep = {pid for pid, rec in done.items() if rec["status"] == "ok" or not retry_failed}
     todo = [p for p in points if p.id not in keep]
     by_id = {p.id: p for p in points}
@@ -268,15 +313,13 @@ def report(
                                           "these summary columns (comma-separated), as a Markdown table."),
 ):
     """Re-print the table and re-draw the plots of a finished sweep."""
-    import pandas as pd
-
     from .sweep import report as rep
 
-    manifest, summary = out / "sweep.json", out / "summary.parquet"
-    if not manifest.is_file() or not summary.is_file():
-        _fail(f"{out}: not a sweep output folder (needs sweep.json and summary.parquet)")
-    meta = json.loads(manifest.read_text())
-    df = pd.read_parquet(summary)
+    summary = out / "summary.parquet"
+    try:
+        meta, df = rep.load(out)
+    except InputError as err:
+        _fail(str(err))
     if columns is not None:
         names = [c.strip() for c in columns.split(",") if c.strip()]
         missing = [c for c in names if c not in df.columns]
@@ -284,9 +327,15 @@ def report(
             _fail(f"--columns: no column {', '.join(map(repr, missing))} in {summary} (it has: {', '.join(df.columns)})")
         typer.echo(rep.markdown(df.sort_values("point")[names]))
         return
-    typer.echo(rep.table(df, meta["axes"], sort_by or meta["sort_by"]))
-    if plots:
-        rep.plots(df, meta["axes"], out / "plots")
+    bad_types = (TypeError, ValueError, KeyError, AttributeError)  # a summary's columns of the wrong types
+    try:
+        typer.echo(rep.table(df, meta["axes"], sort_by or meta["sort_by"]))
+        if plots:
+            rep.plots(df, meta["axes"], out / "plots")
+    except bad_types as err:
+        _fail(f"{summary}: not a summary written by usvx sweep ({type(err).__name__}: {str(err)[:200]})")
+    except OSError as err:
+        _fail(f"{out / 'plots'}: cannot write the plots ({err.strerror or err})")
 
 
 @app.command()
@@ -296,9 +345,12 @@ def inspect(fmu: Path = typer.Argument(..., help="FMU file.")):
     from .fmi.variables import describe, interfaces
 
     try:
-        md = read(fmu, field="FMU")
+        md = read(fmu, field="FMU", runnable=False)  # FMI 1.0 is listed too, with a warning
     except FieldError as err:
         _fail(str(err))
+    if md.fmiVersion == "1.0":
+        typer.echo(f"warning: {fmu} implements FMI 1.0: usvx lists it but runs only FMI 2.0 and 3.0 FMUs as a plant",
+                   err=True)
     typer.echo(f"{fmu}: FMI {md.fmiVersion}, model {md.modelName!r}, interfaces: "
                f"{', '.join({'cs': 'Co-Simulation', 'me': 'Model Exchange'}[i] for i in interfaces(md)) or 'none'}")
     rows = describe(md)

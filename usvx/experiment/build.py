@@ -4,7 +4,8 @@ scenario schema (usvx.spec) into the typed arguments of the model, control and p
 build(scenario) -> Experiment: the time grid, the reference (command filter), the disturbance on
 the grid, the tube, the terminal weight P, the MPC (its solver built once), the controller and the
 plant. The consistency checks run here too (usvx.experiment.checks); building and running are
-separate steps (usvx.experiment.run).
+separate steps (usvx.experiment.run). A numerical failure that a scenario value can still cause
+(LinAlgError, OverflowError, a non-finite result) is turned into a FieldError naming that value's field.
 """
 from __future__ import annotations
 
@@ -20,8 +21,9 @@ from ..control.observer import Observer
 from ..errors import FieldError
 from ..model import commands as cm, disturbances as dm
 from ..plant import Plant
-from ..spec.scenario import Scenario, as_matrix
+from ..spec.scenario import MAX_GRID_POINTS, Scenario, as_matrix
 from . import checks
+from .checks import numeric
 
 
 @dataclass
@@ -41,6 +43,7 @@ class Experiment:
     checks: list[terminal.Check] = field(default_factory=list)
     observer: Observer | None = None  # offset_free only
     w_tilde_bound: np.ndarray | None = None  # offset_free: the a priori bound on |d - d_hat| per axis
+    qp_solver: str = "daqp"  # the QP plugin the MPC was built with
 
     @property
     def substeps(self) -> int:
@@ -94,13 +97,17 @@ def build(sc: Scenario, solver: str | None = None) -> Experiment:
     m, S = sc.mpc, sc.simulation.substeps
     n_steps = int(round(sc.simulation.duration / m.dt))
     G = (n_steps + m.horizon) * 2 * S + 1
-    t = np.arange(G) * (m.dt / (2 * S))
+    if G > MAX_GRID_POINTS:  # the schema refuses it too; checked again before allocating
+        raise FieldError("mpc.dt", f"the run's time grid would have {G:.3g} points, more than the limit "
+                         f"{MAX_GRID_POINTS:.0e}: raise mpc.dt, or shorten simulation.duration")
+    t = numeric("mpc.dt", "the time grid", lambda: np.arange(G) * (m.dt / (2 * S)))
     eta0 = np.asarray(sc.vessel.initial_pose, float)
-    eta_com = command_model(sc.command).evaluate(t)
+    eta_com = numeric("command", "the command on the time grid", command_model(sc.command).evaluate, t)
     start = eta0 if sc.filter.start == "vessel" else eta_com[0]
-    ref = reference.filter_command(t, eta_com, sc.filter.zeta, sc.filter.wn, start)
+    ref = numeric("filter.wn", "the command filter (the reference)", reference.filter_command, t, eta_com,
+                  sc.filter.zeta, sc.filter.wn, start)
     disturbance = disturbance_model(sc.disturbance)
-    d = disturbance.evaluate(t)
+    d = numeric("disturbance", "the disturbance on the time grid", disturbance.evaluate, t)
     Lambda = np.asarray(sc.gains.Lambda, float)
     error_max = np.asarray(sc.constraints.error_max, float)
     kind = sc.controller.kind
@@ -110,14 +117,15 @@ def build(sc: Scenario, solver: str | None = None) -> Experiment:
     observer = w_tilde = compensation = None
     d_bound = disturbance.bound()
     if offset_free:  # the tube is sized for the estimation error, not for d (docs/method.md section 5.6)
-        observer, w_tilde, compensation = _observer(sc, disturbance)
+        observer, w_tilde, compensation = numeric("observer.bandwidth", "the observer's error bound", _observer, sc,
+                                                  disturbance)
         d_bound = (w_tilde, float(np.linalg.norm(w_tilde)))
     if sc.tube.w_max == "auto":
         speed = float(np.linalg.norm(ref.nu_bar[:, :2], axis=1).max())
         extra = float(np.linalg.norm(compensation[:2])) if offset_free else 0.0
         try:
-            tube = tube_stage.auto(sc.tube.shape, Lambda, d_bound, speed, eta0 - ref.eta_bar[0],
-                                   error_max, sc.tube.auto_margin, sc.tube.epsilon, extra)
+            tube = numeric("tube.w_max", "sizing the tube ('auto')", tube_stage.auto, sc.tube.shape, Lambda, d_bound,
+                           speed, eta0 - ref.eta_bar[0], error_max, sc.tube.auto_margin, sc.tube.epsilon, extra)
         except FieldError as err:
             if not offset_free:
                 raise
@@ -126,7 +134,8 @@ def build(sc: Scenario, solver: str | None = None) -> Experiment:
                              "bound: lower the rate bound or raise observer.bandwidth.") from None
     else:
         w_axes, w_norm = tube_stage.given_bounds(sc.tube.shape, sc.tube.w_max)
-        tube = tube_stage.design(sc.tube.shape, Lambda, w_axes, w_norm, sc.tube.epsilon)
+        tube = numeric("tube.w_max", "sizing the tube", tube_stage.design, sc.tube.shape, Lambda, w_axes, w_norm,
+                       sc.tube.epsilon)
     if is_tube:
         checks.tube_fits(tube, error_max, "observer.rate_bound" if offset_free and sc.tube.w_max == "auto"
                          else "tube.w_max")
@@ -135,19 +144,25 @@ def build(sc: Scenario, solver: str | None = None) -> Experiment:
     half_nodes = np.arange(2 * (n_steps + m.horizon) + 1) * S  # the QP's nodes: samples and mid-intervals
     tightening = tube if is_tube else tube_stage.design("box", Lambda, np.zeros(3), 0.0)
     lo, hi = checks.input_set(tightening, ref, Lambda, vmin, vmax, c.velocity_bounds_on, half_nodes, m.dt,
-                              compensation)
+                              compensation, sc.filter.wn, sc.command.kind in ("setpoint", "schedule"))
 
     Q, R = as_matrix(sc.gains.Q), as_matrix(sc.gains.R)
     ref3 = np.column_stack([ref.eta_bar[half_nodes, 2], ref.nu_bar[half_nodes, :2]])
-    P = (terminal.lyapunov_P(Q, R, Lambda, ref3, m.dt, m.discretization) if sc.gains.P == "lyapunov"
-         else as_matrix(sc.gains.P))
+    if sc.gains.P == "lyapunov":
+        P = numeric("gains.P", "P = 'lyapunov' (from gains.Q, gains.R and gains.Lambda along the reference)",
+                    terminal.lyapunov_P, Q, R, Lambda, ref3, m.dt, m.discretization)
+    else:
+        P = as_matrix(sc.gains.P)
+    box = numeric("gains.P", "the terminal set's box (from gains.P and gains.terminal_level)", terminal.terminal_box,
+                  P, sc.gains.terminal_level)
     problem = MpcProblem(m.horizon, m.dt, Q, R, P, Lambda, error_max, vmin, vmax, c.velocity_bounds_on,
-                         tube if is_tube else None, terminal.terminal_box(P, sc.gains.terminal_level),
-                         m.discretization, compensation)
+                         tube if is_tube else None, box, m.discretization, compensation)
     if is_tube:
-        checks.terminal_set_fits(P, sc.gains.terminal_level, problem.state_bound)
-    found = terminal.check(P, Q, R, Lambda, sc.gains.terminal_level, ref3, m.dt, m.discretization,
-                           problem.state_bound, lo, hi)
+        numeric("gains.P", "the terminal set's extent", checks.terminal_set_fits, P, sc.gains.terminal_level,
+                problem.state_bound)
+    found = numeric("gains.P", "checking the terminal conditions 20-22 (gains.P, gains.Q, gains.R, gains.Lambda)",
+                    terminal.check, P, Q, R, Lambda, sc.gains.terminal_level, ref3, m.dt, m.discretization,
+                    problem.state_bound, lo, hi)
     if kind == "feedback":
         mpc = None
     elif kind == "nmpc":
@@ -156,7 +171,7 @@ def build(sc: Scenario, solver: str | None = None) -> Experiment:
         mpc = TubeMpc(problem, solver or m.qp_solver)
     controller = Controller(kind, mpc, Lambda)
     return Experiment(sc, t, ref, d, tube, problem, P, controller, make_plant(sc, Lambda, observer), n_steps, found,
-                      observer, w_tilde)
+                      observer, w_tilde, solver or m.qp_solver)
 
 
 def _observer(sc: Scenario, disturbance) -> tuple[Observer, np.ndarray, np.ndarray]:

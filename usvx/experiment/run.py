@@ -6,6 +6,7 @@ A failure mid-run ends the run with the partial result and `error` set: nothing 
 """
 from __future__ import annotations
 
+import signal
 import time
 from dataclasses import dataclass
 
@@ -26,6 +27,27 @@ class RunResult:
     plans: list  # (k, cost, stage cost of the first interval) for each solved step
     wall_time_s: float
     error: str | None = None  # set when the run stopped early
+    interrupted: bool = False  # stopped by Ctrl-C (KeyboardInterrupt): the result is partial
+
+
+class _Interrupt:
+    """Ctrl-C during the loop only sets a flag, checked between samples: a SIGINT that arrives inside a
+    CasADi call would otherwise be taken by the solver as an interruption of that solve (a failed QP)."""
+
+    def __init__(self):
+        self.requested, self._old = False, None
+        try:
+            self._old = signal.signal(signal.SIGINT, self._handle)
+        except ValueError:  # not the main thread (e.g. a Dask worker): leave signals alone
+            pass
+
+    def _handle(self, signum, frame):
+        self.requested = True
+
+    def restore(self) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+            self._old = None
 
 
 def run(exp: Experiment) -> RunResult:
@@ -42,10 +64,13 @@ def run(exp: Experiment) -> RunResult:
         w_tilde = np.full((n_steps, S + 1, 3), np.nan)
     status, solve_us, cost = [""] * (n_steps + 1), np.full(n_steps + 1, np.nan), np.full(n_steps + 1, np.nan)
     z_ratio, w_sub = np.full((n_steps, S + 1), np.nan), np.full((n_steps, S + 1, 3), np.nan)
-    plans, error, done = [], None, 0
+    plans, error, done, interrupted = [], None, 0, False
     t0 = time.perf_counter()
+    stop = _Interrupt()
     try:
         for k in range(n_steps):
+            if stop.requested:
+                raise KeyboardInterrupt
             i = k * 2 * S
             e = eta - exp.ref.eta_bar[i]
             dec = exp.controller.decide(e, exp.window(k), carried)
@@ -69,8 +94,12 @@ def run(exp: Experiment) -> RunResult:
             done = k + 1
     except InfeasibleStart as err:
         error = str(err)
+    except KeyboardInterrupt:  # keep what was computed; the caller re-raises after writing it
+        error, interrupted = f"interrupted (Ctrl-C) at t = {done * pb.dt:g} s", True
     except Exception as err:  # the run never crashes: keep what was computed
         error = f"{type(err).__name__}: {err}"
+    finally:
+        stop.restore()
     # final state row
     rows["eta"][done] = eta
     rows["e"][done] = eta - exp.ref.eta_bar[done * 2 * S]
@@ -91,4 +120,4 @@ def run(exp: Experiment) -> RunResult:
     subs = {"z_ratio": z_ratio[:done], "w": w_sub[:done]}
     if observed:
         subs["w_tilde"] = w_tilde[:done]
-    return RunResult(df, subs, plans, time.perf_counter() - t0, error)
+    return RunResult(df, subs, plans, time.perf_counter() - t0, error, interrupted)

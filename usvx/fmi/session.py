@@ -1,49 +1,205 @@
 """Driving an FMU through fmpy (docs/method.md section 6.2): FMI 2.0 and 3.0, Co-Simulation or
 Model Exchange.
 
-`read` loads a model description; `FmuSession` is a small uniform interface over the four cases:
-set values, initialize, step by h, read values. Model Exchange FMUs are integrated by fmpy's CVode
-(BDF, re-initialized at every communication point since the inputs jump there) or by classical RK4
-sub-steps on their derivatives; no event handling (check_mapping refuses ME FMUs with event
-indicators).
+`read` checks an FMU archive and loads its model description; `extract` unpacks it into a folder
+its caller owns; `FmuSession` is a small uniform interface over the four cases: set values,
+initialize, step by h, read values, and run the communication steps of one sampling interval under
+the control law (`interval`: one call per sample, one round trip for an isolated FMU). Model
+Exchange FMUs are integrated by fmpy's CVode (BDF, re-initialized at every communication point
+since the inputs jump there) or by classical RK4 sub-steps on their derivatives; no event handling
+(check_mapping refuses ME FMUs with event indicators). usvx.fmi.isolated runs an FmuSession in a
+child process.
+
+Archives are checked before anything is read or unpacked: no entry with an absolute path, a
+backslash or a `..` component, at most MAX_ENTRIES entries and at most MAX_FMU_BYTES (1 GiB; the
+environment variable USVX_MAX_FMU_BYTES overrides it) uncompressed.
 """
 from __future__ import annotations
 
+import os
+import re
+import shutil
+import tempfile
+import weakref
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
+from ..control.law import ancillary as ancillary_law
 from ..errors import FieldError
 from ..model.integrate import rk4_step
 
+MAX_FMU_BYTES = 1 << 30  # uncompressed size limit of an FMU archive; USVX_MAX_FMU_BYTES overrides it
+MAX_ENTRIES = 100_000  # entries in an FMU archive
+SUPPORTED = ("2.0", "3.")  # fmiVersion values usvx runs (3.x: any FMI 3 release)
 
-def read(path: Path, field: str = "plant.fmu"):
-    """The FMU's model description; FieldError if the file is missing or not an FMU."""
+
+def max_fmu_bytes(field: str = "plant.fmu") -> int:
+    """The uncompressed size limit of an FMU: USVX_MAX_FMU_BYTES if set (a positive number of bytes)."""
+    raw = os.environ.get("USVX_MAX_FMU_BYTES", "").strip()
+    if not raw:
+        return MAX_FMU_BYTES
+    try:
+        value = float(raw)
+    except ValueError:
+        value = float("nan")
+    if not (0 < value < float("inf")):
+        raise FieldError(field, f"USVX_MAX_FMU_BYTES: expected a positive number of bytes, got {raw!r}")
+    return int(value)
+
+
+def _unsafe(name: str) -> str | None:
+    """Why an archive entry name could land outside the extraction folder (None: it cannot)."""
+    if "\\" in name:
+        return "a backslash"
+    if name.startswith("/") or re.match(r"[A-Za-z]:", name):
+        return "an absolute path"
+    if ".." in name.split("/"):
+        return "a '..' component"
+    if "\0" in name:
+        return "a NUL character"
+    return None
+
+
+def check_archive(path: Path, field: str = "plant.fmu") -> list[zipfile.ZipInfo]:
+    """The entries of the FMU archive at path, after the safety checks (FieldError if one fails)."""
+    limit = max_fmu_bytes(field)
+    try:
+        with zipfile.ZipFile(path) as z:
+            entries = z.infolist()
+    except (zipfile.BadZipFile, OSError, ValueError) as err:
+        raise FieldError(field, f"{path}: not a readable FMU (a broken zip archive: {err})") from None
+    if len(entries) > MAX_ENTRIES:
+        raise FieldError(field, f"{path}: the archive has {len(entries)} entries, more than the {MAX_ENTRIES} usvx "
+                         "accepts in an FMU")
+    for e in entries:
+        why = _unsafe(e.filename)
+        if why:
+            raise FieldError(field, f"{path}: unsafe entry {e.filename!r} in the archive ({why}): an FMU's entries "
+                             "are relative paths with '/' inside the archive; refusing to unpack it")
+    total = sum(e.file_size for e in entries)
+    if total > limit:
+        raise FieldError(field, f"{path}: the archive unpacks to {total} bytes, more than the limit of {limit} bytes "
+                         "(set the environment variable USVX_MAX_FMU_BYTES to a larger number of bytes to allow it)")
+    return entries
+
+
+def _fmi_version(path: Path, field: str) -> str:
+    """fmiVersion of modelDescription.xml, read from its root element only (no entity is expanded)."""
+    from lxml import etree
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            if "modelDescription.xml" not in z.namelist():
+                raise FieldError(field, f"{path}: not an FMU (no modelDescription.xml at the root of the archive)")
+            with z.open("modelDescription.xml") as f:
+                for _, root in etree.iterparse(f, events=("start",), resolve_entities=False, no_network=True,
+                                               load_dtd=False):
+                    break
+                else:
+                    raise FieldError(field, f"{path}: modelDescription.xml is empty")
+    except FieldError:
+        raise
+    except Exception as err:  # broken XML, a broken member
+        raise FieldError(field, f"{path}: not a readable FMU (modelDescription.xml: {type(err).__name__}: {err})") from None
+    if etree.QName(root).localname != "fmiModelDescription":
+        raise FieldError(field, f"{path}: modelDescription.xml has the root element <{root.tag}>, not <fmiModelDescription>")
+    version = root.get("fmiVersion")
+    if version is None:
+        raise FieldError(field, f"{path}: modelDescription.xml has no fmiVersion attribute: an FMU states the FMI "
+                         "version it implements there (usvx runs fmiVersion=\"2.0\" and \"3.0\")")
+    return version
+
+
+def read(path: Path, field: str = "plant.fmu", runnable: bool = True):
+    """The FMU's model description; FieldError if the file is missing, unsafe or not an FMU.
+
+    runnable: also refuse FMI versions usvx cannot run (FMI 1.0); `usvx inspect` lists those too.
+    """
     from fmpy import read_model_description
 
     path = Path(path)
+    if path.is_dir():
+        raise FieldError(field, f"{path}: is a directory; an FMU is a .fmu file (a zip archive), give its path")
     if not path.is_file():
         raise FieldError(field, f"{path}: file not found")
     if not zipfile.is_zipfile(path):
         raise FieldError(field, f"{path}: not an FMU (not a zip archive)")
+    check_archive(path, field)
+    version = _fmi_version(path, field)
+    known = version == "2.0" or version.startswith("3.")
+    if version == "1.0" and runnable:
+        raise FieldError(field, f"{path}: the FMU implements FMI 1.0, which usvx does not run: usvx runs FMI 2.0 and "
+                         "3.0 FMUs (export or wrap the model as FMI 2.0 or 3.0; `usvx inspect` still lists its "
+                         "variables)")
+    if not known and version != "1.0":
+        raise FieldError(field, f"{path}: fmiVersion {version!r} is not an FMI version usvx knows "
+                         "(it runs 2.0 and 3.0)")
     try:
         return read_model_description(str(path), validate=False)
     except Exception as err:  # fmpy raises many kinds for a broken archive
-        raise FieldError(field, f"{path}: not a readable FMU ({type(err).__name__}: {err})") from None
+        note = "; usvx runs FMI 2.0 and 3.0 FMUs only" if version == "1.0" else ""
+        raise FieldError(field, f"{path}: not a readable FMI {version} model description "
+                         f"({type(err).__name__}: {err}){note}") from None
+
+
+def extract(path: Path, dest: Path, field: str = "plant.fmu") -> Path:
+    """Unpack the FMU at path into the existing folder dest (its owner removes it), after check_archive."""
+    path, dest = Path(path), Path(dest)
+    entries = check_archive(path, field)
+    root = dest.resolve()
+    try:
+        with zipfile.ZipFile(path) as z:
+            for e in entries:
+                target = (root / e.filename).resolve()
+                if target != root and root not in target.parents:  # cannot happen after check_archive
+                    raise FieldError(field, f"{path}: entry {e.filename!r} would be unpacked outside {dest}")
+                z.extract(e, root)
+    except FieldError:
+        raise
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as err:
+        raise FieldError(field, f"{path}: cannot unpack the FMU ({type(err).__name__}: {err})") from None
+    return dest
+
+
+def _remove(folder: str) -> None:
+    shutil.rmtree(folder, ignore_errors=True)
 
 
 class FmuSession:
     """One instance of an FMU, stepped from t = 0. Values by variable name."""
 
     def __init__(self, path: Path, md, interface: str, instance: str = "usvx_plant", me_substeps: int = 4,
-                 me_solver: str = "cvode", me_rtol: float = 1e-8):
-        from fmpy import extract
-
+                 me_solver: str = "cvode", me_rtol: float = 1e-8, unzip_dir: str | Path | None = None):
+        """unzip_dir: the FMU already unpacked there by its owner (who removes it); None: unpack it into
+        a temporary folder this session removes at close() (or when it is garbage-collected)."""
         self.md, self.interface = md, interface
         self.fmi3 = md.fmiVersion.startswith("3")
         self.vars = {v.name: v for v in md.modelVariables}
-        self._dir = extract(str(path))
+        self._cleanup = None
+        if unzip_dir is None:
+            self._dir = tempfile.mkdtemp(prefix="usvx-fmu-")
+            self._cleanup = weakref.finalize(self, _remove, self._dir)
+            try:
+                extract(path, self._dir)
+            except BaseException:
+                self._cleanup()
+                raise
+        else:
+            self._dir = str(unzip_dir)
+        try:
+            self._load(md, interface, instance)
+        except BaseException:
+            if self._cleanup is not None:
+                self._cleanup()
+            raise
+        self.t = 0.0
+        self.me_substeps, self.me_solver, self.me_rtol = me_substeps, me_solver, me_rtol
+        self._nx = md.numberOfContinuousStates if interface == "me" else 0
+        self._cvode = None
+
+    def _load(self, md, interface: str, instance: str) -> None:
         ident = (md.coSimulation if interface == "cs" else md.modelExchange).modelIdentifier
         kw = dict(guid=md.guid, unzipDirectory=self._dir, modelIdentifier=ident, instanceName=instance)
         if self.fmi3:
@@ -57,10 +213,6 @@ class FmuSession:
         self.fmu.instantiate()
         if not self.fmi3:
             self.fmu.setupExperiment(startTime=0.0)
-        self.t = 0.0
-        self.me_substeps, self.me_solver, self.me_rtol = me_substeps, me_solver, me_rtol
-        self._nx = md.numberOfContinuousStates if interface == "me" else 0
-        self._cvode = None
 
     # ------------------------------------------------------------------ values
     def set(self, values: dict) -> None:
@@ -89,6 +241,51 @@ class FmuSession:
         """Real values by names (or by a list of value references)."""
         vrs = [n if isinstance(n, int) else self.vars[n].valueReference for n in names]
         return np.asarray(self.fmu.getFloat64(vrs) if self.fmi3 else self.fmu.getReal(vrs), float)
+
+    def advance(self, in_refs: list[int], values, h: float, out_refs: list[int]) -> np.ndarray:
+        """One communication step: set the real inputs, step by h, read the reals out_refs (one round
+        trip for usvx.fmi.isolated)."""
+        self.set_reals(in_refs, values)
+        self.step(h)
+        return self.get_real(out_refs)
+
+    def interval(self, in_refs, out_refs, extra_refs, eta, eta_bar, nu_mid, K, e_bar, omega_bar, on: float,
+                 A_mid, B_mid, h: float, progress=None):
+        """The S communication steps of one sampling interval under the law of eq. 27 (docs/method.md
+        section 6.2): at each point t_i, omega_i = omega_bar + on K_i (e_i - e_bar_i) with e_i = eta_i -
+        eta_bar_i, nu_i = nu_mid_i + omega_i held over [t_i, t_i + h], and the lumped disturbance
+        w_i = (e_{i+1} - e_i) / h - A_i (e_i + e_{i+1}) / 2 - B_i omega_i at the step's midpoint.
+
+        eta: the pose at t_0; eta_bar, nu_mid, e_bar: (3, S+1) at the points (nu_mid: the feedforward
+        held from each); K: (S+1, 3, 3); A_mid, B_mid: (S, 3, 3). progress: a 1-element array set to
+        the time of each step before it is taken (usvx.fmi.isolated reads it after a crash).
+        Returns eta, nu, omega, w (3, S+1 each; w's last column repeats the one before) and the
+        extra_refs values after the last step.
+        """
+        S = e_bar.shape[1] - 1
+        out = np.zeros((4, 3, S + 1))  # eta, nu, omega, w
+        last_refs = list(out_refs) + list(extra_refs)
+        extra = np.zeros(0)
+        for i in range(S + 1):
+            e = eta - eta_bar[:, i]
+            omega = ancillary_law(omega_bar, K[i], e, e_bar[:, i], on)
+            nu = nu_mid[:, i] + omega
+            out[0, :, i], out[1, :, i], out[2, :, i] = eta, nu, omega
+            if i == S:
+                break
+            if progress is not None:
+                progress[0] = self.t
+            y = self.advance(in_refs, nu, h, last_refs if i == S - 1 else out_refs)
+            eta_next = y[:3]
+            if i == S - 1:
+                extra = y[3:]
+            if not np.all(np.isfinite(eta_next)):
+                raise FloatingPointError(f"returned a non-finite pose {eta_next.tolist()} at t = {self.t:.6g} s")
+            e_next = eta_next - eta_bar[:, i + 1]
+            out[3, :, i] = (e_next - e) / h - A_mid[i] @ (0.5 * (e + e_next)) - B_mid[i] @ omega
+            eta = eta_next
+        out[3, :, S] = out[3, :, S - 1]
+        return out[0], out[1], out[2], out[3], extra
 
     # --------------------------------------------------------------- lifecycle
     def initialize(self) -> None:
@@ -162,3 +359,6 @@ class FmuSession:
             self.fmu.freeInstance()
         except Exception:  # already broken: nothing more to release
             pass
+        finally:
+            if self._cleanup is not None:  # the unpacked FMU, when this session owns it
+                self._cleanup()

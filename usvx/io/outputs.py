@@ -7,6 +7,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import yaml
@@ -27,6 +30,51 @@ def _clean(obj):
 
 def output_dir(scenario, out: str | None) -> Path:
     return Path(out) if out else Path(scenario.output.dir.replace("{name}", scenario.name))
+
+
+MARKER = "scenario.resolved.yaml"  # every run folder has it: a folder with it may be replaced as a whole
+
+
+def check_destination(dest: Path, force: bool = False) -> str | None:
+    """Why dest cannot take a run (None if it can): a file, or a non-empty folder that is not a usvx
+    run folder (without force). An earlier run folder is replaced as a whole when the run ends."""
+    if dest.exists() and not dest.is_dir():
+        return f"{dest} is a file, not a folder"
+    if dest.is_dir() and not force and not (dest / MARKER).is_file() and any(dest.iterdir()):
+        return f"{dest} holds files that are not a usvx run (no {MARKER}); use --force to replace it"
+    return None
+
+
+class RunFolder:
+    """A run's folder, written atomically as a whole (README, "Reliability").
+
+    Everything is written into a fresh hidden folder next to dest; `close()` renames it into place,
+    whether the run succeeded or not, replacing an earlier folder at dest as a whole. A reader never
+    sees a mix of two runs. If the process is killed before close, dest is untouched and the hidden
+    folder (.<name>.tmp-<pid>-...) holds what was written.
+    """
+
+    def __init__(self, dest: Path):
+        self.dest = Path(dest)
+        self.dest.parent.mkdir(parents=True, exist_ok=True)
+        self.path = Path(tempfile.mkdtemp(prefix=f".{self.dest.name}.tmp-{os.getpid()}-", dir=self.dest.parent))
+        os.chmod(self.path, 0o777 & ~_umask())
+
+    def close(self) -> Path:
+        old = None
+        if self.dest.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{self.dest.name}.old-{os.getpid()}-", dir=self.dest.parent))
+            os.replace(self.dest, old / "run")
+        os.replace(self.path, self.dest)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+        return self.dest
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def write_scenario(out: Path, scenario) -> Path:

@@ -11,18 +11,26 @@ from . import metrics as metrics_mod, outputs
 def run_and_write(exp: experiment.Experiment, dest: Path | None, csv: bool = False, plots: bool = False):
     """Run the closed loop, compute the metrics and, if dest is given, write every output there.
 
-    The resolved scenario is written before the run starts and the timeseries even when the
-    run stopped early, so nothing computed is lost. Returns (metrics, RunResult).
+    The outputs go into an outputs.RunFolder that replaces dest as a whole when the run ends,
+    successful or not (an interrupted run included: its partial timeseries and metrics are written,
+    then KeyboardInterrupt is raised again). Returns (metrics, RunResult).
     """
-    if dest is not None:
-        outputs.write_scenario(dest, exp.scenario)
-    res = experiment.run(exp)
-    m = metrics_mod.compute(exp, res)
-    if dest is not None:
-        outputs.write_timeseries(dest, res.timeseries, csv)
-        outputs.write_metrics(dest, m)
-        if plots:
-            from .plots import write_plots
+    folder = outputs.RunFolder(dest) if dest is not None else None
+    try:
+        if folder is not None:
+            outputs.write_scenario(folder.path, exp.scenario)
+        res = experiment.run(exp)
+        m = metrics_mod.compute(exp, res)
+        if folder is not None:
+            outputs.write_timeseries(folder.path, res.timeseries, csv)
+            outputs.write_metrics(folder.path, m)
+            if plots and not res.interrupted:
+                from .plots import write_plots
 
-            write_plots(res.timeseries, metrics_mod.plot_info(exp), dest / "plots")
+                write_plots(res.timeseries, metrics_mod.plot_info(exp), folder.path / "plots")
+    finally:
+        if folder is not None:
+            folder.close()
+    if res.interrupted:
+        raise KeyboardInterrupt
     return m, res

@@ -7,6 +7,14 @@ held over the step (the FMU sees piecewise-constant commands; taking the feedfor
 midpoint keeps the hold second-order accurate in the fast-varying reference). e_bar(t) is propagated by RK4.
 The lumped w over a step is estimated from the measured error by central differences:
 w = (e_{i+1} - e_i) / h - A e_mid - B omega_i, at the step's midpoint.
+
+The reference-dependent quantities (K, A, B at the points, e_bar*) are computed here per interval;
+the loop over the communication steps is FmuSession.interval. With `isolation: process` (the
+default) the FMU and that loop run in a child process (usvx.fmi.isolated, one round trip per
+sample): a crash,
+an exit() or a hang (longer than `step_timeout`) of the FMU raises FmuCrash, which ends the run with
+its partial result; `isolation: none` calls the FMU in this process. Every failure of the FMU during
+the run raises an FmuError naming the FMU file and the simulation time.
 """
 from __future__ import annotations
 
@@ -14,14 +22,19 @@ from pathlib import Path
 
 import numpy as np
 
-from ..control.law import ancillary as ancillary_law
 from ..control.linearization import A_matrix, K_matrix
 from ..errors import FieldError
+from ..fmi.isolated import FmuError
 from ..fmi.session import FmuSession, read
 from ..fmi.variables import check_mapping
 from ..model.vessel import rotation
 from . import Interval
-from .builtin import SIGNALS, nominal_function
+from .builtin import nominal_function
+
+
+def _init_failed(path: Path, err: Exception) -> str:
+    # an FmuError names the FMU and the call already
+    return f"initialization failed: {err}" if isinstance(err, FmuError) else f"{path}: initialization failed: {err}"
 
 
 class FmuPlant:
@@ -29,10 +42,13 @@ class FmuPlant:
 
     def __init__(self, fmu, *, initial_pose, Lambda, dt: float, substeps: int, inputs: dict, outputs: dict,
                  extra_outputs=(), parameters=None, pose_parameters=None, interface: str = "auto",
-                 fmi_version: str = "auto", me_solver: str = "cvode", me_rtol: float = 1e-8, me_substeps: int = 4):
+                 fmi_version: str = "auto", me_solver: str = "cvode", me_rtol: float = 1e-8, me_substeps: int = 4,
+                 isolation: str = "process", step_timeout: float = 30.0):
         """fmu: path; inputs {u, v, r} and outputs {x, y, psi} -> FMU variable names; parameters: values set
-        before initialization; pose_parameters {x, y, psi} -> FMU parameters that take initial_pose."""
+        before initialization; pose_parameters {x, y, psi} -> FMU parameters that take initial_pose;
+        isolation 'process' (a child process, watchdog step_timeout s per call) or 'none'."""
         path = Path(fmu)
+        self.path = path
         md = read(path)
         if fmi_version != "auto" and not md.fmiVersion.startswith(fmi_version):
             raise FieldError("plant.fmi_version", f"{path}: the FMU implements FMI {md.fmiVersion}, "
@@ -47,60 +63,81 @@ class FmuPlant:
         self.Lambda = np.asarray(Lambda, float)
         self.h = dt / substeps
         self.S = substeps
-        self.session = FmuSession(path, md, interface, me_substeps=me_substeps, me_solver=me_solver, me_rtol=me_rtol)
+        options = dict(me_substeps=me_substeps, me_solver=me_solver, me_rtol=me_rtol)
+        try:
+            if isolation == "process":
+                from ..fmi.isolated import IsolatedSession
+
+                self.session = IsolatedSession(path, md, interface, step_timeout=step_timeout, **options)
+            else:
+                self.session = FmuSession(path, md, interface, **options)
+        except FieldError:
+            raise
+        except FmuError as err:
+            raise FieldError("plant.fmu", f"cannot load the FMU: {err}") from None
+        except Exception as err:  # fmpy: a missing symbol, a binary that does not load, instantiate failing
+            raise FieldError("plant.fmu", f"{path}: cannot load the FMU ({type(err).__name__}: {err})") from None
         try:
             self.session.set(values)
             self.session.initialize()
             eta0 = self.session.get_real(self.outputs)
-        except Exception as err:
+        except BaseException as err:
             self.session.close()
-            raise FieldError("plant.fmu", f"{path}: initialization failed: {err}") from None
+            if not isinstance(err, Exception):
+                raise
+            raise FieldError("plant.fmu", _init_failed(path, err)) from None
         if not np.allclose(eta0, initial_pose, atol=1e-6):
             self.session.close()
             raise FieldError("vessel.initial_pose", f"the FMU starts at {np.round(eta0, 6).tolist()} but the scenario at "
                            f"{list(initial_pose)}: set plant.pose_parameters (or the FMU's start values) to match")
-        self.input_refs = self.session.refs(self.inputs)
-        self.output_refs = self.session.refs(self.outputs)
-        self._nominal = nominal_function(float(dt), int(substeps))
+        try:
+            self.input_refs = self.session.refs(self.inputs)
+            self.output_refs = self.session.refs(self.outputs)
+            self.extra_refs = extra_refs = self.session.refs(self.extra)
+            self._eta = np.asarray(eta0, float)  # the pose at the next sample, read with the last step
+            self._extra = self.session.get_real(extra_refs) if self.extra else None
+            self._nominal = nominal_function(float(dt), int(substeps))
+        except BaseException as err:
+            self.session.close()
+            if not isinstance(err, Exception):
+                raise
+            raise FieldError("plant.fmu", _init_failed(path, err)) from None
         self.extra_log: list[np.ndarray] = []
 
     def step(self, eta0, e_bar0, omega_bar, ancillary, nodes) -> Interval:
         """One sampling interval; eta0 unused (the pose is read from the FMU), d in nodes unused (the FMU
-        has its own disturbance)."""
+        has its own disturbance). The S communication steps run in FmuSession.interval (in the FMU's
+        process for isolation: process: one round trip per sample)."""
         S, h = self.S, self.h
         eta_bar, nu_bar = nodes[0:3], nodes[3:6]
-        out = {k: np.zeros((3, S + 1)) for k in SIGNALS}
         wbar = np.asarray(omega_bar, float)
         # everything that depends only on the reference, for the whole interval at once
         even, odd = slice(0, 2 * S + 1, 2), slice(1, 2 * S, 2)
-        K = K_matrix(self.Lambda, eta_bar[2, even], nu_bar[0, even], nu_bar[1, even])
-        A_mid = A_matrix(eta_bar[2, odd], nu_bar[0, odd], nu_bar[1, odd])
-        B_mid = rotation(eta_bar[2, odd])
-        ebar = np.asarray(self._nominal(e_bar0, wbar, nodes))  # e_bar*(t) at the substeps
-        eta = self.session.get_real(self.output_refs)
+        K = np.asarray(K_matrix(self.Lambda, eta_bar[2, even], nu_bar[0, even], nu_bar[1, even]), float)
+        A_mid = np.asarray(A_matrix(eta_bar[2, odd], nu_bar[0, odd], nu_bar[1, odd]), float)
+        B_mid = np.asarray(rotation(eta_bar[2, odd]), float)
+        ebar = np.asarray(self._nominal(e_bar0, wbar, nodes), float)  # e_bar*(t) at the substeps
+        # the held command: the feedforward nu_bar at each step's midpoint (second-order accurate hold
+        # of the fast-varying reference) plus the feedback from t_i; at the interval's end, nu_bar there
+        nu_mid = nu_bar[:, [min(2 * i + 1, 2 * S) for i in range(S + 1)]]
         if self.extra:
-            self.extra_log.append(self.session.get_real(self.extra))
-        for i in range(S + 1):
-            j = 2 * i
-            e = eta - eta_bar[:, j]
-            omega = ancillary_law(wbar, K[i], e, ebar[:, i], ancillary)
-            # the held command: the feedforward nu_bar at the step's midpoint (second-order
-            # accurate hold of the fast-varying reference) plus the feedback from t_i
-            nu = nu_bar[:, min(j + 1, 2 * S)] + omega
-            out["eta"][:, i], out["nu"][:, i], out["omega"][:, i] = eta, nu, omega
-            if i == S:
-                break
-            self.session.set_reals(self.input_refs, nu)
-            self.session.step(h)
-            eta_next = self.session.get_real(self.output_refs)
-            if not np.all(np.isfinite(eta_next)):
-                raise FloatingPointError("the FMU returned a non-finite pose")
-            e_next = eta_next - eta_bar[:, j + 2]
-            out["w"][:, i] = (e_next - e) / h - A_mid[i] @ (0.5 * (e + e_next)) - B_mid[i] @ omega
-            eta = eta_next
-        out["e_bar"] = ebar
-        out["w"][:, S] = out["w"][:, S - 1]
-        return Interval(**out)
+            self.extra_log.append(self._extra)
+        try:
+            eta, nu, omega, w, extra = self.session.interval(
+                self.input_refs, self.output_refs, self.extra_refs, self._eta, eta_bar[:, even], nu_mid, K, ebar,
+                wbar, float(ancillary), A_mid, B_mid, h)
+        except FmuError:
+            raise
+        except FloatingPointError as err:  # in-process: a non-finite pose
+            raise FmuError(f"the FMU {self.path} {err}") from None
+        except Exception as err:  # in-process: fmpy's FMICallException, a ctypes error
+            t = self.session.t  # the failing step's start: it advances only after a step succeeded
+            raise FmuError(f"the FMU {self.path} failed in the step from t = {t:.6g} s to {t + h:.6g} s: "
+                           f"{type(err).__name__}: {err}") from None
+        self._eta = eta[:, -1].copy()
+        if self.extra:
+            self._extra = extra
+        return Interval(eta=eta, e_bar=ebar, nu=nu, omega=omega, w=w)
 
     def extra_columns(self, n: int) -> dict:
         """Logged extra outputs at the first n samples: {'fmu_<name>': array}."""

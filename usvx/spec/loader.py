@@ -4,10 +4,15 @@ the fields' meaning is docs/method.md's).
 Messages name the file, the line (where possible), the field path and what is allowed, e.g.::
 
     scenarios/bad.yaml:12: gains.Lambda.1: Input should be less than 0 (got 0.3)
+
+Resource limits, checked before anything large is built: a file over MAX_FILE_MB megabytes (10; the
+environment variable USVX_MAX_FILE_MB, or load_yaml's max_mb, raises it), lists and mappings nested
+deeper than MAX_DEPTH (100) levels (aliases included), integers of more than MAX_INT_DIGITS (30) digits.
 """
 from __future__ import annotations
 
 import inspect
+import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import UnionType
@@ -15,13 +20,21 @@ from typing import Annotated, Union, get_args, get_origin
 
 import yaml
 from pydantic import BaseModel, ValidationError
+from pydantic_core import PydanticCustomError
+from yaml.events import MappingStartEvent, SequenceStartEvent
 from yaml.nodes import MappingNode, ScalarNode, SequenceNode
 
 from ..errors import InputError
 
-__all__ = ["InputError", "LineMap", "load_yaml", "validate", "load_model"]
+__all__ = ["InputError", "LineMap", "load_yaml", "validate", "load_model", "field_error",
+           "MAX_FILE_MB", "MAX_DEPTH", "MAX_INT_DIGITS"]
 
 _MERGE_TAG = "tag:yaml.org,2002:merge"
+_INT_TAG = "tag:yaml.org,2002:int"
+
+MAX_FILE_MB = 10.0  # default size limit of a YAML file, MB (10^6 bytes); USVX_MAX_FILE_MB overrides it
+MAX_DEPTH = 100  # lists and mappings inside each other, aliases included
+MAX_INT_DIGITS = 30  # digits of an integer literal
 
 
 class LineMap:
@@ -41,21 +54,46 @@ class LineMap:
 # --------------------------------------------------------------------------- YAML
 
 
-def load_yaml(path) -> tuple[dict, LineMap]:
-    """Read a YAML mapping from `path`; return the data and its LineMap."""
+def max_file_mb() -> float:
+    """The size limit of a YAML file in MB: USVX_MAX_FILE_MB if set (a positive number), else MAX_FILE_MB."""
+    raw = os.environ.get("USVX_MAX_FILE_MB", "").strip()
+    if not raw:
+        return MAX_FILE_MB
     try:
-        text = Path(path).read_text(encoding="utf-8-sig")
+        value = float(raw)
+    except ValueError:
+        value = float("nan")
+    if not value > 0:  # also nan
+        raise InputError(f"USVX_MAX_FILE_MB: expected a positive number of megabytes, got {raw!r}")
+    return value
+
+
+def load_yaml(path, max_mb: float | None = None) -> tuple[dict, LineMap]:
+    """Read a YAML mapping from `path`; return the data and its LineMap.
+
+    max_mb: the file size limit in MB (default: max_file_mb()); a larger file is refused unread.
+    """
+    limit = max_file_mb() if max_mb is None else max_mb
+    max_bytes = int(limit * 1e6) if limit != float("inf") else None
+    try:
+        with open(path, "rb") as f:  # at most limit + 1 bytes: also for /dev/zero or a pipe
+            raw = f.read(max_bytes + 1) if max_bytes is not None else f.read()
     except FileNotFoundError:
         raise InputError(f"{path}: file not found") from None
     except IsADirectoryError:
         raise InputError(f"{path}: is a directory, expected a YAML file") from None
-    except UnicodeDecodeError:
-        raise InputError(f"{path}: not a UTF-8 text file") from None
     except OSError as e:
         raise InputError(f"{path}: cannot read file ({e.strerror or e})") from None
+    if max_bytes is not None and len(raw) > max_bytes:
+        raise InputError(f"{path}: file larger than {limit:g} MB, the limit for a YAML file (set "
+                         "USVX_MAX_FILE_MB to a larger number of megabytes to allow it)")
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a UTF-8 text file") from None
 
     try:
-        loader = yaml.SafeLoader(text)
+        loader = _Loader(text, path)
         node = loader.get_single_node()
         if node is None:
             raise InputError(f"{path}: file is empty (expected a mapping of 'key: value' entries)")
@@ -63,8 +101,9 @@ def load_yaml(path) -> tuple[dict, LineMap]:
             got = "a list" if isinstance(node, SequenceNode) else "a single value"
             raise InputError(f"{path}:{node.start_mark.line + 1}: top level must be a mapping "
                              f"of 'key: value' entries, got {got}")
+        _check_nodes(node, path)  # before construction: depth through aliases, long integers
         lines = {(): node.start_mark.line + 1}
-        _index(loader, node, (), lines, set(), path)  # before construction: it rewrites merges
+        _index(loader, node, lines, path)  # before construction: it rewrites merges
         data = loader.construct_document(node)
     except yaml.MarkedYAMLError as e:
         raise InputError(_yaml_message(path, e)) from None
@@ -73,27 +112,90 @@ def load_yaml(path) -> tuple[dict, LineMap]:
     return data, LineMap(lines)
 
 
-def _index(loader, node, path: tuple, lines: dict, seen: set, filename) -> None:
-    """Record the line of every key / list item below `node`; reject duplicate keys."""
-    if node in seen:  # aliases: index each node once (also guards recursive documents)
-        return
-    seen.add(node)
+class _Loader(yaml.SafeLoader):
+    """SafeLoader refusing lists and mappings nested deeper than MAX_DEPTH while it composes them
+    (composing recurses once per level: this stops it long before Python's recursion limit)."""
+
+    def __init__(self, text: str, filename):
+        super().__init__(text)
+        self._filename = filename
+        self._depth = 0
+
+    def compose_node(self, parent, index):
+        if not self.check_event(SequenceStartEvent, MappingStartEvent):
+            return super().compose_node(parent, index)
+        if self._depth >= MAX_DEPTH:
+            mark = self.peek_event().start_mark
+            raise InputError(f"{self._filename}:{mark.line + 1}: lists and mappings nested deeper than "
+                             f"{MAX_DEPTH} levels (the limit of a usvx file)")
+        self._depth += 1
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+def _children(node) -> list:
     if isinstance(node, MappingNode):
-        first: dict = {}
-        for key_node, value_node in node.value:
-            if key_node.tag == _MERGE_TAG or not isinstance(key_node, ScalarNode):
-                continue
-            key = loader.construct_object(key_node)
-            line = key_node.start_mark.line + 1
-            if key in first:
-                raise InputError(f"{filename}:{line}: duplicate key '{key}' "
-                                 f"(first defined at line {first[key]})")
-            first[key] = lines[path + (key,)] = line
-            _index(loader, value_node, path + (key,), lines, seen, filename)
-    elif isinstance(node, SequenceNode):
-        for i, item in enumerate(node.value):
-            lines[path + (i,)] = item.start_mark.line + 1
-            _index(loader, item, path + (i,), lines, seen, filename)
+        return [n for pair in node.value for n in pair]
+    if isinstance(node, SequenceNode):
+        return list(node.value)
+    return []
+
+
+def _check_nodes(root, filename) -> None:
+    """Refuse integers of more than MAX_INT_DIGITS digits, and nesting deeper than MAX_DEPTH levels
+    through aliases (a node's height in the node graph), before anything is constructed. Iterative."""
+    height: dict = {}  # node -> levels of lists and mappings at and below it
+    on_path: set = set()  # guards recursive documents (an alias to an enclosing node)
+    stack = [(root, False)]
+    while stack:
+        node, done = stack.pop()
+        if isinstance(node, ScalarNode):
+            if node.tag == _INT_TAG and len(node.value.replace("_", "").lstrip("+-")) > MAX_INT_DIGITS:
+                raise InputError(f"{filename}:{node.start_mark.line + 1}: integer of "
+                                 f"{len(node.value.lstrip('+-'))} digits; at most {MAX_INT_DIGITS} are allowed")
+            height[node] = 0
+        elif done:
+            on_path.discard(node)
+            h = 1 + max((height.get(c, 0) for c in _children(node)), default=0)
+            if h > MAX_DEPTH:
+                raise InputError(f"{filename}:{node.start_mark.line + 1}: lists and mappings nested deeper than "
+                                 f"{MAX_DEPTH} levels through aliases (the limit of a usvx file)")
+            height[node] = h
+        elif node not in height and node not in on_path:
+            on_path.add(node)
+            stack.append((node, True))
+            stack.extend((c, False) for c in _children(node))
+
+
+def _index(loader, root, lines: dict, filename) -> None:
+    """Record the line of every key / list item below `root`; reject duplicate keys. Iterative."""
+    seen: set = set()  # aliases: index each node once (also guards recursive documents)
+    stack = [(root, ())]
+    while stack:
+        node, path = stack.pop()
+        if node in seen:
+            continue
+        seen.add(node)
+        below = []
+        if isinstance(node, MappingNode):
+            first: dict = {}
+            for key_node, value_node in node.value:
+                if key_node.tag == _MERGE_TAG or not isinstance(key_node, ScalarNode):
+                    continue
+                key = loader.construct_object(key_node)
+                line = key_node.start_mark.line + 1
+                if key in first:
+                    raise InputError(f"{filename}:{line}: duplicate key '{key}' "
+                                     f"(first defined at line {first[key]})")
+                first[key] = lines[path + (key,)] = line
+                below.append((value_node, path + (key,)))
+        elif isinstance(node, SequenceNode):
+            for i, item in enumerate(node.value):
+                lines[path + (i,)] = item.start_mark.line + 1
+                below.append((item, path + (i,)))
+        stack.extend(reversed(below))  # depth-first in document order, as the recursive walk did
 
 
 def _yaml_message(path, e: yaml.MarkedYAMLError) -> str:
@@ -117,6 +219,9 @@ def validate(path, model_cls, data: dict, lines: LineMap | None = None, context:
     except ValidationError as exc:
         found = []
         for err in exc.errors(include_url=False):
+            if err["type"] == _FIELD_ERROR:  # a model validator's error about one of its fields
+                below = tuple(int(p) if p.isdigit() else p for p in err["ctx"]["field"].split("."))
+                err = {**err, "loc": tuple(err["loc"]) + below}
             loc = _data_loc(data, err)
             line = lines.line(loc) if lines else None
             where = f"{path}:{line}" if line else str(path)
@@ -125,6 +230,15 @@ def validate(path, model_cls, data: dict, lines: LineMap | None = None, context:
             found.append((line or 0, f"{context}{where}: {field + ': ' if field else ''}{text}"))
         messages = dict.fromkeys(m for _, m in sorted(found, key=lambda f: f[0]))
         raise InputError("\n".join(messages)) from None
+
+
+_FIELD_ERROR = "usvx_field"
+
+
+def field_error(field: str, message: str) -> PydanticCustomError:
+    """The error a model validator raises about one of its model's fields (`field`: a dotted path
+    below the model, list indices as numbers): validate() reports it at that field and its line."""
+    return PydanticCustomError(_FIELD_ERROR, "{message}", {"field": field, "message": message})
 
 
 def load_model(path, model_cls):

@@ -6,22 +6,69 @@ earth-frame ``[x, y, psi]``; velocities are body-frame ``[u, v, r]``.
 Defaults are the values of the paper's simulation (Wang, Sun, Yu 2016, section 5)
 where the paper gives one. Nothing here computes anything numerical beyond
 cheap consistency checks of the description itself.
+
+Every number is finite and never a boolean (YAML's yes/no/true/false are refused where a number
+is expected), and lies in a range that cannot overflow the computations (the limits below, also
+stated in the fields' descriptions). The sizes the experiment will allocate are checked here
+before anything is built: the time grid (MAX_GRID_POINTS) and a random disturbance's knots
+(MAX_KNOTS).
 """
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 from typing import Annotated, Literal, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag, field_validator, model_validator
+from pydantic_core import PydanticCustomError
 
-from .loader import LineMap, load_yaml, validate
+from .loader import LineMap, field_error, load_yaml, validate
 
-Vec3 = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=3, max_length=3)]
-Vec2 = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=2, max_length=2)]
-PositiveVec3 = Annotated[list[Annotated[float, Field(gt=0, allow_inf_nan=False)]], Field(min_length=3, max_length=3)]
-NegativeVec3 = Annotated[list[Annotated[float, Field(lt=0, allow_inf_nan=False)]], Field(min_length=3, max_length=3)]
+# Ranges that keep every computation finite (documented in the fields' descriptions)
+POSITION_MAX = 1e8  # |x|, |y|, |psi| of poses, centres, waypoints [m, rad]; also angles [rad]
+SPEED_MAX = 1e3  # command speeds, current speed, disturbance amplitudes [m/s, rad/s]
+VELOCITY_MAX = 1e8  # |limits| on u, v, r [m/s, rad/s] (the QP's stand-in for no bound is 1e9)
+WN_MAX = 1e3  # filter.wn and observer.bandwidth [rad/s]
+ZETA_MAX = 1e2  # filter.zeta and observer.damping
+LAMBDA_MIN, LAMBDA_MAX = 1e-6, 1e3  # |a_ii| of gains.Lambda [1/s]
+WEIGHT_MIN, WEIGHT_MAX = 1e-12, 1e12  # eigenvalues of gains.Q, R, P
+WEIGHT_SPREAD = 1e12  # largest over smallest eigenvalue of Q, R and P taken together
+MAX_GRID_POINTS = 20_000_000  # fine time grid (about 240 bytes each at build time: 4.8 GB at the limit): (duration / dt + horizon) * 2 substeps + 1 points
+MAX_KNOTS = 10_000_000  # knots of a random disturbance: about duration / interval
+
+
+def _no_bool(value):
+    """YAML's true/false/yes/no/on/off are not numbers here (pydantic would take true as 1)."""
+    if isinstance(value, bool):
+        raise PydanticCustomError("bool_not_number", "expected a number, not a boolean (true/false, yes/no, on/off)")
+    return value
+
+
+def num(**limits):
+    """A finite number (an int is taken too, a boolean never) within `limits` (pydantic's gt, ge, lt, le).
+    The bool check wraps the constrained type, so the JSON schema keeps minimum / maximum."""
+    return Annotated[float, Field(allow_inf_nan=False, **limits), BeforeValidator(_no_bool)]
+
+
+Float = num()
+Int = Annotated[int, BeforeValidator(_no_bool)]
+
+
+def _vec(n: int, **limits):
+    """A list of n finite numbers, each within `limits` (pydantic's gt, ge, lt, le)."""
+    return Annotated[list[num(**limits)], Field(min_length=n, max_length=n)]
+
+
+Vec3 = _vec(3, ge=-POSITION_MAX, le=POSITION_MAX)
+Vec2 = _vec(2, ge=-POSITION_MAX, le=POSITION_MAX)
+PositiveVec3 = _vec(3, gt=0, le=POSITION_MAX)
+NegativeVec3 = _vec(3, lt=0, ge=-LAMBDA_MAX)
+SpeedVec3 = _vec(3, ge=-SPEED_MAX, le=SPEED_MAX)
+VelocityVec3 = _vec(3, ge=-VELOCITY_MAX, le=VELOCITY_MAX)
+Angle = num(ge=-POSITION_MAX, le=POSITION_MAX)
+Speed = num(gt=0, le=SPEED_MAX)
 
 
 class Strict(BaseModel):
@@ -36,7 +83,7 @@ class Vessel(Strict):
 
     initial_pose: Vec3 = Field(
         default=[0.0, 0.0, 0.0],
-        description="Initial pose [x m, y m, psi rad], earth frame.",
+        description="Initial pose [x m, y m, psi rad], earth frame (each within +-1e8).",
     )
 
 
@@ -46,13 +93,13 @@ class Constraints(Strict):
 
     error_max: PositiveVec3 = Field(
         default=[2.5, 2.5, 1.2],
-        description="Limits |e_x| m, |e_y| m, |e_psi| rad on the tracking error e = eta - eta_bar.",
+        description="Limits |e_x| m, |e_y| m, |e_psi| rad on the tracking error e = eta - eta_bar (each <= 1e8).",
     )
-    velocity_min: Vec3 = Field(
-        default=[-1.0, -1.0, -1.0], description="Lower limits on [u m/s, v m/s, r rad/s]."
+    velocity_min: VelocityVec3 = Field(
+        default=[-1.0, -1.0, -1.0], description="Lower limits on [u m/s, v m/s, r rad/s] (each within +-1e8)."
     )
-    velocity_max: Vec3 = Field(
-        default=[6.0, 3.0, 1.0], description="Upper limits on [u m/s, v m/s, r rad/s]."
+    velocity_max: VelocityVec3 = Field(
+        default=[6.0, 3.0, 1.0], description="Upper limits on [u m/s, v m/s, r rad/s] (each within +-1e8)."
     )
     velocity_bounds_on: Literal["deviation", "absolute"] = Field(
         default="deviation",
@@ -88,7 +135,8 @@ class Sinusoid(Strict):
     """d_i(t) = amplitude_i sin(frequency_i t + phase_i), earth frame (the paper's w)."""
 
     kind: Literal["sinusoid"] = "sinusoid"
-    amplitude: Vec3 = Field(default=[0.1, 0.1, 0.05], description="Amplitude per axis [m/s, m/s, rad/s].")
+    amplitude: SpeedVec3 = Field(default=[0.1, 0.1, 0.05],
+                                 description="Amplitude per axis [m/s, m/s, rad/s] (each within +-1000).")
     frequency: Vec3 = Field(default=[0.1, 0.1, 0.1], description="Angular frequency per axis, rad/s.")
     phase: Vec3 = Field(default=[0.0, 0.0, 0.0], description="Phase per axis, rad.")
 
@@ -97,8 +145,8 @@ class Current(Strict):
     """Constant current: earth-frame drift [Vc cos beta, Vc sin beta, 0]."""
 
     kind: Literal["current"] = "current"
-    speed: float = Field(ge=0, description="Current speed Vc, m/s.")
-    direction: float = Field(default=0.0, description="Direction beta the current flows towards, rad (earth frame).")
+    speed: Float = Field(ge=0, le=SPEED_MAX, description="Current speed Vc, m/s (0 to 1000).")
+    direction: Angle = Field(default=0.0, description="Direction beta the current flows towards, rad (earth frame).")
 
 
 class RandomBounded(Strict):
@@ -106,9 +154,9 @@ class RandomBounded(Strict):
     `interval` seconds, linearly interpolated in between."""
 
     kind: Literal["random"] = "random"
-    amplitude: Vec3 = Field(description="Bound per axis [m/s, m/s, rad/s].")
-    interval: float = Field(default=1.0, gt=0, description="Time between knots, s.")
-    seed: int = Field(default=0, ge=0, description="Seed of the random generator.")
+    amplitude: SpeedVec3 = Field(description="Bound per axis [m/s, m/s, rad/s] (each within +-1000).")
+    interval: Float = Field(default=1.0, gt=0, description="Time between knots, s (at most 1e7 knots over the run).")
+    seed: Int = Field(default=0, ge=0, description="Seed of the random generator.")
 
 
 class SumOf(Strict):
@@ -132,7 +180,7 @@ class Setpoint(Strict):
 
 
 class ScheduleItem(Strict):
-    t: float = Field(ge=0, description="Switching time, s.")
+    t: Float = Field(ge=0, le=POSITION_MAX, description="Switching time, s.")
     pose: Vec3 = Field(description="[x m, y m, psi rad] from time t on.")
 
 
@@ -146,9 +194,9 @@ class Schedule(Strict):
     def _check(self):
         ts = [p.t for p in self.points]
         if ts[0] != 0:
-            raise ValueError("points: the first point must have t = 0")
+            raise field_error("points.0.t", "the first point must have t = 0")
         if any(b <= a for a, b in zip(ts, ts[1:])):
-            raise ValueError("points: times must be strictly increasing")
+            raise field_error("points", "times must be strictly increasing")
         return self
 
 
@@ -159,13 +207,13 @@ class Waypoints(Strict):
     points: list[Vec2] = Field(
         min_length=2, description="[x m, y m] waypoints, earth frame."
     )
-    speed: float = Field(default=1.0, gt=0, description="Speed along the legs, m/s.")
+    speed: Speed = Field(default=1.0, description="Speed along the legs, m/s (at most 1000).")
 
     @model_validator(mode="after")
     def _check(self):
         p = np.asarray(self.points, float)
         if np.any(np.linalg.norm(np.diff(p, axis=0), axis=1) == 0):
-            raise ValueError("points: consecutive waypoints must differ")
+            raise field_error("points", "consecutive waypoints must differ")
         return self
 
 
@@ -174,8 +222,8 @@ class Line(Strict):
 
     kind: Literal["line"] = "line"
     start: Vec2 = Field(default=[0.0, 0.0], description="[x m, y m].")
-    heading: float = Field(default=0.0, description="Direction of travel, rad.")
-    speed: float = Field(default=1.0, gt=0, description="m/s.")
+    heading: Angle = Field(default=0.0, description="Direction of travel, rad.")
+    speed: Speed = Field(default=1.0, description="m/s (at most 1000).")
 
 
 class Circle(Strict):
@@ -183,9 +231,9 @@ class Circle(Strict):
 
     kind: Literal["circle"] = "circle"
     center: Vec2 = Field(default=[0.0, 0.0], description="[x m, y m].")
-    radius: float = Field(default=5.0, gt=0, description="m.")
-    speed: float = Field(default=1.0, gt=0, description="m/s.")
-    start_angle: float = Field(default=-math.pi / 2, description="Polar angle of the start point about the center, rad.")
+    radius: Float = Field(default=5.0, ge=1e-6, le=POSITION_MAX, description="m (1e-6 to 1e8).")
+    speed: Speed = Field(default=1.0, description="m/s (at most 1000).")
+    start_angle: Angle = Field(default=-math.pi / 2, description="Polar angle of the start point about the center, rad.")
     clockwise: bool = Field(default=False, description="Direction of travel.")
 
 
@@ -194,8 +242,8 @@ class Lemniscate(Strict):
 
     kind: Literal["lemniscate"] = "lemniscate"
     center: Vec2 = Field(default=[0.0, 0.0], description="[x m, y m].")
-    size: float = Field(default=5.0, gt=0, description="Half-width a, m.")
-    period: float = Field(default=40.0, gt=0, description="Time for one figure-eight, s.")
+    size: Float = Field(default=5.0, gt=0, le=POSITION_MAX, description="Half-width a, m.")
+    period: Float = Field(default=40.0, ge=1e-6, le=POSITION_MAX, description="Time for one figure-eight, s (1e-6 to 1e8).")
 
 
 Command = Annotated[Union[Setpoint, Schedule, Waypoints, Line, Circle, Lemniscate], Field(discriminator="kind")]
@@ -205,8 +253,8 @@ Command = Annotated[Union[Setpoint, Schedule, Waypoints, Line, Circle, Lemniscat
 class Filter(Strict):
     """Second-order command filter per channel (paper eq. 3)."""
 
-    zeta: float = Field(default=0.5, gt=0, description="Damping ratio.")
-    wn: float = Field(default=4.0, gt=0, description="Natural frequency, rad/s.")
+    zeta: Float = Field(default=0.5, gt=0, le=ZETA_MAX, description="Damping ratio (0 < zeta <= 100).")
+    wn: Float = Field(default=4.0, gt=0, le=WN_MAX, description="Natural frequency, rad/s (0 < wn <= 1000).")
     start: Literal["vessel", "command"] = Field(
         default="vessel",
         description="Filter initial state: at the vessel's initial pose ('vessel') or at the command's initial value, "
@@ -214,7 +262,40 @@ class Filter(Strict):
     )
 
 
-Matrix3 = Union[Vec3, Annotated[list[Vec3], Field(min_length=3, max_length=3)]]
+def _matrix_shape(value):
+    """A 3-list or a 3x3 nested list; any other list shape gets one message saying so."""
+    if not isinstance(value, list):
+        return value  # a number, a string ...: the union's own errors
+    if len(value) == 3 and not any(isinstance(v, list) for v in value):
+        return value
+    if len(value) == 3 and all(isinstance(v, list) and len(v) == 3 for v in value):
+        return value
+    if value and all(isinstance(v, list) for v in value):
+        cols = sorted({len(v) for v in value})
+        got = f"a {len(value)}x{cols[0]} nested list" if len(cols) == 1 else "rows of unequal length"
+    elif any(isinstance(v, list) for v in value):
+        got = "a list mixing numbers and lists"
+    else:
+        got = f"a {len(value)}-list"
+    raise ValueError(f"expected a 3-list (the diagonal) or a 3x3 nested list (the full matrix), got {got}")
+
+
+def _matrix_kind(value) -> str:
+    """Which form a matrix is given in: 'full' (nested lists), 'lyapunov' (a string: gains.P only), else 'diag'."""
+    if isinstance(value, list) and value and isinstance(value[0], list):
+        return "full"
+    return "lyapunov" if isinstance(value, str) else "diag"
+
+
+_Entry = num(ge=-WEIGHT_MAX, le=WEIGHT_MAX)
+_Diag = Annotated[list[_Entry], Field(min_length=3, max_length=3), Tag("diag")]
+_Full = Annotated[list[Annotated[list[_Entry], Field(min_length=3, max_length=3)]], Field(min_length=3, max_length=3),
+                  Tag("full")]
+# one form per value (chosen by its shape): errors come from that form only
+Matrix3 = Annotated[Union[_Diag, _Full], Discriminator(lambda v: "full" if _matrix_kind(v) == "full" else "diag"),
+                    BeforeValidator(_matrix_shape)]
+MatrixOrLyapunov = Annotated[Union[_Diag, _Full, Annotated[Literal["lyapunov"], Tag("lyapunov")]],
+                             Discriminator(_matrix_kind), BeforeValidator(_matrix_shape)]
 
 
 def as_matrix(m) -> np.ndarray:
@@ -228,23 +309,46 @@ class Gains(Strict):
 
     Lambda: NegativeVec3 = Field(
         default=[-0.5, -0.5, -0.5],
-        description="Diagonal of Lambda = A + B K (each < 0), 1/s. The paper's 'K = -0.5 I' read as Lambda = -0.5 I.",
+        description="Diagonal of Lambda = A + B K (each < 0, 1e-6 <= |a_ii| <= 1000), 1/s. The paper's 'K = -0.5 I' "
+        "read as Lambda = -0.5 I.",
     )
     Q: Matrix3 = Field(default=[1.0, 1.0, 1.0], description="State weight (diagonal or 3x3), positive definite.")
     R: Matrix3 = Field(default=[0.2, 0.2, 0.2], description="Input weight (diagonal or 3x3), positive definite.")
-    P: Union[Matrix3, Literal["lyapunov"]] = Field(
+    P: MatrixOrLyapunov = Field(
         default=[0.5, 0.5, 0.5],
         description="Terminal weight (diagonal or 3x3), or 'lyapunov': computed so that the terminal "
-        "conditions (eq. 21-22) hold along the reference.",
+        "conditions (eq. 21-22) hold along the reference. Q, R and P: eigenvalues between 1e-12 and 1e12, "
+        "the largest at most 1e12 times the smallest over the three.",
     )
-    terminal_level: float = Field(default=0.06, gt=0, description="Terminal set E_f = {e : e' P e <= level}.")
+    terminal_level: Float = Field(default=0.06, gt=0, le=POSITION_MAX, description="Terminal set E_f = {e : e' P e <= level}.")
+
+    @field_validator("Lambda")
+    @classmethod
+    def _not_too_slow(cls, v):
+        for i, a in enumerate(v):
+            if abs(a) < LAMBDA_MIN:
+                raise ValueError(f"Lambda[{i}] = {a:g} is too slow: |a_ii| must be at least {LAMBDA_MIN:g} 1/s "
+                                 "(the tube's size grows as 1 / |a_ii|)")
+        return v
 
     @model_validator(mode="after")
     def _pd(self):
+        eigs = {}
         for name in ("Q", "R") + (("P",) if self.P != "lyapunov" else ()):
             m = as_matrix(getattr(self, name))
             if not np.allclose(m, m.T) or np.linalg.eigvalsh(m).min() <= 0:
-                raise ValueError(f"{name} must be symmetric positive definite")
+                raise field_error(name, f"{name} must be symmetric positive definite")
+            ev = np.linalg.eigvalsh(m)
+            if ev.min() < WEIGHT_MIN or ev.max() > WEIGHT_MAX:
+                raise field_error(name, f"eigenvalues of {name} from {ev.min():.3g} to {ev.max():.3g}: each must be "
+                                  f"between {WEIGHT_MIN:g} and {WEIGHT_MAX:g}")
+            eigs[name] = ev
+        lo, hi = min(eigs, key=lambda n: eigs[n].min()), max(eigs, key=lambda n: eigs[n].max())
+        if eigs[hi].max() > WEIGHT_SPREAD * eigs[lo].min():
+            name = lo if abs(math.log10(eigs[lo].min())) >= abs(math.log10(eigs[hi].max())) else hi
+            raise field_error(name, f"the weights span eigenvalues from {eigs[lo].min():.3g} ({lo}) to "
+                              f"{eigs[hi].max():.3g} ({hi}), more than a factor {WEIGHT_SPREAD:g}, too much for a QP "
+                              "solver's accuracy: scale them closer together")
         return self
 
 
@@ -256,18 +360,18 @@ class Tube(Strict):
         default="ball",
         description="'ball': Lemma 1 with ||w|| <= w_max; 'box': |z_i| <= w_i_max/|a_ii| with |w_i| <= w_i_max.",
     )
-    w_max: Union[Literal["auto"], float, Vec3] = Field(
+    w_max: Union[Literal["auto"], num(ge=0, le=POSITION_MAX), _vec(3, ge=0, le=POSITION_MAX)] = Field(
         default="auto",
         description="Bound on the lumped w: a number (ball: the norm bound; box: the same bound on every axis), "
         "a 3-list (box: per axis [m/s, m/s, rad/s]; ball: its norm is used), or 'auto': the disturbance "
         "model's bound plus a bound on the linearization error along the reference.",
     )
-    epsilon: Union[float, None] = Field(
+    epsilon: Union[num(gt=0), None] = Field(
         default=None,
-        gt=0,
         description="Ball only: epsilon of Lemma 1, 0 < eps < 2 lambda; default lambda (the smallest tube).",
     )
-    auto_margin: float = Field(default=1.1, ge=1.0, description="With w_max: auto, the bound is multiplied by this.")
+    auto_margin: Float = Field(default=1.1, ge=1.0, le=1e3,
+                               description="With w_max: auto, the bound is multiplied by this (1 to 1000).")
 
     @field_validator("w_max")
     @classmethod
@@ -282,8 +386,9 @@ class Tube(Strict):
 class Mpc(Strict):
     """Receding-horizon problem and its QP solver."""
 
-    horizon: int = Field(default=20, ge=1, le=400, description="Number of intervals N; T_p = N * dt.")
-    dt: float = Field(default=0.1, gt=0, description="Sampling time delta, s.")
+    horizon: Int = Field(default=20, ge=1, le=400, description="Number of intervals N; T_p = N * dt.")
+    dt: Float = Field(default=0.1, gt=0, description="Sampling time delta, s (the run's time grid: at most 2e7 "
+                      "points of dt / (2 substeps)).")
     qp_solver: Literal["daqp", "hpipm", "osqp", "qpoases"] = Field(
         default="daqp", description="CasADi conic plugin solving the QP."
     )
@@ -292,7 +397,7 @@ class Mpc(Strict):
         description="'exact': zero-order hold on omega_bar with the exact LTV transition over each interval "
         "(Simpson quadrature of the reference); 'euler': A and B frozen at the interval start, forward Euler.",
     )
-    nmpc_iterations: int = Field(
+    nmpc_iterations: Int = Field(
         default=2, ge=1, le=50,
         description="controller.kind: nmpc: Gauss-Newton SQP iterations per sample (multiple shooting, one RK4 step "
         "per interval, warm-started from the shifted previous plan; three times as many at a cold start).",
@@ -309,29 +414,33 @@ class Controller(Strict):
     )
 
 
-ObserverVec = Union[Annotated[float, Field(gt=0, allow_inf_nan=False)], PositiveVec3]
+BandwidthVec = Union[num(gt=0, le=WN_MAX), _vec(3, gt=0, le=WN_MAX)]
+DampingVec = Union[num(gt=0, le=ZETA_MAX), _vec(3, gt=0, le=ZETA_MAX)]
+ObserverBound = Union[Literal["auto"], num(ge=0, le=POSITION_MAX), _vec(3, ge=0, le=POSITION_MAX)]
 
 
 class ObserverGains(Strict):
     """Explicit observer gains per earth-frame axis: eta_hat_dot = R nu + d_hat + L1 (eta - eta_hat),
     d_hat_dot = L2 (eta - eta_hat). Stable if and only if L1 > 0 and L2 > 0 on every axis."""
 
-    L1: Vec3 = Field(description="Gain on the pose innovation in eta_hat_dot [1/s].")
-    L2: Vec3 = Field(description="Gain on the pose innovation in d_hat_dot [1/s^2].")
+    L1: _vec(3, ge=-1e6, le=1e6) = Field(description="Gain on the pose innovation in eta_hat_dot [1/s] (each within +-1e6).")
+    L2: _vec(3, ge=-1e6, le=1e6) = Field(description="Gain on the pose innovation in d_hat_dot [1/s^2] (each within +-1e6).")
 
 
 class Observer(Strict):
     """The disturbance observer of controller.kind: offset_free (docs/method.md section 5.6)."""
 
-    bandwidth: ObserverVec = Field(default=4.0, description="Observer bandwidth wo, rad/s (a number or per axis): "
-                                   "L1 = 2 damping wo, L2 = wo^2.")
-    damping: ObserverVec = Field(default=1.0, description="Damping of the observer poles (a number or per axis).")
+    bandwidth: BandwidthVec = Field(default=4.0, description="Observer bandwidth wo, rad/s (a number or per axis, "
+                                    "each 0 < wo <= 1000): L1 = 2 damping wo, L2 = wo^2.")
+    damping: DampingVec = Field(default=1.0, description="Damping of the observer poles (a number or per axis, "
+                                "each 0 < damping <= 100).")
     gains: Union[ObserverGains, None] = Field(default=None, description="Explicit L1, L2 instead of bandwidth and damping.")
-    rate_bound: Union[Literal["auto"], Annotated[float, Field(ge=0, allow_inf_nan=False)], Vec3] = Field(
+    rate_bound: ObserverBound = Field(
         default="auto", description="Bound on |d_dot_i| [m/s^2, m/s^2, rad/s^2] the tube is sized for; 'auto': from "
         "the disturbance model (sinusoid a w, current 0, random 2 a / interval).")
-    initial_estimate: Vec3 = Field(default=[0.0, 0.0, 0.0], description="d_hat(0) [m/s, m/s, rad/s], earth frame.")
-    compensation_bound: Union[Literal["auto"], Annotated[float, Field(ge=0, allow_inf_nan=False)], Vec3] = Field(
+    initial_estimate: SpeedVec3 = Field(default=[0.0, 0.0, 0.0],
+                                        description="d_hat(0) [m/s, m/s, rad/s], earth frame (each within +-1000).")
+    compensation_bound: ObserverBound = Field(
         default="auto", description="Bound on |d_hat_i| used to tighten the input set [m/s, m/s, rad/s]; 'auto': the "
         "disturbance bound plus the estimation-error bound.")
 
@@ -344,9 +453,9 @@ class Observer(Strict):
 
 
 class Simulation(Strict):
-    duration: float = Field(default=20.0, gt=0, le=1e5, description="Simulated time, s.")
-    substeps: int = Field(default=10, ge=1, le=1000, description="RK4 steps of the plant per sampling interval.")
-    steady_window: float = Field(default=20.0, gt=0, allow_inf_nan=False,
+    duration: Float = Field(default=20.0, gt=0, le=1e5, description="Simulated time, s.")
+    substeps: Int = Field(default=10, ge=1, le=1000, description="RK4 steps of the plant per sampling interval.")
+    steady_window: Float = Field(default=20.0, gt=0,
                                  description="The metric steady_error_xy is taken over the last steady_window s "
                                  "(at most the whole run).")
 
@@ -381,6 +490,15 @@ class Plant(Strict):
     )
     me_rtol: float = Field(default=1e-8, gt=0, lt=1, description="Model Exchange with CVode: relative tolerance.")
     me_substeps: int = Field(default=4, ge=1, le=1000, description="Model Exchange with RK4: steps per communication step.")
+    isolation: Literal["process", "none"] = Field(
+        default="process", description="'process': the FMU runs in a child process, so a crash, an exit() or a hang "
+        "of the FMU ends the run with its partial results (exit 1); 'none': in usvx's own process (a little faster)."
+    )
+    step_timeout: float = Field(
+        default=30.0, gt=0, le=86400, allow_inf_nan=False, strict=True,
+        description="isolation: process: seconds an FMU call (a communication step, initialization) may take "
+        "before the child process is killed and the run ends (loading the FMU may take at least 120 s)."
+    )
 
     @model_validator(mode="after")
     def _check(self):
@@ -399,10 +517,25 @@ class Output(Strict):
     plots: bool = Field(default=True, description="Draw the figures into DIR/plots.")
 
 
+# a folder name under output.dir's parent: no path separators, no leading '.', so never '.' or '..'
+NAME_PATTERN = r"^[A-Za-z0-9_-][A-Za-z0-9_.-]*$"
+
+
+def _random_terms(spec, field: str):
+    """(dotted field, term) of every random term of a disturbance section."""
+    if spec.kind == "random":
+        yield field, spec
+    elif spec.kind == "sum":
+        for i, term in enumerate(spec.terms):
+            yield from _random_terms(term, f"{field}.terms.{i}")
+
+
 class Scenario(Strict):
     """One experiment: vessel, constraints, disturbance, command, filter, gains, tube, MPC, controller."""
 
-    name: str = Field(default="scenario", pattern=r"^[A-Za-z0-9_.-]+$", description="Short name, used in paths.")
+    name: str = Field(default="scenario", max_length=100, json_schema_extra={"pattern": NAME_PATTERN},
+                      description="Short name, used in paths: letters, digits, '_', '-' and '.', not first "
+                      "(so never '.' or '..'), at most 100 characters.")
     description: str = Field(default="", description="Free text.")
     vessel: Vessel = Vessel()
     constraints: Constraints = Constraints()
@@ -418,14 +551,37 @@ class Scenario(Strict):
     plant: Plant = Plant()
     output: Output = Output()
 
+    @field_validator("name")
+    @classmethod
+    def _folder_name(cls, v):
+        if not re.fullmatch(NAME_PATTERN, v):
+            raise ValueError("the name becomes a folder name (output.dir runs/{name}): use letters, digits, '_', "
+                             "'-' and '.', not '.' first (so never '.' or '..') and no '/'")
+        return v
+
     @model_validator(mode="after")
     def _check(self):
         if self.simulation.duration < self.mpc.dt:
-            raise ValueError("simulation.duration must be at least one sampling time mpc.dt")
+            raise field_error("simulation.duration", f"must be at least one sampling time mpc.dt "
+                              f"({self.simulation.duration:g} s < {self.mpc.dt:g} s)")
+        duration, dt, S, N = self.simulation.duration, self.mpc.dt, self.simulation.substeps, self.mpc.horizon
+        points = (duration / dt + N) * 2 * S + 1  # the fine grid build() allocates (float: no overflow)
+        if points > MAX_GRID_POINTS:
+            raise field_error("mpc.dt", f"the run's time grid would have {points:.3g} points ((simulation.duration "
+                              f"{duration:g} s / mpc.dt {dt:g} s + mpc.horizon {N}) x 2 x simulation.substeps {S}), "
+                              f"more than the limit {MAX_GRID_POINTS:.0e}: raise mpc.dt, or shorten simulation.duration "
+                              "or lower simulation.substeps")
+        t_end = (duration / dt + N) * dt
+        for field, term in _random_terms(self.disturbance, "disturbance"):
+            knots = t_end / term.interval + 2
+            if knots > MAX_KNOTS:
+                raise field_error(f"{field}.interval", f"the random disturbance would have {knots:.3g} knots "
+                                  f"({t_end:g} s of reference / interval {term.interval:g} s), more than the limit "
+                                  f"{MAX_KNOTS:.0e}: raise the interval")
         n = self.simulation.duration / self.mpc.dt
         if abs(n - round(n)) > 1e-9 * max(1.0, n):
-            raise ValueError(f"simulation.duration ({self.simulation.duration:g} s) must be a whole number of "
-                             f"sampling times mpc.dt ({self.mpc.dt:g} s)")
+            raise field_error("simulation.duration", f"simulation.duration ({self.simulation.duration:g} s) must be "
+                              f"a whole number of sampling times mpc.dt ({self.mpc.dt:g} s)")
         return self
 
 

@@ -4,10 +4,17 @@ a Dask distributed cluster.
 Every point runs the same code path as `usvx run` (experiment.build, first_step, run, metrics).
 The driver hands each finished point to its callback (the CLI saves it in usvx.sweep.store at
 once), so an interrupted sweep loses no finished point.
+
+Local workers die with the driver: on Linux each worker asks the kernel for SIGKILL when its parent
+ends (prctl PR_SET_PDEATHSIG), so a kill -9 of the driver leaves no orphaned worker computing on.
 """
 from __future__ import annotations
 
+import ctypes
+import multiprocessing
 import os
+import signal
+import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
@@ -44,6 +51,30 @@ def run_point(task: dict) -> dict:
             "wall_time_s": time.perf_counter() - t0, "worker_pid": os.getpid()}
 
 
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def die_with_parent(driver_pid: int, start_method: str = "fork") -> None:
+    """Worker initializer: SIGKILL this process when its parent ends (Linux; a no-op elsewhere).
+
+    The death signal is armed first, then the parent is checked: had the driver died before that
+    (between the fork and here), no signal would ever come, so the worker ends itself."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) != 0:
+            return  # not allowed here (a sandbox): the worker simply lives as before
+    except (OSError, AttributeError):
+        return
+    # the kernel's parent is the driver for fork and spawn; for forkserver it is the fork server,
+    # which exits when the driver does (its parent sentinel says so)
+    parent = multiprocessing.parent_process()
+    direct = start_method != "forkserver"
+    if (direct and os.getppid() != driver_pid) or (parent is not None and not parent.is_alive()):
+        os._exit(1)
+
+
 def tasks_for(points: Iterable[Point], out: Path, keep_runs: bool, plots: bool = False) -> list[tuple[Point, dict]]:
     return [(p, {"id": p.id, "scenario": p.scenario, "keep_runs": keep_runs, "plots": plots,
                  "run_dir": str(Path(out).resolve() / "runs" / p.id)}) for p in points]
@@ -55,7 +86,9 @@ def run_local(tasks: list[tuple[Point, dict]], workers: int, on_result: Callable
         return
     from ..io import runner  # noqa: F401  (imported before the fork: workers start warm)
 
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    ctx = multiprocessing.get_context()
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=die_with_parent,
+                             initargs=(os.getpid(), ctx.get_start_method())) as pool:
         pending = {pool.submit(run_point, task): point for point, task in tasks}
         try:
             while pending:

@@ -1,7 +1,10 @@
 """A sweep file's expansion into points: every point resolved and validated before anything runs
 (each point one experiment of docs/method.md sections 1-6).
 
-The file format is usvx.spec.sweep; a point's id is the hash of its resolved scenario.
+The file format is usvx.spec.sweep; a point's id is the hash of its resolved scenario. The grid's
+size is checked against a limit (MAX_POINTS, `--max-points`) from the axis lengths, the repeats and
+the bases before anything is expanded, and point labels are built within a bounded length (an axis
+value may be a YAML alias bomb: a few hundred bytes that stand for billions of items).
 """
 from __future__ import annotations
 
@@ -15,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..spec.loader import load_model, validate
+from ..spec.loader import LineMap, load_yaml, validate
 from ..spec.scenario import Scenario, load_scenario
 from ..spec.sweep import SweepFile, Uniform
 
@@ -33,9 +36,52 @@ class Point:
         return _label(self.values, self.seed)
 
 
-def _short(v) -> str:
-    s = json.dumps(v)
-    return s if len(s) <= 40 else s[:37] + "..."
+MAX_POINTS = 100_000  # the default limit on a sweep's size (`usvx sweep --max-points` raises it)
+LABEL_WIDTH = 40  # characters of one value in a point's label
+
+
+def _short(v, width: int = LABEL_WIDTH) -> str:
+    """v as JSON text, cut to `width` characters: only as much of v is visited as the cut needs
+    (a shared or recursive structure is never serialized whole)."""
+    out, n = [], 0
+    for piece in _json_pieces(v, width + 1):
+        out.append(piece)
+        n += len(piece)
+        if n > width:
+            break
+    s = "".join(out)
+    return s if len(s) <= width else s[:width - 3] + "..."
+
+
+def _json_pieces(v, room: int):
+    """json.dumps(v) as a lazy stream of pieces (each scalar cut to `room` characters)."""
+    if isinstance(v, dict):
+        yield "{"
+        for i, (k, x) in enumerate(v.items()):
+            yield (", " if i else "") + _scalar(k if isinstance(k, str) else str(k), room) + ": "
+            yield from _json_pieces(x, room)
+        yield "}"
+    elif isinstance(v, (list, tuple, set, frozenset)):
+        yield "["
+        for i, x in enumerate(v):
+            if i:
+                yield ", "
+            yield from _json_pieces(x, room)
+        yield "]"
+    else:
+        yield _scalar(v, room)
+
+
+def _scalar(v, room: int) -> str:
+    if isinstance(v, str):
+        return json.dumps(v[:room])
+    if isinstance(v, int) and not isinstance(v, bool) and v.bit_length() > 256:
+        return f"{'-' if v < 0 else ''}2**{v.bit_length() - 1}..."  # str() of it would take long (or raise)
+    if v is None or isinstance(v, (bool, int, float)):
+        return json.dumps(v)
+    if isinstance(v, (bytes, bytearray)):
+        v = v[:room]
+    return json.dumps(str(v)[:room])  # dates, bytes, ...: as text
 
 
 def scenario_id(data: dict) -> str:
@@ -112,10 +158,34 @@ def combinations(sw: SweepFile) -> list[dict]:
     return [dict(zip(keys, row)) for row in rows]
 
 
-def expand(sw: SweepFile, base: dict | list[tuple[str, dict]], path: str | Path = "sweep") -> list[Point]:
-    """Resolve every point; raise InputError listing every invalid point (nothing runs).
+def check_size(sw: SweepFile, path: str | Path = "sweep", max_points: int = MAX_POINTS,
+               lines: LineMap | None = None) -> int:
+    """The number of points, from the axis lengths, repeat and bases (nothing is built); raise
+    InputError naming the largest factor if it is over max_points."""
+    n = sw.size()
+    if n <= max_points:
+        return n
+    factors = [(f"axes.{k}", c, ("axes", k)) for k, c in sw.axis_counts().items()]
+    if sw.combine == "zip" and factors:
+        factors = [(f"combine: zip of {len(factors)} axes", factors[0][1], ("combine",))]
+    if sw.repeat > 1:
+        factors.append(("repeat", sw.repeat, ("repeat",)))
+    if len(sw.bases) > 1:
+        factors.append(("base", len(sw.bases), ("base",)))
+    field, _, loc = max(factors, key=lambda f: f[1])
+    line = lines.line(loc) if lines else None
+    detail = " x ".join(f"{c} ({name})" for name, c, _ in factors)
+    raise InputError(f"{path}{':' + str(line) if line else ''}: {field}: the sweep would have {n} points ({detail}), "
+                     f"more than the limit of {max_points}; --max-points N raises the limit")
+
+
+def expand(sw: SweepFile, base: dict | list[tuple[str, dict]], path: str | Path = "sweep",
+           max_points: int = MAX_POINTS, lines: LineMap | None = None) -> list[Point]:
+    """Resolve every point; raise InputError listing every invalid point (nothing runs), or if the
+    grid has more than max_points points (checked before anything is expanded).
 
     base: the base scenario as plain data, or (name, data) per base for a sweep over several."""
+    check_size(sw, path, max_points)
     bases = [(None, base)] if isinstance(base, dict) else list(base)
     points, errors = [], []
     index = 0
@@ -132,10 +202,36 @@ def expand(sw: SweepFile, base: dict | list[tuple[str, dict]], path: str | Path 
     seen = {}
     for p in points:
         if p.id in seen:
-            raise InputError(f"{path}: points {seen[p.id]} and {p.index} resolve to the same scenario "
-                             f"({points[seen[p.id]].label()} and {p.label()}): remove the duplicate values")
+            first = points[seen[p.id]]
+            field, loc = _duplicate_field(sw, first, p)
+            line = lines.line(loc) if lines else None
+            raise InputError(f"{path}{':' + str(line) if line else ''}: {field}: points {first.index} and {p.index} "
+                             f"resolve to the same scenario ({first.label()} and {p.label()}): remove the duplicate "
+                             "values")
         seen[p.id] = p.index
     return points
+
+
+def _duplicate_field(sw: SweepFile, a: Point, b: Point) -> tuple[str, tuple]:
+    """The field to blame for two points resolving to the same scenario: the first one whose values
+    differ (they mean the same, e.g. 1 and 1.0), else the axis (or base list) holding a value twice."""
+    for key in a.values:
+        if _short(a.values.get(key), 200) != _short(b.values.get(key), 200):
+            return _field_of(sw, key)
+    if a.seed != b.seed:
+        return "seed_fields", ("seed_fields",) if sw.seed_fields is not None else ("repeat",)
+    for key, ax in sw.axes.items():
+        if isinstance(ax, list) and len({_short(v, 200) for v in ax}) < len(ax):
+            return f"axes.{key}", ("axes", key)
+    return ("base", ("base",)) if len(set(sw.bases)) < len(sw.bases) else ("axes", ("axes",))
+
+
+def _field_of(sw: SweepFile, key: str) -> tuple[str, tuple]:
+    if key == "base" and isinstance(sw.base, list):
+        return "base", ("base",)
+    if key in sw.random:
+        return f"random.{key}", ("random", key)
+    return f"axes.{key}", ("axes", key)
 
 
 def _expand_base(sw: SweepFile, name, base: dict, seed_fields, path, index: int, points: list, errors: list) -> int:
@@ -176,9 +272,19 @@ def _label(values: dict, seed) -> str:
     return ", ".join(parts) or "base"
 
 
-def load(path: str | Path) -> tuple[SweepFile, list[Point]]:
-    """Load a sweep file and its base scenario(s); expand and validate every point."""
+def load(path: str | Path, max_points: int = MAX_POINTS) -> tuple[SweepFile, list[Point]]:
+    """Load a sweep file and its base scenario(s); check the grid's size, then expand and validate
+    every point."""
     path = Path(path)
-    sw = load_model(path, SweepFile)
+    data, lines = load_yaml(path)
+    sw = validate(path, SweepFile, data, lines)
+    check_size(sw, path, max_points, lines)
+    for i, b in enumerate(sw.bases):
+        if not (path.parent / b).is_file():
+            line = lines.line(("base",) if isinstance(sw.base, str) else ("base", i))
+            field = "base" if isinstance(sw.base, str) else f"base.{i}"
+            what = "is a directory" if (path.parent / b).is_dir() else "no such file"
+            raise InputError(f"{path}{':' + str(line) if line else ''}: {field}: {path.parent / b}: {what} (the base "
+                             "scenario, relative to the sweep file)")
     bases = [(b, load_scenario(path.parent / b)[0].model_dump(mode="json")) for b in sw.bases]
-    return sw, expand(sw, bases[0][1] if isinstance(sw.base, str) else bases, path)
+    return sw, expand(sw, bases[0][1] if isinstance(sw.base, str) else bases, path, max_points, lines)

@@ -1,5 +1,8 @@
 """A finished (or partial) sweep as one table: summary.parquet, the terminal table, and plots
-(the metrics: docs/method.md sections 5-6)."""
+(the metrics: docs/method.md sections 5-6).
+
+`load` reads a sweep's output folder back for `usvx report`, refusing (InputError naming the file)
+a sweep.json or summary.parquet that usvx did not write."""
 from __future__ import annotations
 
 import json
@@ -9,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..errors import InputError
 from ..io.atomic import atomic_write
 
 # metrics plotted against every axis (column names of the summary)
@@ -44,7 +48,14 @@ def _cell(v):
     return json.dumps(v) if isinstance(v, (list, dict)) else v
 
 
+# the columns every summary has (also an empty one: a sweep stopped before its first point finished)
+BASE_COLUMNS = ["point", "id", "seed", "repeat", "status", "error", "wall_time_s"]
+MAX_MANIFEST_BYTES = 64 * 2**20
+
+
 def summary_frame(records: list[dict], axes: list[str]) -> pd.DataFrame:
+    if not records:
+        return pd.DataFrame({c: pd.Series(dtype=object) for c in ["point", "id", *axes, *BASE_COLUMNS[2:]]})
     rows = []
     for rec in sorted(records, key=lambda r: r["index"]):
         row = {"point": rec["index"], "id": rec["id"]}
@@ -67,6 +78,52 @@ def summary_frame(records: list[dict], axes: list[str]) -> pd.DataFrame:
 
 def write_summary(out: Path, df: pd.DataFrame) -> Path:
     return atomic_write(Path(out) / "summary.parquet", lambda p: df.to_parquet(p, index=False))
+
+
+def load(out: Path) -> tuple[dict, pd.DataFrame]:
+    """(manifest, summary) of a sweep's output folder; InputError naming the file if either is not
+    what `usvx sweep` writes (garbage, {}, [], missing keys, a Parquet file without the summary's columns)."""
+    out = Path(out)
+    manifest, summary = out / "sweep.json", out / "summary.parquet"
+    if not manifest.is_file() or not summary.is_file():
+        raise InputError(f"{out}: not a sweep output folder (needs sweep.json and summary.parquet)")
+    meta = _manifest(manifest)
+    try:
+        df = pd.read_parquet(summary)
+    except Exception as err:  # pyarrow raises many kinds (ArrowInvalid, OSError, ...) for a bad file
+        raise InputError(f"{summary}: not a summary written by usvx sweep (cannot read it as Parquet: "
+                         f"{_first_line(err)})") from None
+    missing = [c for c in ("point", "id", "status", "error", "seed") if c not in df.columns]
+    if missing:
+        raise InputError(f"{summary}: not a summary written by usvx sweep (no column {', '.join(missing)})")
+    return meta, df
+
+
+def _manifest(path: Path) -> dict:
+    try:
+        if path.stat().st_size > MAX_MANIFEST_BYTES:
+            raise InputError(f"{path}: not a sweep manifest (over {MAX_MANIFEST_BYTES // 2**20} MB)")
+        meta = json.loads(path.read_bytes().decode("utf-8"))
+    except OSError as err:
+        raise InputError(f"{path}: cannot read it ({err.strerror or err})") from None
+    except (ValueError, RecursionError):  # not UTF-8 or not JSON
+        raise InputError(f"{path}: not a sweep manifest (not JSON text)") from None
+    if not isinstance(meta, dict):
+        kind = {list: "array", str: "text", bool: "boolean", type(None): "null"}.get(type(meta), "number")
+        raise InputError(f"{path}: not a sweep manifest (a JSON {kind}, expected an object with axes and sort_by)")
+    problems = [k for k in ("axes", "sort_by") if k not in meta]
+    if problems:
+        raise InputError(f"{path}: not a sweep manifest (missing {' and '.join(problems)})")
+    if not isinstance(meta["axes"], list) or not all(isinstance(a, str) for a in meta["axes"]):
+        raise InputError(f"{path}: axes: expected a list of column names")
+    if not isinstance(meta["sort_by"], str):
+        raise InputError(f"{path}: sort_by: expected a metric name")
+    return meta
+
+
+def _first_line(err: Exception) -> str:
+    text = str(err).strip().splitlines()
+    return (text[0] if text else type(err).__name__)[:200]
 
 
 def robustness(df: pd.DataFrame) -> dict:
@@ -175,7 +232,7 @@ def plots(df: pd.DataFrame, axes: list[str], out_dir: Path) -> list[Path]:
         fig.suptitle(f"metrics against {axis}")
         fig.tight_layout()
         p = out_dir / f"by_{axis.replace('.', '_')}.png"
-        fig.savefig(p, dpi=100)
+        atomic_write(p, lambda tmp: fig.savefig(tmp, dpi=100, format="png"))
         plt.close(fig)
         paths.append(p)
     return paths
