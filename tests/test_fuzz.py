@@ -29,6 +29,8 @@ SCENARIOS = ["paper", "circle_current", "lemniscate_current", "offset_start", "p
              "paper_random_offset_free"]
 SWEEPS = ["sweep_paper_grid", "sweep_montecarlo", "sweep_controllers", "sweep_bench100"]
 ODD_NUMBERS = [math.nan, math.inf, -math.inf, 1e308, -1e308, 1e-300, 0, 0.0, -1, -1e9, True, False, "x", "1e3", None]
+# more than the profile's default: each example is cheap (most exit 2 at validation); explore raises it
+FUZZ_EXAMPLES = max(300, settings().max_examples)
 FIELD = re.compile(r":\d+: [A-Za-z_]\w*(\.\w+)*: |: [A-Za-z_]\w*(\.\w+)+: |--[a-z][\w-]*")  # file:line: field, a.b: or --opt
 
 
@@ -156,7 +158,8 @@ def _run_case_inside(root: Path, name: str, data, sweep: bool):
     assert not [p for p in root.iterdir() if p.name.startswith(".out.")], "a hidden run folder was left"
 
 
-@settings(deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@settings(deadline=None, max_examples=FUZZ_EXAMPLES,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(case=mutated(SCENARIOS))
 def test_mutated_scenarios_never_crash_the_cli(sandbox, case):
     name, data = case
@@ -169,7 +172,8 @@ def test_mutated_scenarios_never_crash_the_cli(sandbox, case):
         shutil.rmtree(root, ignore_errors=True)
 
 
-@settings(deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@settings(deadline=None, max_examples=FUZZ_EXAMPLES,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(case=mutated(SWEEPS))
 def test_mutated_sweep_files_never_crash_the_cli(sandbox, case):
     name, data = case

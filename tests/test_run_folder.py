@@ -147,3 +147,14 @@ def test_a_killed_run_leaves_the_earlier_run_untouched(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.communicate(timeout=60)
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_an_output_folder_that_cannot_be_written_exits_2(tmp_path):
+    """A destination inside a pseudo-filesystem (procfs refuses new entries even for root)."""
+    if not Path("/proc/self").is_dir():
+        pytest.skip("no procfs on this system")
+    sc = _scenario(tmp_path, duration=1.0)
+    res = subprocess.run(_usvx("run", str(sc), "--out", "/proc/usvx-cannot-write/X", "-q", cwd=tmp_path),
+                         cwd=tmp_path, capture_output=True, text=True)
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.startswith("error: --out: cannot write to /proc/usvx-cannot-write/X") and "Traceback" not in res.stderr

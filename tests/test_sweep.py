@@ -347,7 +347,7 @@ def test_set_path():
     ({"axes": {"mpc.horizon": {"arange": [10, 20, 0]}}}, "arange: step must be non-zero"),
     ({"axes": {"mpc.horizon": {"arange": [20, 10, 5]}}}, "arange: step must be non-zero and point from start"),
     ({"combine": "zip", "axes": {"mpc.horizon": [10, 20, 30], "tube.shape": ["ball", "box"]}},
-     "combine: zip needs axes of equal length, got {'mpc.horizon': 3, 'tube.shape': 2}"),
+     "zip needs axes of equal length, got {'mpc.horizon': 3, 'tube.shape': 2}"),
     ({"axis": {"mpc.horizon": [10]}}, "axis"),  # a misspelt key
 ])
 def test_invalid_sweep_files(spec, message):

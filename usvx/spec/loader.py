@@ -219,13 +219,15 @@ def validate(path, model_cls, data: dict, lines: LineMap | None = None, context:
     except ValidationError as exc:
         found = []
         for err in exc.errors(include_url=False):
+            named = None
             if err["type"] == _FIELD_ERROR:  # a model validator's error about one of its fields
                 below = tuple(int(p) if p.isdigit() else p for p in err["ctx"]["field"].split("."))
                 err = {**err, "loc": tuple(err["loc"]) + below}
+                named = ".".join(map(str, _data_loc(data, {**err, "loc": tuple(err["loc"])[:-len(below)]}) + below))
             loc = _data_loc(data, err)
             line = lines.line(loc) if lines else None
             where = f"{path}:{line}" if line else str(path)
-            field = ".".join(map(str, loc))
+            field = named or ".".join(map(str, loc))  # a named field is named even where the file lacks it
             text = _describe(err, model_cls, data, loc)
             found.append((line or 0, f"{context}{where}: {field + ': ' if field else ''}{text}"))
         messages = dict.fromkeys(m for _, m in sorted(found, key=lambda f: f[0]))

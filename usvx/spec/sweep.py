@@ -18,6 +18,8 @@ import numpy as np
 from pydantic import (AfterValidator, BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag, field_validator,
                       model_validator)
 
+from .loader import field_error
+
 # a sweep's name is a folder name under runs/sweeps/: no path separators, never '.' or '..'
 NAME_PATTERN = r"^[A-Za-z0-9_-][A-Za-z0-9_.-]*$"
 
@@ -171,14 +173,14 @@ class SweepFile(_Strict):
     @model_validator(mode="after")
     def _check(self):
         if not self.axes and self.repeat == 1 and not self.random:
-            raise ValueError("a sweep needs axes, repeat > 1 or random fields")
+            raise field_error("axes", "a sweep needs axes, repeat > 1 or random fields")
         for key, n in self.axis_counts().items():
             if n < 1:
                 raise ValueError(f"axes.{key}: no values")
         if self.combine == "zip":
             lens = self.axis_counts()
             if len(set(lens.values())) > 1:
-                raise ValueError(f"combine: zip needs axes of equal length, got {lens}")
+                raise field_error("combine", f"zip needs axes of equal length, got {lens}")
         return self
 
     @property
