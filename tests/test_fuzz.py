@@ -13,6 +13,7 @@ import copy
 import math
 import os
 import re
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -158,29 +159,26 @@ def _run_case_inside(root: Path, name: str, data, sweep: bool):
     assert not [p for p in root.iterdir() if p.name.startswith(".out.")], "a hidden run folder was left"
 
 
-@settings(deadline=None, max_examples=FUZZ_EXAMPLES,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+def _fuzz(sandbox: Path, case, sweep: bool) -> None:
+    name, data = case
+    root = Path(tempfile.mkdtemp(dir=sandbox, prefix="case-"))
+    try:
+        _run_case(root, name, data, sweep)
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
+FUZZ = settings(deadline=None, max_examples=FUZZ_EXAMPLES,
+                suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+
+
+@FUZZ
 @given(case=mutated(SCENARIOS))
 def test_mutated_scenarios_never_crash_the_cli(sandbox, case):
-    name, data = case
-    root = Path(tempfile.mkdtemp(dir=sandbox, prefix="case-"))
-    try:
-        _run_case(root, name, data, sweep=False)
-    finally:
-        import shutil
-
-        shutil.rmtree(root, ignore_errors=True)
+    _fuzz(sandbox, case, sweep=False)
 
 
-@settings(deadline=None, max_examples=FUZZ_EXAMPLES,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@FUZZ
 @given(case=mutated(SWEEPS))
 def test_mutated_sweep_files_never_crash_the_cli(sandbox, case):
-    name, data = case
-    root = Path(tempfile.mkdtemp(dir=sandbox, prefix="case-"))
-    try:
-        _run_case(root, name, data, sweep=True)
-    finally:
-        import shutil
-
-        shutil.rmtree(root, ignore_errors=True)
+    _fuzz(sandbox, case, sweep=True)

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
-import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp

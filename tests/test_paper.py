@@ -5,7 +5,6 @@ import pytest
 
 from usvx import experiment
 from usvx.io import metrics
-from usvx.control.terminal import check, lyapunov_P
 
 from conftest import variant
 

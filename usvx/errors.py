@@ -20,3 +20,23 @@ class FieldError(ValueError):
     def __init__(self, field: str, message: str):
         super().__init__(message)
         self.field = field
+
+
+def env_limit(name: str, default: float, unit: str) -> float:
+    """A positive, finite limit from the environment variable `name` (default if unset or empty).
+
+    Raises InputError naming the variable for anything else.
+    """
+    import math
+    import os
+
+    raw = os.environ.get(name, "").strip()
+    if not raw:
+        return default
+    try:
+        value = float(raw)
+    except ValueError:
+        value = math.nan
+    if not (0 < value < math.inf):
+        raise InputError(f"{name}: expected a positive number of {unit}, got {raw!r}")
+    return value

@@ -16,7 +16,6 @@ environment variable USVX_MAX_FMU_BYTES overrides it) uncompressed.
 """
 from __future__ import annotations
 
-import os
 import re
 import shutil
 import tempfile
@@ -27,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..control.law import ancillary as ancillary_law
-from ..errors import FieldError
+from ..errors import FieldError, InputError, env_limit
 from ..model.integrate import rk4_step
 
 MAX_FMU_BYTES = 1 << 30  # uncompressed size limit of an FMU archive; USVX_MAX_FMU_BYTES overrides it
@@ -37,16 +36,10 @@ SUPPORTED = ("2.0", "3.")  # fmiVersion values usvx runs (3.x: any FMI 3 release
 
 def max_fmu_bytes(field: str = "plant.fmu") -> int:
     """The uncompressed size limit of an FMU: USVX_MAX_FMU_BYTES if set (a positive number of bytes)."""
-    raw = os.environ.get("USVX_MAX_FMU_BYTES", "").strip()
-    if not raw:
-        return MAX_FMU_BYTES
     try:
-        value = float(raw)
-    except ValueError:
-        value = float("nan")
-    if not (0 < value < float("inf")):
-        raise FieldError(field, f"USVX_MAX_FMU_BYTES: expected a positive number of bytes, got {raw!r}")
-    return int(value)
+        return int(env_limit("USVX_MAX_FMU_BYTES", MAX_FMU_BYTES, "bytes"))
+    except InputError as err:
+        raise FieldError(field, str(err)) from None
 
 
 def _unsafe(name: str) -> str | None:

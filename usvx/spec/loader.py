@@ -12,9 +12,7 @@ deeper than MAX_DEPTH (100) levels (aliases included), integers of more than MAX
 from __future__ import annotations
 
 import inspect
-import os
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 from types import UnionType
 from typing import Annotated, Union, get_args, get_origin
 
@@ -24,7 +22,7 @@ from pydantic_core import PydanticCustomError
 from yaml.events import MappingStartEvent, SequenceStartEvent
 from yaml.nodes import MappingNode, ScalarNode, SequenceNode
 
-from ..errors import InputError
+from ..errors import InputError, env_limit
 
 __all__ = ["InputError", "LineMap", "load_yaml", "validate", "load_model", "field_error",
            "MAX_FILE_MB", "MAX_DEPTH", "MAX_INT_DIGITS"]
@@ -56,16 +54,7 @@ class LineMap:
 
 def max_file_mb() -> float:
     """The size limit of a YAML file in MB: USVX_MAX_FILE_MB if set (a positive number), else MAX_FILE_MB."""
-    raw = os.environ.get("USVX_MAX_FILE_MB", "").strip()
-    if not raw:
-        return MAX_FILE_MB
-    try:
-        value = float(raw)
-    except ValueError:
-        value = float("nan")
-    if not value > 0:  # also nan
-        raise InputError(f"USVX_MAX_FILE_MB: expected a positive number of megabytes, got {raw!r}")
-    return value
+    return env_limit("USVX_MAX_FILE_MB", MAX_FILE_MB, "megabytes")
 
 
 def load_yaml(path, max_mb: float | None = None) -> tuple[dict, LineMap]:
