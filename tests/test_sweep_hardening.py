@@ -362,6 +362,9 @@ def _load_error(tmp_path: Path, **fields) -> str:
      "F:5: random.tube.w_max: uniform: low and high must be finite numbers (got [0.1, 0.1, inf, 0.2])"),
     ({"repeat": 2, "random": {"tube.w_max": {"uniform": [-1e308, 1e308]}}},
      "F:5: random.tube.w_max: uniform: high - low overflows"),
+    ({"repeat": 2, "random": {"vessel.initial_pose": {"uniform": [[-0.05, -0.05, -0.02], [-1e308, 0.05, 0.02]]}}},
+     "F:5: random.vessel.initial_pose: uniform: high must not be below low (got low [-0.05, -0.05, -0.02], high "
+     "[-1e+308, 0.05, 0.02])"),  # found by the fuzz test under the explore profile
     ({"repeat": True, "random": {"tube.w_max": {"uniform": [0.1, 0.2]}}},
      "F:3: repeat: expected a number, got a boolean (got true)"),
 ])

@@ -110,6 +110,9 @@ class Uniform(_Strict):
             width = np.asarray(hi, float) - np.asarray(lo, float)
         if not np.all(np.isfinite(width)):
             raise ValueError("uniform: high - low overflows")
+        if np.any(width < 0):
+            raise ValueError(f"uniform: high must not be below low (got low {_fmt(lo if isinstance(lo, list) else [lo])}, "
+                             f"high {_fmt(hi if isinstance(hi, list) else [hi])})")
         return self
 
 
