@@ -19,9 +19,9 @@ import numpy as np
 
 from ..control.linearization import K_matrix
 from ..errors import FieldError
+from ..model.vessel import UNITS
 
 NUMERICAL_ERRORS = (np.linalg.LinAlgError, OverflowError, FloatingPointError, ZeroDivisionError)
-UNITS = ("m/s", "m/s", "rad/s")
 
 
 def _finite(value) -> bool:
@@ -125,7 +125,8 @@ class Excess:
         return abs(self.value - self.limit)
 
     def error(self, context: str) -> FieldError:
-        ax, unit = "uvr"[self.axis], UNITS[self.axis]
+        ax = "uvr"[self.axis]
+        unit = UNITS[ax]
         field = f"constraints.velocity_{self.side}"
         where = "above" if self.side == "max" else "below"
         wn = "" if self.wn is None else f", now {self.wn:g} rad/s"

@@ -3,9 +3,8 @@
 `IsolatedSession` has the methods of usvx.fmi.session.FmuSession that usvx.plant.fmu.FmuPlant
 calls, and forwards each to an FmuSession hosted by a child process (`python -m
 usvx.fmi.isolated`), over two pipes (multiprocessing.connection framing). `interval` (the S
-communication steps of a sampling interval under the control law: one round trip per sample) and
-`advance` (set the inputs, step, read the outputs: one round trip per communication step) are packed
-as raw numbers, the other calls are pickled tuples. Before each step of an interval the child writes
+communication steps of a sampling interval under the control law: one round trip per sample, the
+plant's hot path) is packed as raw numbers, the other calls are pickled tuples. Before each step of an interval the child writes
 its time into a shared 8-byte file, so that a crash is reported at the step where it happened.
 
 What the parent guarantees:
@@ -20,7 +19,6 @@ What the parent guarantees:
 """
 from __future__ import annotations
 
-import functools
 import mmap
 import os
 import pickle
@@ -38,29 +36,7 @@ from pathlib import Path
 START_TIMEOUT = 120.0  # s: starting the child, loading the binary and instantiating the FMU
 CLOSE_TIMEOUT = 5.0  # s: terminate/freeInstance and the child's exit, before it is killed
 _OPS = ("set", "set_reals", "get_real", "initialize", "step", "advance")
-_ADVANCE, _INTERVAL, _PICKLED, _REALS = b"A", b"I", b"P", b"R"  # the first byte of a message: its encoding
-
-
-@functools.lru_cache(maxsize=64)
-def _layout(ni: int, no: int) -> struct.Struct:
-    """An advance request after its header: in_refs, out_refs (uint32), the ni input values and h (float64)."""
-    return struct.Struct(f"<{ni}I{no}I{ni + 1}d")
-
-
-_HEADER = struct.Struct("<II")
-
-
-def _pack_advance(in_refs, values, h: float, out_refs) -> bytes:
-    ni, no = len(in_refs), len(out_refs)
-    return _ADVANCE + _HEADER.pack(ni, no) + _layout(ni, no).pack(*in_refs, *out_refs, *values, h)
-
-
-def _unpack_advance(msg: bytes):
-    ni, no = _HEADER.unpack_from(msg, 1)
-    fields = _layout(ni, no).unpack_from(msg, 1 + _HEADER.size)
-    return list(fields[:ni]), fields[ni + no:ni + no + ni], fields[-1], list(fields[ni:ni + no])  # in, values, h, out
-
-
+_INTERVAL, _PICKLED, _REALS = b"I", b"P", b"R"  # the first byte of a message: its encoding
 _HEADER4 = struct.Struct("<IIII")
 
 
@@ -303,8 +279,8 @@ class IsolatedSession:
         """Set the real inputs, step by h, read out_refs: one round trip."""
         import numpy as np
 
-        y = self._call(_pack_advance(in_refs, [float(x) for x in values], float(h), out_refs), self.step_timeout,
-                       float(h))
+        y = self._call(("advance", list(in_refs), [float(x) for x in values], float(h), list(out_refs)),
+                       self.step_timeout, float(h))
         self.t += h
         return np.asarray(y, float)
 
@@ -380,12 +356,6 @@ def main(argv: list[str]) -> int:
                 eta, nu, omega, w, extra = session.interval(*_unpack_interval(raw), progress=progress)
                 tx.send_bytes(_REALS + np.concatenate([[session.t], eta.ravel(), nu.ravel(), omega.ravel(),
                                                        w.ravel(), extra]).astype("<f8").tobytes())
-                continue
-            if raw[:1] == _ADVANCE:
-                if session is None:
-                    raise RuntimeError("the FMU is not loaded")
-                y = session.advance(*_unpack_advance(raw))
-                tx.send_bytes(_REALS + np.asarray(y, "<f8").tobytes())
                 continue
             msg = pickle.loads(raw[1:])
             op = msg[0]

@@ -31,7 +31,6 @@ from ..model.integrate import rk4_step
 
 MAX_FMU_BYTES = 1 << 30  # uncompressed size limit of an FMU archive; USVX_MAX_FMU_BYTES overrides it
 MAX_ENTRIES = 100_000  # entries in an FMU archive
-SUPPORTED = ("2.0", "3.")  # fmiVersion values usvx runs (3.x: any FMI 3 release)
 
 
 def max_fmu_bytes(field: str = "plant.fmu") -> int:

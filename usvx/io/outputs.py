@@ -14,7 +14,7 @@ from pathlib import Path
 
 import yaml
 
-from .atomic import atomic_write, atomic_write_text
+from .atomic import atomic_write, atomic_write_text, umask
 
 
 def _clean(obj):
@@ -58,7 +58,7 @@ class RunFolder:
         self.dest = Path(dest)
         self.dest.parent.mkdir(parents=True, exist_ok=True)
         self.path = Path(tempfile.mkdtemp(prefix=f".{self.dest.name}.tmp-{os.getpid()}-", dir=self.dest.parent))
-        os.chmod(self.path, 0o777 & ~_umask())
+        os.chmod(self.path, 0o777 & ~umask())  # as a plain mkdir would have created it
 
     def close(self) -> Path:
         old = None
@@ -69,12 +69,6 @@ class RunFolder:
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
         return self.dest
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def write_scenario(out: Path, scenario) -> Path:

@@ -1,7 +1,7 @@
 """An FMU as the plant (docs/method.md section 6.2): the control law of eq. 27 around an FMU.
 
-A Plant like the built-in one, so the experiment loop does not change. Each sampling interval is split into `substeps` communication steps of h = dt / substeps:
-at each communication point t_i the pose is read from the FMU, the law
+A Plant like the built-in one, so the experiment loop does not change. Each sampling interval is
+split into `substeps` communication steps of h = dt / substeps: at each communication point t_i the pose is read from the FMU, the law
 omega = omega_bar + K(t_i) (e - e_bar(t_i)) is evaluated and nu = nu_bar(t_i + h/2) + omega is
 held over the step (the FMU sees piecewise-constant commands; taking the feedforward at the
 midpoint keeps the hold second-order accurate in the fast-varying reference). e_bar(t) is propagated by RK4.
@@ -11,8 +11,7 @@ w = (e_{i+1} - e_i) / h - A e_mid - B omega_i, at the step's midpoint.
 The reference-dependent quantities (K, A, B at the points, e_bar*) are computed here per interval;
 the loop over the communication steps is FmuSession.interval. With `isolation: process` (the
 default) the FMU and that loop run in a child process (usvx.fmi.isolated, one round trip per
-sample): a crash,
-an exit() or a hang (longer than `step_timeout`) of the FMU raises FmuCrash, which ends the run with
+sample): a crash, an exit() or a hang (longer than `step_timeout`) of the FMU raises FmuCrash, which ends the run with
 its partial result; `isolation: none` calls the FMU in this process. Every failure of the FMU during
 the run raises an FmuError naming the FMU file and the simulation time.
 """
@@ -81,16 +80,10 @@ class FmuPlant:
             self.session.set(values)
             self.session.initialize()
             eta0 = self.session.get_real(self.outputs)
-        except BaseException as err:
-            self.session.close()
-            if not isinstance(err, Exception):
-                raise
-            raise FieldError("plant.fmu", _init_failed(path, err)) from None
-        if not np.allclose(eta0, initial_pose, atol=1e-6):
-            self.session.close()
-            raise FieldError("vessel.initial_pose", f"the FMU starts at {np.round(eta0, 6).tolist()} but the scenario at "
-                           f"{list(initial_pose)}: set plant.pose_parameters (or the FMU's start values) to match")
-        try:
+            if not np.allclose(eta0, initial_pose, atol=1e-6):
+                raise FieldError("vessel.initial_pose", f"the FMU starts at {np.round(eta0, 6).tolist()} but the "
+                                 f"scenario at {list(initial_pose)}: set plant.pose_parameters (or the FMU's start "
+                                 "values) to match")
             self.input_refs = self.session.refs(self.inputs)
             self.output_refs = self.session.refs(self.outputs)
             self.extra_refs = extra_refs = self.session.refs(self.extra)
@@ -99,7 +92,7 @@ class FmuPlant:
             self._nominal = nominal_function(float(dt), int(substeps))
         except BaseException as err:
             self.session.close()
-            if not isinstance(err, Exception):
+            if isinstance(err, FieldError) or not isinstance(err, Exception):
                 raise
             raise FieldError("plant.fmu", _init_failed(path, err)) from None
         self.extra_log: list[np.ndarray] = []

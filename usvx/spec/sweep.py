@@ -12,6 +12,7 @@ usvx.sweep.grid before anything is expanded.
 from __future__ import annotations
 
 import math
+import re
 from typing import Annotated, Any, Literal, Union
 
 import numpy as np
@@ -19,9 +20,8 @@ from pydantic import (AfterValidator, BaseModel, BeforeValidator, ConfigDict, Di
                       model_validator)
 
 from .loader import field_error
+from .scenario import NAME_PATTERN
 
-# a sweep's name is a folder name under runs/sweeps/: no path separators, never '.' or '..'
-NAME_PATTERN = r"^[A-Za-z0-9_-][A-Za-z0-9_.-]*$"
 
 
 class _Strict(BaseModel):
@@ -166,9 +166,7 @@ class SweepFile(_Strict):
     @field_validator("name")
     @classmethod
     def _check_name(cls, v: str) -> str:
-        import re
-
-        if not re.match(NAME_PATTERN, v):
+        if not re.fullmatch(NAME_PATTERN, v):  # a folder name under runs/sweeps/, as a scenario's name
             raise ValueError("a sweep name is a folder name: letters, digits, '_', '-' and '.', not starting with "
                              "'.' (so never '.' or '..')")
         return v
