@@ -18,6 +18,7 @@ from ..control.controller import Controller
 from ..control.mpc import MpcProblem, TubeMpc
 from ..control.nmpc import Nmpc
 from ..control.observer import Observer
+from ..control.velocity_loop import VelocityLoopDesign
 from ..errors import FieldError
 from ..model import commands as cm, disturbances as dm
 from ..plant import Plant
@@ -194,8 +195,9 @@ def _observer(sc: Scenario, disturbance) -> tuple[Observer, np.ndarray, np.ndarr
     return observer, w_tilde, compensation
 
 
-def make_plant(sc: Scenario, Lambda, observer: Observer | None = None) -> Plant:
-    """The plant stage: the built-in kinematics, or an FMU driven through fmpy."""
+def make_plant(sc: Scenario, Lambda, observer: Observer | None = None, identify: bool = False) -> Plant:
+    """The plant stage: the built-in kinematics, an FMU driven through fmpy, or a system of FMUs on
+    libcosim; with plant.velocity_loop, through usvx's velocity loop (identify: M and D may be missing)."""
     m, S = sc.mpc, sc.simulation.substeps
     if sc.plant.kind == "builtin":
         from ..plant.builtin import BuiltinPlant
@@ -206,8 +208,35 @@ def make_plant(sc: Scenario, Lambda, observer: Observer | None = None) -> Plant:
                          "FMU plant does not integrate the disturbance observer yet")
     from ..plant.fmu import FmuPlant
 
-    options = sc.plant.model_dump(exclude={"kind", "fmu"})
+    options = sc.plant.model_dump(exclude={"kind", "fmu", "structure", "fmu_dir", "velocity_loop"})
+    vl = sc.plant.velocity_loop
+    if vl is not None:
+        options.update(loop=velocity_loop_design(vl, identify), forces=vl.forces, velocity=vl.velocity)
+    if sc.plant.kind == "system":
+        from ..plant.system import SystemPlant
+
+        return SystemPlant(sc.plant.structure, fmu_dir=sc.plant.fmu_dir, initial_pose=sc.vessel.initial_pose,
+                           Lambda=Lambda, dt=m.dt, substeps=S, **options)
     return FmuPlant(sc.plant.fmu, initial_pose=sc.vessel.initial_pose, Lambda=Lambda, dt=m.dt, substeps=S, **options)
+
+
+def velocity_loop_design(vl, identify: bool = False) -> VelocityLoopDesign:
+    """plant.velocity_loop -> VelocityLoopDesign; M and D are required unless identify (`usvx identify`
+    drives the forces itself and estimates them)."""
+    M, D = vl.M, vl.D
+    for name, value in (("M", M), ("D", D)):
+        if value is None and not identify:
+            raise FieldError(f"plant.velocity_loop.{name}", f"missing: the velocity loop's feedforward needs the "
+                             f"{'inertia' if name == 'M' else 'damping'} matrix {name} (3x3 or its diagonal); "
+                             "`usvx identify SCENARIO` estimates M and D from step responses of the plant")
+    M = np.eye(3) if M is None else M
+    D = np.zeros(3) if D is None else D
+    design = VelocityLoopDesign.from_bandwidth(M, D, vl.bandwidth, vl.integral_time, vl.derivative_time,
+                                               vl.force_max, vl.force_frame, vl.velocity_frame)
+    if not identify and np.any(np.diag(design.M) <= 0):
+        raise FieldError("plant.velocity_loop.M", f"the diagonal of M must be positive (inertia), got "
+                         f"{np.diag(design.M).tolist()}")
+    return design
 
 
 __all__ = ["Experiment", "FieldError", "build", "command_model", "disturbance_model", "make_plant"]

@@ -35,7 +35,7 @@ from pathlib import Path
 
 START_TIMEOUT = 120.0  # s: starting the child, loading the binary and instantiating the FMU
 CLOSE_TIMEOUT = 5.0  # s: terminate/freeInstance and the child's exit, before it is killed
-_OPS = ("set", "set_reals", "get_real", "initialize", "step", "advance")
+_OPS = ("set", "set_reals", "get_real", "initialize", "step", "advance", "set_loop")
 _INTERVAL, _PICKLED, _REALS = b"I", b"P", b"R"  # the first byte of a message: its encoding
 _HEADER4 = struct.Struct("<IIII")
 
@@ -270,6 +270,10 @@ class IsolatedSession:
 
     def initialize(self) -> None:
         self._call(("initialize",), self.step_timeout, "initialization")
+
+    def set_loop(self, design: dict | None, vel_refs: list[int]) -> None:
+        """FmuSession.set_loop in the child (the loop's state lives there)."""
+        self._call(("set_loop", design, list(vel_refs)), self.step_timeout, "reading the velocity outputs")
 
     def step(self, h: float) -> None:
         self._call(("step", float(h)), self.step_timeout, float(h))

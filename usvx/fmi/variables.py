@@ -14,6 +14,7 @@ from ..errors import FieldError
 from ..model.vessel import UNITS
 
 REAL_TYPES = ("Real", "Float64", "Float32")
+VELOCITY_UNITS = ("m/s", "rad/s", "deg/s", "knot")  # a force input with one of these is a velocity input
 
 
 def _platform_dirs(version: str) -> list[str]:
@@ -45,8 +46,11 @@ def interfaces(md) -> list[str]:
     return [k for k, attr in (("cs", "coSimulation"), ("me", "modelExchange")) if getattr(md, attr) is not None]
 
 
-def check_mapping(md, path: Path, interface: str, inputs: dict, outputs: dict, extra: list, values: dict) -> str:
-    """Validate the mapping against the model description; return the interface to use ('cs'/'me')."""
+def check_mapping(md, path: Path, interface: str, inputs: dict, outputs: dict, extra: list, values: dict,
+                  forces: dict | None = None, velocity: dict | None = None) -> str:
+    """Validate the mapping against the model description; return the interface to use ('cs'/'me').
+    forces {X, Y, N} and velocity {u, v, r}: a force-driven plant's inputs and velocity outputs (then
+    inputs is not used)."""
     have = interfaces(md)
     if interface == "auto":
         if not have:
@@ -82,8 +86,20 @@ def check_mapping(md, path: Path, interface: str, inputs: dict, outputs: dict, e
         if sig in UNITS and unit and unit != UNITS[sig]:
             raise FieldError(field, f"{path}: {name!r} has unit {unit!r} but is mapped to {sig}, which is in {UNITS[sig]!r}")
 
-    for sig in ("u", "v", "r"):
-        need(sig, inputs[sig], f"plant.inputs.{sig}", ("input",))
+    if forces is None:
+        for sig in ("u", "v", "r"):
+            need(sig, inputs[sig], f"plant.inputs.{sig}", ("input",))
+    else:
+        for sig in ("X", "Y", "N"):
+            field = f"plant.velocity_loop.forces.{sig}"
+            need(sig, forces[sig], field, ("input",))
+            unit = _unit(by_name[forces[sig]])
+            if unit in VELOCITY_UNITS:
+                raise FieldError(field, f"{path}: {forces[sig]!r} is a velocity input (unit {unit!r}): this plant "
+                                 "takes velocities, so it needs no velocity loop; remove plant.velocity_loop and map "
+                                 "plant.inputs")
+        for sig in ("u", "v", "r"):
+            need(sig, velocity[sig], f"plant.velocity_loop.velocity.{sig}", ("output", "local"))
     for sig in ("x", "y", "psi"):
         need(sig, outputs[sig], f"plant.outputs.{sig}", ("output",))
     for name in extra:

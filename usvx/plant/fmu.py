@@ -31,6 +31,22 @@ from . import Interval
 from .builtin import nominal_function
 
 
+def _rows(log: list, n: int, width: int) -> np.ndarray:
+    """The first n logged rows as an (n, width) array, NaN where nothing was logged."""
+    out = np.full((n, width), np.nan)
+    m = min(n, len(log))
+    if m:
+        out[:m] = np.asarray(log[:m])
+    return out
+
+
+def loop_body_velocity(design, measured, psi: float) -> np.ndarray:
+    """The body velocity from a velocity loop's measured outputs (usvx.control.velocity_loop)."""
+    from ..control.velocity_loop import VelocityLoop
+
+    return VelocityLoop(design).body_velocity(measured, psi)
+
+
 def _init_failed(path: Path, err: Exception) -> str:
     # an FmuError names the FMU and the call already
     return f"initialization failed: {err}" if isinstance(err, FmuError) else f"{path}: initialization failed: {err}"
@@ -42,10 +58,12 @@ class FmuPlant:
     def __init__(self, fmu, *, initial_pose, Lambda, dt: float, substeps: int, inputs: dict, outputs: dict,
                  extra_outputs=(), parameters=None, pose_parameters=None, interface: str = "auto",
                  fmi_version: str = "auto", me_solver: str = "cvode", me_rtol: float = 1e-8, me_substeps: int = 4,
-                 isolation: str = "process", step_timeout: float = 30.0):
+                 isolation: str = "process", step_timeout: float = 30.0, loop=None, forces=None, velocity=None):
         """fmu: path; inputs {u, v, r} and outputs {x, y, psi} -> FMU variable names; parameters: values set
         before initialization; pose_parameters {x, y, psi} -> FMU parameters that take initial_pose;
-        isolation 'process' (a child process, watchdog step_timeout s per call) or 'none'."""
+        isolation 'process' (a child process, watchdog step_timeout s per call) or 'none'; loop: a
+        VelocityLoopDesign for a force-driven FMU, with forces {X, Y, N} (its inputs) and velocity
+        {u, v, r} (its velocity outputs) -> FMU variable names."""
         path = Path(fmu)
         self.path = path
         md = read(path)
@@ -55,8 +73,11 @@ class FmuPlant:
         values = dict(parameters or {})
         if pose_parameters:
             values.update({pose_parameters[k]: float(initial_pose[i]) for i, k in enumerate(("x", "y", "psi"))})
-        interface = check_mapping(md, path, interface, inputs, outputs, extra_outputs, values)
-        self.inputs = [inputs[k] for k in ("u", "v", "r")]
+        interface = check_mapping(md, path, interface, inputs, outputs, extra_outputs, values, forces if loop else None,
+                                  velocity if loop else None)
+        self.loop = loop
+        self.inputs = [forces[k] for k in ("X", "Y", "N")] if loop else [inputs[k] for k in ("u", "v", "r")]
+        self.velocity = [velocity[k] for k in ("u", "v", "r")] if loop else []
         self.outputs = [outputs[k] for k in ("x", "y", "psi")]
         self.extra = list(extra_outputs)
         self.Lambda = np.asarray(Lambda, float)
@@ -87,6 +108,10 @@ class FmuPlant:
             self.input_refs = self.session.refs(self.inputs)
             self.output_refs = self.session.refs(self.outputs)
             self.extra_refs = extra_refs = self.session.refs(self.extra)
+            self.vel_refs = self.session.refs(self.velocity)
+            if loop is not None:
+                self.session.set_loop(loop.as_dict(), self.vel_refs)
+                self._nu0 = loop_body_velocity(loop, self.session.get_real(self.vel_refs), eta0[2])
             self._eta = np.asarray(eta0, float)  # the pose at the next sample, read with the last step
             self._extra = self.session.get_real(extra_refs) if self.extra else None
             self._nominal = nominal_function(float(dt), int(substeps))
@@ -96,6 +121,7 @@ class FmuPlant:
                 raise
             raise FieldError("plant.fmu", _init_failed(path, err)) from None
         self.extra_log: list[np.ndarray] = []
+        self.loop_log: list[np.ndarray] = []  # with a velocity loop: the force at t_k (3) and nu at t_k+1 (3)
 
     def step(self, eta0, e_bar0, omega_bar, ancillary, nodes) -> Interval:
         """One sampling interval; eta0 unused (the pose is read from the FMU), d in nodes unused (the FMU
@@ -128,19 +154,30 @@ class FmuPlant:
             raise FmuError(f"the FMU {self.path} failed in the step from t = {t:.6g} s to {t + h:.6g} s: "
                            f"{type(err).__name__}: {err}") from None
         self._eta = eta[:, -1].copy()
+        if self.loop is not None:
+            self.loop_log.append(extra[len(self.extra):])
+            extra = extra[:len(self.extra)]
         if self.extra:
             self._extra = extra
         return Interval(eta=eta, e_bar=ebar, nu=nu, omega=omega, w=w)
 
     def extra_columns(self, n: int) -> dict:
-        """Logged extra outputs at the first n samples: {'fmu_<name>': array}."""
-        if not self.extra:
-            return {}
-        log = np.full((n, len(self.extra)), np.nan)
-        m = min(n, len(self.extra_log))
-        if m:
-            log[:m] = np.asarray(self.extra_log[:m])
-        return {f"fmu_{name}": log[:, i] for i, name in enumerate(self.extra)}
+        """Logged extra outputs at the first n samples: {'fmu_<name>': array}; with a velocity loop also
+        the force it demanded at each sample (tau_X, tau_Y, tau_N; N, N, N m in its force frame) and the
+        measured body velocity (nu_meas_u, _v, _r; m/s, m/s, rad/s)."""
+        cols = {}
+        if self.extra:
+            log = _rows(self.extra_log, n, len(self.extra))
+            cols.update({f"fmu_{name}": log[:, i] for i, name in enumerate(self.extra)})
+        if self.loop is not None:
+            log = _rows(self.loop_log, n, 6)
+            cols.update({f"tau_{a}": log[:, i] for i, a in enumerate(("X", "Y", "N"))})
+            nu = np.full((n, 3), np.nan)  # the velocity measured at the end of interval k is sample k + 1's
+            if n:
+                nu[0] = self._nu0
+                nu[1:] = log[:-1, 3:]
+            cols.update({f"nu_meas_{a}": nu[:, i] for i, a in enumerate(("u", "v", "r"))})
+        return cols
 
     def close(self):
         self.session.close()

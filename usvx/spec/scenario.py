@@ -460,12 +460,74 @@ class Simulation(Strict):
                                  "(at most the whole run).")
 
 
-class Plant(Strict):
-    """The plant: usvx's built-in kinematics (eq. 1), or an FMU stepped through fmpy at dt / substeps."""
+MatrixOrDiag3 = Union[_vec(3, ge=-1e15, le=1e15), Annotated[list[_vec(3, ge=-1e15, le=1e15)], Field(min_length=3, max_length=3)]]
+GainVec = Union[num(ge=0, le=1e6), _vec(3, ge=0, le=1e6)]
 
-    kind: Literal["builtin", "fmu"] = Field(default="builtin", description="'builtin' (eq. 1) or 'fmu'.")
+
+class Identify(Strict):
+    """Step experiments of `usvx identify` (docs/method.md section 6.3): one force step per axis."""
+
+    amplitude: _vec(3, gt=0, le=1e12) = Field(description="Step force per axis [N, N, N m] (body frame), each > 0.")
+    duration: num(gt=0, le=1e5) = Field(default=60.0, description="Length of each step experiment, s.")
+
+
+class VelocityLoop(Strict):
+    """usvx's velocity loop for a force-driven plant (docs/method.md section 6.3): the MPC's velocity command
+    nu_c becomes a force tau = M nu_c_dot + D nu_c + Kp e + Ki int(e) + Kd e_dot, e = nu_c - nu, saturated at
+    force_max with anti-windup (the integrator is frozen while it would push further into saturation)."""
+
+    forces: dict[Literal["X", "Y", "N"], str] = Field(
+        description="The plant's force inputs: surge X, sway Y (N) and yaw moment N (N m) -> input names.")
+    force_frame: Literal["body", "earth"] = Field(
+        default="body", description="Frame of the force inputs: 'body' [X, Y, N] or 'earth' [north/x, east/y, N].")
+    velocity: dict[Literal["u", "v", "r"], str] = Field(
+        description="The plant's velocity outputs -> output names (body velocities u, v, r, or with "
+        "velocity_frame: earth the earth-frame rates x_dot, y_dot, psi_dot).")
+    velocity_frame: Literal["body", "earth"] = Field(
+        default="body", description="'body': the outputs are u, v, r; 'earth': they are x_dot, y_dot, psi_dot.")
+    M: Union[MatrixOrDiag3, None] = Field(
+        default=None, description="Inertia matrix incl. added mass (3x3, or its diagonal) [kg, kg, kg m^2]; "
+        "`usvx identify` estimates it.")
+    D: Union[MatrixOrDiag3, None] = Field(
+        default=None, description="Linear damping matrix (3x3, or its diagonal) [kg/s, kg/s, kg m^2/s]; "
+        "`usvx identify` estimates it.")
+    bandwidth: GainVec = Field(default=1.0, description="Velocity-loop bandwidth wb per axis, rad/s: Kp = M_ii wb "
+                               "(a number or per axis, 0 to 1e6).")
+    integral_time: Union[num(gt=0, le=1e6), _vec(3, gt=0, le=1e6), None] = Field(
+        default=None, description="Integral time Ti per axis, s: Ki = Kp / Ti; null: no integral action (P).")
+    derivative_time: GainVec = Field(default=0.0, description="Derivative time Td per axis, s: Kd = Kp Td (0: PI).")
+    force_max: _vec(3, gt=0, le=1e15) = Field(description="Saturation |tau_i| <= force_max_i [N, N, N m], in "
+                                              "force_frame.")
+    identify: Union[Identify, None] = Field(default=None, description="Step experiments for `usvx identify`.")
+
+    @field_validator("M", "D")
+    @classmethod
+    def _square(cls, v):
+        if v is None:
+            return v
+        m = np.diag(v) if not isinstance(v[0], list) else np.asarray(v, float)
+        if not np.all(np.isfinite(m)):
+            raise ValueError("must be finite")
+        return v
+
+
+class Plant(Strict):
+    """The plant: usvx's built-in kinematics (eq. 1), an FMU stepped through fmpy at dt / substeps, or a
+    system of FMUs (an OSP system structure) stepped by libcosim."""
+
+    kind: Literal["builtin", "fmu", "system"] = Field(
+        default="builtin", description="'builtin' (eq. 1), 'fmu' (one FMU, fmpy) or 'system' (an "
+        "OspSystemStructure.xml run by libcosim; variables are named 'instance.variable').")
     fmu: Union[str, None] = Field(default=None, description="FMU file (relative to the scenario file), for kind: fmu.")
-    fmi_version: Literal["auto", "2", "3"] = Field(
+    structure: Union[str, None] = Field(
+        default=None, description="kind: system: the OspSystemStructure.xml (or .ssp) file, relative to the scenario file.")
+    fmu_dir: Union[str, None] = Field(
+        default=None, description="kind: system: the folder the structure's FMU sources are found in (instead of the "
+        "structure's own folder); relative to the scenario file; ${NAME} takes the environment variable NAME.")
+    velocity_loop: Union[VelocityLoop, None] = Field(
+        default=None, description="For a plant whose inputs are forces: usvx's velocity loop turns the velocity "
+        "command into forces (plant.inputs is then unused).")
+    fmi_version: Literal["auto", "1", "2", "3"] = Field(
         default="auto", description="FMI version the FMU must implement ('auto': whichever it has)."
     )
     interface: Literal["auto", "cs", "me"] = Field(
@@ -504,6 +566,16 @@ class Plant(Strict):
     def _check(self):
         if self.kind == "fmu" and not self.fmu:
             raise ValueError("kind: fmu needs the FMU file in plant.fmu")
+        if self.kind == "system" and not self.structure:
+            raise ValueError("kind: system needs the system structure file in plant.structure")
+        if self.velocity_loop is not None and self.kind == "builtin":
+            raise field_error("velocity_loop", "the built-in plant takes velocities (eq. 1): a velocity loop "
+                              "needs a force-driven plant (kind: fmu or system)")
+        if self.velocity_loop is not None:
+            for group, keys in (("forces", ("X", "Y", "N")), ("velocity", "uvr")):
+                missing = [k for k in keys if k not in getattr(self.velocity_loop, group)]
+                if missing:
+                    raise field_error(f"velocity_loop.{group}", f"must map {', '.join(missing)} as well")
         for group, keys in (("inputs", "uvr"), ("outputs", ("x", "y", "psi"))):
             missing = [k for k in keys if k not in getattr(self, group)]
             if missing:
@@ -586,10 +658,32 @@ class Scenario(Strict):
 
 
 def with_paths_from(sc: Scenario, folder) -> Scenario:
-    """Resolve the scenario's relative file paths (plant.fmu) against the scenario file's folder."""
-    if sc.plant.fmu and not Path(sc.plant.fmu).is_absolute():
-        sc.plant.fmu = str((Path(folder) / sc.plant.fmu).resolve())
+    """Resolve the scenario's relative file paths (plant.fmu, plant.structure, plant.fmu_dir) against the
+    scenario file's folder; plant.fmu_dir's ${NAME} takes the environment variable NAME."""
+    for name in ("fmu", "structure", "fmu_dir"):
+        value = getattr(sc.plant, name)
+        if not value:
+            continue
+        if name == "fmu_dir":
+            value = _expand(value)
+        if not Path(value).is_absolute():
+            value = str((Path(folder) / value).resolve())
+        setattr(sc.plant, name, value)
     return sc
+
+
+def _expand(value: str) -> str:
+    """${NAME} -> the environment variable NAME (FieldError naming plant.fmu_dir if it is not set)."""
+    import os
+
+    def sub(m):
+        if m.group(1) not in os.environ:
+            from ..errors import FieldError
+
+            raise FieldError("plant.fmu_dir", f"{value}: the environment variable {m.group(1)} is not set")
+        return os.environ[m.group(1)]
+
+    return re.sub(r"\$\{([A-Za-z_][A-Za-z0-9_]*)\}", sub, value)
 
 
 def load_scenario(path) -> tuple[Scenario, LineMap]:
