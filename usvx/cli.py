@@ -305,6 +305,57 @@ def _sweep_locked(file, sw, points, dest, store, workers, scheduler, keep_runs, 
 
 
 @app.command()
+def calibrate(
+    file: Path = typer.Argument(..., help="Scenario YAML file with a calibration section."),
+    out: Path = typer.Option(..., "--out", help="The calibrated scenario file to write."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Runs in parallel (local processes)."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress on the terminal."),
+):
+    """Size the tube on the scenario's own plant: run its calibration runs, take the largest lumped w
+    seen (w_tilde for offset_free) times the margin, and write the scenario with that tube.w_max.
+
+    The bound is empirical (it holds on the runs it came from): verify it with a Monte-Carlo sweep
+    over other seeds.
+    """
+    from .experiment.calibrate import calibrate as run_calibration
+    from .io.atomic import atomic_write_text
+    from .io.outputs import calibrated_text
+
+    exp = _build(file)  # every check of `usvx run` first: nothing runs on a bad scenario
+    sc = exp.scenario
+    exp.close()
+    data, _lines = load_yaml(file)
+    if out.is_dir():
+        _fail(f"--out: {out} is a directory; give the calibrated scenario's file name")
+
+    def progress(k, r):
+        if not quiet:
+            seen = [round(float(x), 6) for x in r.w_axes_seen]
+            typer.echo(f"round {k}: tube.w_max {r.w_max} -> max |w_i| seen {seen}, max ||w|| {r.w_norm_seen:.6g}, "
+                       f"tube max ratio {r.tube_max_ratio:.4g}, {r.violations} violations"
+                       + (f", {len(r.failed)} failed runs" if r.failed else ""))
+
+    try:
+        cal = run_calibration(sc, data, file, workers, progress)
+    except InputError as err:
+        _fail(str(err))
+    except KeyboardInterrupt:
+        _fail("interrupted; nothing was written", 130)
+    if cal.rounds[-1].failed:
+        _fail(f"{len(cal.rounds[-1].failed)} calibration run(s) failed, nothing was written: "
+              + "; ".join(cal.rounds[-1].failed[:3]), 1)
+    text = calibrated_text(data, file, out, cal, f"usvx calibrate {file.name}")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out, text)
+    except OSError as err:
+        _fail(f"--out: cannot write {out}: {err.strerror or err}")
+    if not quiet:
+        typer.echo(f"tube.w_max = {cal.w_max} ({cal.margin:g} x the largest {cal.signal} seen over {len(cal.runs)} "
+                   f"runs) -> {out}" + ("" if cal.consistent else " (WARNING: not verified: no round stayed within it)"))
+
+
+@app.command()
 def report(
     out: Path = typer.Argument(..., help="Output folder of a sweep."),
     sort_by: Optional[str] = typer.Option(None, "--sort-by", help="Metric the table ranks by."),
@@ -345,12 +396,9 @@ def inspect(fmu: Path = typer.Argument(..., help="FMU file.")):
     from .fmi.variables import describe, interfaces
 
     try:
-        md = read(fmu, field="FMU", runnable=False)  # FMI 1.0 is listed too, with a warning
+        md = read(fmu, field="FMU")  # FMI 1.0, 2.0 or 3.0
     except FieldError as err:
         _fail(str(err))
-    if md.fmiVersion == "1.0":
-        typer.echo(f"warning: {fmu} implements FMI 1.0: usvx lists it but runs only FMI 2.0 and 3.0 FMUs as a plant",
-                   err=True)
     typer.echo(f"{fmu}: FMI {md.fmiVersion}, model {md.modelName!r}, interfaces: "
                f"{', '.join({'cs': 'Co-Simulation', 'me': 'Model Exchange'}[i] for i in interfaces(md)) or 'none'}")
     rows = describe(md)

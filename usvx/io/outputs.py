@@ -89,3 +89,38 @@ def write_metrics(out: Path, metrics: dict) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     text = json.dumps(_clean(metrics), indent=2)
     return atomic_write_text(out / "metrics.json", text + "\n")
+
+
+def calibrated_text(data: dict, source: Path, dest: Path, cal, command: str) -> str:
+    """The calibrated scenario (docs/method.md section 4.5): the scenario file's data with tube.w_max
+    set to the calibrated bound, its relative paths rewritten for dest's folder, and a header saying
+    where the numbers came from."""
+    import datetime
+
+    data = dict(data)
+    data["tube"] = dict(data.get("tube") or {}) | {"w_max": cal.w_max}
+    plant = dict(data.get("plant") or {})
+    for key in ("fmu", "structure", "fmu_dir"):
+        value = plant.get(key)
+        if isinstance(value, str) and "${" not in value and not Path(value).is_absolute():
+            plant[key] = os.path.relpath((source.parent / value).resolve(), dest.parent.resolve())
+    if plant:
+        data["plant"] = plant
+    def fmt(v):
+        return "[" + ", ".join(f"{x:.6g}" for x in v) + "]"
+
+    lines = [
+        f"# Calibrated by `{command}` on {datetime.date.today().isoformat()} from {source.name}.",
+        f"# tube.w_max = {cal.margin:g} x the largest {cal.signal} seen over {len(cal.runs)} run(s) on this plant "
+        f"({', '.join(cal.runs[:4])}{', ...' if len(cal.runs) > 4 else ''}),",
+        f"# in {len(cal.rounds)} round(s); per round: w_max used -> max |{cal.signal}_i| seen, max ||{cal.signal}|| seen, "
+        "tube max ratio, violations:",
+    ]
+    for k, r in enumerate(cal.rounds):
+        used = r.w_max if isinstance(r.w_max, str) else (fmt(r.w_max) if isinstance(r.w_max, list) else f"{r.w_max:.6g}")
+        lines.append(f"#   {k}: {used} -> {fmt(r.w_axes_seen)}, {r.w_norm_seen:.6g}, {r.tube_max_ratio:.4g}, "
+                     f"{r.violations}")
+    lines.append("# " + ("The last round stayed within the calibrated bound." if cal.consistent else
+                        "WARNING: no round stayed within its bound; this w_max is not verified."))
+    lines.append("# EMPIRICAL: the bound holds on these runs only; verify it on other seeds (a Monte-Carlo sweep).")
+    return "\n".join(lines) + "\n" + yaml.safe_dump(data, sort_keys=False, allow_unicode=True, default_flow_style=None)

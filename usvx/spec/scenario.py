@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 import re
 from pathlib import Path
-from typing import Annotated, Literal, Union
+from typing import Annotated, Any, Literal, Union
 
 import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag, field_validator, model_validator
@@ -465,14 +465,14 @@ GainVec = Union[num(ge=0, le=1e6), _vec(3, ge=0, le=1e6)]
 
 
 class Identify(Strict):
-    """Step experiments of `usvx identify` (docs/method.md section 6.3): one force step per axis."""
+    """Step experiments of `usvx identify` (docs/method.md section 6.4): one force step per axis."""
 
     amplitude: _vec(3, gt=0, le=1e12) = Field(description="Step force per axis [N, N, N m] (body frame), each > 0.")
     duration: num(gt=0, le=1e5) = Field(default=60.0, description="Length of each step experiment, s.")
 
 
 class VelocityLoop(Strict):
-    """usvx's velocity loop for a force-driven plant (docs/method.md section 6.3): the MPC's velocity command
+    """usvx's velocity loop for a force-driven plant (docs/method.md section 6.4): the MPC's velocity command
     nu_c becomes a force tau = M nu_c_dot + D nu_c + Kp e + Ki int(e) + Kd e_dot, e = nu_c - nu, saturated at
     force_max with anti-windup (the integrator is frozen while it would push further into saturation)."""
 
@@ -583,6 +583,39 @@ class Plant(Strict):
         return self
 
 
+class Calibration(Strict):
+    """The runs of `usvx calibrate` (docs/method.md section 4.5): the scenario over seeds, drawn fields and axes
+    (the form of a sweep file's repeat, seed, random, axes and combine), on its own plant."""
+
+    repeat: Int = Field(default=1, ge=1, le=10000, description="Runs per axis combination, with seeds seed, seed+1, "
+                        "... (written into every 'seed' field and used to draw the random fields).")
+    seed: Int = Field(default=0, ge=0, lt=2**63, description="First seed; verify on other seeds.")
+    random: dict[str, Any] = Field(default_factory=dict, description="Fields drawn per run: {path: {uniform: [low, "
+                                   "high]}}, as in a sweep file.")
+    axes: dict[str, Any] = Field(default_factory=dict, description="Dotted field path -> values (e.g. command: "
+                                 "[{kind: ...}, ...]), as in a sweep file.")
+    combine: Literal["product", "zip"] = "product"
+    margin: num(ge=1, le=100) = Field(default=1.2, description="The calibrated bound is the largest w seen times "
+                                      "this (1 to 100).")
+    rounds: Int = Field(default=3, ge=1, le=20, description="Re-run with the calibrated tube until the largest w "
+                        "seen is within the bound, at most this many rounds.")
+
+    @model_validator(mode="after")
+    def _check(self):
+        from pydantic import ValidationError
+
+        from .sweep import SweepFile
+
+        try:
+            SweepFile.model_validate({"base": "scenario", "repeat": max(self.repeat, 2) if not (self.axes or self.random)
+                                      else self.repeat, "seed": self.seed, "random": self.random, "axes": self.axes,
+                                      "combine": self.combine})
+        except ValidationError as err:
+            e = err.errors()[0]
+            raise field_error(".".join(str(x) for x in e["loc"]), e["msg"]) from None
+        return self
+
+
 class Output(Strict):
     dir: str = Field(default="runs/{name}", description="Output folder; '{name}' is replaced by the scenario name.")
     csv: bool = Field(default=False, description="Also write timeseries.csv.")
@@ -621,6 +654,8 @@ class Scenario(Strict):
     observer: Observer = Observer()
     simulation: Simulation = Simulation()
     plant: Plant = Plant()
+    calibration: Union[Calibration, None] = Field(default=None, description="The runs `usvx calibrate` sizes the "
+                                                   "tube from (docs/method.md section 4.5).")
     output: Output = Output()
 
     @field_validator("name")
@@ -688,5 +723,11 @@ def _expand(value: str) -> str:
 
 def load_scenario(path) -> tuple[Scenario, LineMap]:
     """Read, validate and resolve a scenario file; InputError (file, line, field) on bad input."""
+    from ..errors import FieldError, InputError
+
     data, lines = load_yaml(path)
-    return with_paths_from(validate(path, Scenario, data, lines), Path(path).parent), lines
+    try:
+        return with_paths_from(validate(path, Scenario, data, lines), Path(path).parent), lines
+    except FieldError as err:  # a path that cannot be resolved (plant.fmu_dir's ${NAME})
+        line = lines.line(tuple(err.field.split(".")))
+        raise InputError(f"{path}{':' + str(line) if line else ''}: {err.field}: {err}") from None
