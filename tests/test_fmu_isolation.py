@@ -443,10 +443,11 @@ def test_fmi_1_and_a_missing_fmi_version_get_a_clear_message(tmp_path):
 
     from usvx.cli import app
 
+    # FMI 1.0 is run (tests/test_fmi1.py); a 1.0 root element without its body is not readable
     fmi1 = _fake(tmp_path / "fmi1.fmu", 'fmiVersion="1.0" modelName="m" modelIdentifier="m" guid="{0}"')
     with pytest.raises(FieldError) as err:
         read(fmi1)
-    assert err.value.field == "plant.fmu" and "FMI 1.0" in str(err.value) and "2.0 and 3.0" in str(err.value)
+    assert err.value.field == "plant.fmu" and "not a readable FMI 1.0 model description" in str(err.value)
     res = CliRunner().invoke(app, ["inspect", str(fmi1)])
     assert res.exit_code == 2 and "FMI 1.0" in res.output and "Traceback" not in res.output
     nover = _fake(tmp_path / "nover.fmu", 'modelName="m" guid="{0}"')
@@ -459,7 +460,7 @@ def test_fmi_1_and_a_missing_fmi_version_get_a_clear_message(tmp_path):
         read(v4)
 
 
-def test_real_fmi_1_fmus_are_listed_but_refused_as_plants(tmp_path):
+def test_real_fmi_1_fmus_are_listed_and_read(tmp_path):
     from typer.testing import CliRunner
 
     from usvx.cli import app
@@ -467,8 +468,8 @@ def test_real_fmi_1_fmus_are_listed_but_refused_as_plants(tmp_path):
     fmu = OSP / "OSOM.fmu"
     if not fmu.is_file():
         pytest.skip(f"{OSP} is absent (the OSP dp-ship FMI 1.0 FMUs)")
-    with pytest.raises(FieldError, match="implements FMI 1.0, which usvx does not run"):
-        read(fmu)
+    md = read(fmu)  # FMI 1.0 runs since issue 9 (tests/test_fmi1.py drives it)
+    assert md.fmiVersion == "1.0" and md.coSimulation is not None
     res = CliRunner().invoke(app, ["inspect", str(fmu)])
     assert res.exit_code == 0 and "FMI 1.0" in res.output and "q[1]" in res.output
 

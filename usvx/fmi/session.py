@@ -1,4 +1,4 @@
-"""Driving an FMU through fmpy (docs/method.md section 6.2): FMI 2.0 and 3.0, Co-Simulation or
+"""Driving an FMU through fmpy (docs/method.md section 6.2): FMI 1.0, 2.0 and 3.0, Co-Simulation or
 Model Exchange.
 
 `read` checks an FMU archive and loads its model description; `extract` unpacks it into a folder
@@ -9,6 +9,14 @@ Exchange FMUs are integrated by fmpy's CVode (BDF, re-initialized at every commu
 since the inputs jump there) or by classical RK4 sub-steps on their derivatives; no event handling
 (check_mapping refuses ME FMUs with event indicators). usvx.fmi.isolated runs an FmuSession in a
 child process.
+
+FMI 1.0 (fmpy.fmi1): a Co-Simulation FMU is instantiated with fmiInstantiateSlave, started with
+fmiInitializeSlave(0, no stop time) and stepped by fmiDoStep; a Model Exchange FMU (a separate
+archive: its modelDescription.xml has no <Implementation>) is instantiated with
+fmiInstantiateModel, gets fmiSetTime(0) and fmiInitialize (no tolerance control), and after every
+communication step (every RK4 sub-step) fmiCompletedIntegratorStep, with fmiEventUpdate iterated
+until it converges when the FMU asks for it. Values set before initialization are inputs,
+parameters and start values (FMI 1.0 has no `initial` attribute; see usvx.fmi.variables).
 
 Archives are checked before anything is read or unpacked: no entry with an absolute path, a
 backslash or a `..` component, at most MAX_ENTRIES entries and at most MAX_FMU_BYTES (1 GiB; the
@@ -100,14 +108,14 @@ def _fmi_version(path: Path, field: str) -> str:
     version = root.get("fmiVersion")
     if version is None:
         raise FieldError(field, f"{path}: modelDescription.xml has no fmiVersion attribute: an FMU states the FMI "
-                         "version it implements there (usvx runs fmiVersion=\"2.0\" and \"3.0\")")
+                         "version it implements there (usvx runs fmiVersion=\"1.0\", \"2.0\" and \"3.0\")")
     return version
 
 
 def read(path: Path, field: str = "plant.fmu", runnable: bool = True):
     """The FMU's model description; FieldError if the file is missing, unsafe or not an FMU.
 
-    runnable: also refuse FMI versions usvx cannot run (FMI 1.0); `usvx inspect` lists those too.
+    runnable: kept for callers; every FMI version usvx knows (1.0, 2.0, 3.x) is runnable.
     """
     from fmpy import read_model_description
 
@@ -120,20 +128,14 @@ def read(path: Path, field: str = "plant.fmu", runnable: bool = True):
         raise FieldError(field, f"{path}: not an FMU (not a zip archive)")
     check_archive(path, field)
     version = _fmi_version(path, field)
-    known = version == "2.0" or version.startswith("3.")
-    if version == "1.0" and runnable:
-        raise FieldError(field, f"{path}: the FMU implements FMI 1.0, which usvx does not run: usvx runs FMI 2.0 and "
-                         "3.0 FMUs (export or wrap the model as FMI 2.0 or 3.0; `usvx inspect` still lists its "
-                         "variables)")
-    if not known and version != "1.0":
+    if version not in ("1.0", "2.0") and not version.startswith("3."):
         raise FieldError(field, f"{path}: fmiVersion {version!r} is not an FMI version usvx knows "
-                         "(it runs 2.0 and 3.0)")
+                         "(it runs 1.0, 2.0 and 3.0)")
     try:
         return read_model_description(str(path), validate=False)
     except Exception as err:  # fmpy raises many kinds for a broken archive
-        note = "; usvx runs FMI 2.0 and 3.0 FMUs only" if version == "1.0" else ""
         raise FieldError(field, f"{path}: not a readable FMI {version} model description "
-                         f"({type(err).__name__}: {err}){note}") from None
+                         f"({type(err).__name__}: {err})") from None
 
 
 def extract(path: Path, dest: Path, field: str = "plant.fmu") -> Path:
@@ -168,6 +170,7 @@ class FmuSession:
         a temporary folder this session removes at close() (or when it is garbage-collected)."""
         self.md, self.interface = md, interface
         self.fmi3 = md.fmiVersion.startswith("3")
+        self.fmi1 = md.fmiVersion == "1.0"
         self.vars = {v.name: v for v in md.modelVariables}
         self._cleanup = None
         if unzip_dir is None:
@@ -198,12 +201,20 @@ class FmuSession:
             from fmpy.fmi3 import FMU3Model, FMU3Slave
 
             self.fmu = (FMU3Slave if interface == "cs" else FMU3Model)(**kw)
+        elif self.fmi1:
+            from fmpy.fmi1 import FMU1Model, FMU1Slave
+
+            self.fmu = (FMU1Slave if interface == "cs" else FMU1Model)(**kw)
         else:
             from fmpy.fmi2 import FMU2Model, FMU2Slave
 
             self.fmu = (FMU2Slave if interface == "cs" else FMU2Model)(**kw)
         self.fmu.instantiate()
-        if not self.fmi3:
+        if self.fmi1:
+            if not self.fmu.component:  # fmpy checks this for fmiInstantiateModel only
+                self.fmu.freeLibrary()
+                raise RuntimeError(f"fmiInstantiate{'Slave' if interface == 'cs' else 'Model'} returned NULL")
+        elif not self.fmi3:
             self.fmu.setupExperiment(startTime=0.0)
 
     # ------------------------------------------------------------------ values
@@ -259,17 +270,21 @@ class FmuSession:
 
     # --------------------------------------------------------------- lifecycle
     def initialize(self) -> None:
-        if self.fmi3:
-            self.fmu.enterInitializationMode(startTime=0.0)
+        if self.fmi1:
+            self._initialize_fmi1()
         else:
-            self.fmu.enterInitializationMode()
-        self.fmu.exitInitializationMode()
-        if self.interface == "me":
             if self.fmi3:
-                self.fmu.updateDiscreteStates()
+                self.fmu.enterInitializationMode(startTime=0.0)
             else:
-                self.fmu.newDiscreteStates()
-            self.fmu.enterContinuousTimeMode()
+                self.fmu.enterInitializationMode()
+            self.fmu.exitInitializationMode()
+            if self.interface == "me":
+                if self.fmi3:
+                    self.fmu.updateDiscreteStates()
+                else:
+                    self.fmu.newDiscreteStates()
+                self.fmu.enterContinuousTimeMode()
+        if self.interface == "me":
             if self.me_solver == "cvode":
                 from fmpy.sundials import CVodeSolver
 
@@ -277,7 +292,9 @@ class FmuSession:
                 self._cvode = CVodeSolver(
                     nx=self._nx, nz=0, get_x=f.getContinuousStates, set_x=f.setContinuousStates,
                     get_dx=f.getContinuousStateDerivatives if self.fmi3 else f.getDerivatives,
-                    get_z=lambda z, n: None, get_nominals=f.getNominalsOfContinuousStates, set_time=f.setTime,
+                    get_z=lambda z, n: None,
+                    get_nominals=f.getNominalContinuousStates if self.fmi1 else f.getNominalsOfContinuousStates,
+                    set_time=f.setTime,
                     input=None, startTime=0.0, relativeTolerance=self.me_rtol, maxNumSteps=100000)
 
     def step(self, h: float) -> None:
@@ -288,13 +305,40 @@ class FmuSession:
             self._cvode.reset(self.t)  # the inputs were just set: restart past the jump
             self._cvode.step(self.t, self.t + h)
             self.fmu.setTime(self.t + h)
+            if self.fmi1:
+                self._completed_step_fmi1()
         else:
             n = self.me_substeps
             dt = h / n
             for i in range(n):
                 t0 = self.t + i * dt
                 self._set_states(t0 + dt, rk4_step(self._deriv, t0, self._states(), dt))
+                if self.fmi1:
+                    self._completed_step_fmi1()
         self.t += h
+
+    def _initialize_fmi1(self) -> None:
+        """FMI 1.0: fmiInitializeSlave (CS) or fmiSetTime + fmiInitialize (ME), from t = 0."""
+        if self.interface == "cs":
+            self.fmu.initialize(tStart=0.0, stopTime=None)
+            return
+        self.fmu.setTime(0.0)
+        self._event_info_fmi1(self.fmu.initialize(), "fmiInitialize")
+
+    def _completed_step_fmi1(self) -> None:
+        """FMI 1.0 ME: fmiCompletedIntegratorStep after a step; fmiEventUpdate if the FMU asks for it."""
+        if self.fmu.completedIntegratorStep():
+            for _ in range(100):
+                if self._event_info_fmi1(self.fmu.eventUpdate(), "fmiEventUpdate"):
+                    return
+            raise RuntimeError(f"fmiEventUpdate did not converge in 100 iterations at t = {self.t:.6g} s")
+
+    def _event_info_fmi1(self, info, call: str) -> bool:
+        """fmiEventInfo (as fmpy returns it): raise if the FMU asks to terminate; True if iteration converged."""
+        converged, _, _, terminate, _, _ = info
+        if terminate:
+            raise RuntimeError(f"{call} asked to terminate the simulation at t = {self.t:.6g} s")
+        return bool(converged)
 
     def _states(self) -> np.ndarray:
         from ctypes import c_double, POINTER, cast
@@ -337,7 +381,7 @@ class FmuSession:
 def run_interval(session, in_refs, out_refs, extra_refs, eta, eta_bar, nu_mid, K, e_bar, omega_bar, on: float,
                  A_mid, B_mid, h: float, progress=None):
     """The S communication steps of one sampling interval under the law of eq. 27 (docs/method.md
-    sections 6.2, 6.3), on any session with `advance`, `t` and `loop` (FmuSession, SystemSession): at
+    sections 6.2, 6.4), on any session with `advance`, `t` and `loop` (FmuSession, SystemSession): at
     each point t_i, omega_i = omega_bar + on K_i (e_i - e_bar_i) with e_i = eta_i - eta_bar_i, the
     command nu_i = nu_mid_i + omega_i held over [t_i, t_i + h] (or, with a velocity loop, the force that
     loop computes from nu_i and the measured velocity), and the lumped disturbance
