@@ -35,7 +35,7 @@ from pathlib import Path
 
 START_TIMEOUT = 120.0  # s: starting the child, loading the binary and instantiating the FMU
 CLOSE_TIMEOUT = 5.0  # s: terminate/freeInstance and the child's exit, before it is killed
-_OPS = ("set", "set_reals", "get_real", "initialize", "step", "advance", "set_loop")
+_OPS = ("set", "set_reals", "get_real", "initialize", "step", "advance", "set_loop", "refs")
 _INTERVAL, _PICKLED, _REALS = b"I", b"P", b"R"  # the first byte of a message: its encoding
 _HEADER4 = struct.Struct("<IIII")
 
@@ -127,13 +127,17 @@ class IsolatedSession:
     """One instance of an FMU in a child process, stepped from t = 0 (the FmuSession methods FmuPlant uses)."""
 
     def __init__(self, path: Path, md, interface: str, *, step_timeout: float = 30.0, instance: str = "usvx_plant",
-                 me_substeps: int = 4, me_solver: str = "cvode", me_rtol: float = 1e-8):
+                 me_substeps: int = 4, me_solver: str = "cvode", me_rtol: float = 1e-8, system=None):
+        """system: a usvx.fmi.system.SystemStructure to host as a SystemSession instead of the FMU at path
+        (path: the structure file; md, interface unused); its resolved copy and libcosim's unpacked FMUs
+        (the child's TMPDIR) are in the folder this session removes."""
         from multiprocessing.connection import Connection
 
         from .session import extract
 
         self.path, self.md, self.interface = Path(path), md, interface
-        self.vars = {v.name: v for v in md.modelVariables}
+        self.label = f"the {'system' if system is not None else 'FMU'} {self.path}"
+        self.vars = {v.name: v for v in md.modelVariables} if system is None else None
         self.step_timeout = float(step_timeout)
         self.t = 0.0
         self._failed: FmuError | None = None
@@ -143,7 +147,16 @@ class IsolatedSession:
         try:
             root = Path(self._state["dir"])
             (root / "fmu").mkdir()
-            extract(self.path, root / "fmu")
+            if system is None:
+                extract(self.path, root / "fmu")
+                opening = ("open", str(root / "fmu"), str(root / "progress"), interface, instance, me_substeps,
+                           me_solver, me_rtol)
+            else:
+                from .system import write_resolved
+
+                (root / "tmp").mkdir()
+                opening = ("open_system", str(self.path), str(write_resolved(system, root / "fmu")),
+                           str(root / "progress"))
             with open(root / "progress", "w+b") as f:  # the time of the child's current step, float64
                 f.write(bytes(8))
                 f.flush()
@@ -153,6 +166,8 @@ class IsolatedSession:
             to_parent, from_child = os.pipe()
             self._state["rx"] = Connection(to_parent, writable=False)
             env = dict(os.environ)
+            if system is not None:
+                env["TMPDIR"] = str(root / "tmp")  # libcosim unpacks the FMUs there: removed with the folder
             package = str(Path(__file__).resolve().parents[2])  # the folder holding the usvx package
             env["PYTHONPATH"] = package + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
             try:
@@ -169,9 +184,8 @@ class IsolatedSession:
                 os.close(from_child)
             self._poller = select.poll()  # registered once: cheaper per call than Connection.poll
             self._poller.register(to_parent, select.POLLIN | select.POLLHUP | select.POLLERR)
-            self._call(("open", str(root / "fmu"), str(root / "progress"), interface, instance, me_substeps,
-                        me_solver, me_rtol),
-                       max(START_TIMEOUT, self.step_timeout), "loading and instantiating the FMU")
+            self._call(opening, max(START_TIMEOUT, self.step_timeout),
+                       "loading and instantiating the " + ("FMU" if system is None else "system's FMUs"))
         except BaseException:
             self.close()
             raise
@@ -186,9 +200,9 @@ class IsolatedSession:
         """Send msg (a tuple to pickle, or packed bytes), wait up to timeout s for the answer. what: the
         call, for messages: its name, or for a step its size h (the step from self.t to self.t + h)."""
         if self._failed is not None:
-            raise FmuError(f"the FMU {self.path} cannot be used after its failure ({self._failed})")
+            raise FmuError(f"{self.label} cannot be used after its failure ({self._failed})")
         if self._closed:
-            raise FmuError(f"the FMU {self.path} is closed")
+            raise FmuError(f"{self.label} is closed")
         tx, rx, proc = self._state["tx"], self._state["rx"], self._state["proc"]
         try:
             try:
@@ -201,11 +215,11 @@ class IsolatedSession:
                     rc = proc.wait(timeout=CLOSE_TIMEOUT)
                 except subprocess.TimeoutExpired:
                     rc = None
-                self._fail(FmuCrash(f"the FMU {self.path} failed {what}: {_exit_text(rc)}"))
+                self._fail(FmuCrash(f"{self.label} failed {what}: {_exit_text(rc)}"))
             if reply is None:
                 what = self._what(what)
                 limit = " (plant.step_timeout)" if timeout == self.step_timeout else ""
-                self._fail(FmuCrash(f"the FMU {self.path} did not answer within {timeout:g} s{limit} {what}: "
+                self._fail(FmuCrash(f"{self.label} did not answer within {timeout:g} s{limit} {what}: "
                                     "its process was killed"))
         except FmuError:
             raise
@@ -220,7 +234,7 @@ class IsolatedSession:
         reply = pickle.loads(reply[1:])
         if reply[0] == "ok":
             return reply[1]
-        raise FmuError(f"the FMU {self.path} failed {self._what(what)}: {reply[1]}: {reply[2]}")
+        raise FmuError(f"{self.label} failed {self._what(what)}: {reply[1]}: {reply[2]}")
 
     def _wait(self, timeout: float, watch: bool) -> bool:
         """Wait for the child's answer; False after timeout s. watch: the call takes several steps,
@@ -257,6 +271,8 @@ class IsolatedSession:
         self._call(("set", dict(values)), self.step_timeout, "setting " + ", ".join(map(str, values)))
 
     def refs(self, names: list[str]) -> list[int]:
+        if self.vars is None:  # a system: the child's SystemSession numbers its variables
+            return list(self._call(("refs", list(names)), self.step_timeout, "looking up variables"))
         return [self.vars[n].valueReference for n in names]
 
     def set_reals(self, refs: list[int], values) -> None:
@@ -265,7 +281,9 @@ class IsolatedSession:
     def get_real(self, names):
         import numpy as np
 
-        vrs = [n if isinstance(n, int) else self.vars[n].valueReference for n in names]
+        vrs = [n if isinstance(n, int) else None for n in names]
+        if None in vrs:
+            vrs = self.refs(names) if self.vars is None else [self.vars[n].valueReference for n in names]
         return np.asarray(self._call(("get_real", vrs), self.step_timeout, "reading outputs"), float)
 
     def initialize(self) -> None:
@@ -379,6 +397,14 @@ def main(argv: list[str]) -> int:
                 md = read_model_description(os.path.join(folder, "modelDescription.xml"), validate=False)
                 session = FmuSession(folder, md, interface, instance=instance, me_substeps=me_substeps,
                                      me_solver=me_solver, me_rtol=me_rtol, unzip_dir=folder)
+                result = None
+            elif op == "open_system":
+                from .system import SystemSession
+
+                structure, resolved, progress_file = msg[1:]
+                with open(progress_file, "r+b") as f:
+                    progress = np.frombuffer(mmap.mmap(f.fileno(), 8), "<f8", count=1)
+                session = SystemSession(structure, resolved=resolved)
                 result = None
             elif op in _OPS and session is not None:
                 result = getattr(session, op)(*msg[1:])

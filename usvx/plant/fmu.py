@@ -52,8 +52,17 @@ def _init_failed(path: Path, err: Exception) -> str:
     return f"initialization failed: {err}" if isinstance(err, FmuError) else f"{path}: initialization failed: {err}"
 
 
+def _pose_values(pose_parameters, initial_pose) -> dict:
+    """plant.pose_parameters {x, y, psi} -> {variable: the initial pose's value}."""
+    if not pose_parameters:
+        return {}
+    return {pose_parameters[k]: float(initial_pose[i]) for i, k in enumerate(("x", "y", "psi"))}
+
+
 class FmuPlant:
     """An FMU plant for one run (a Plant). Raises FieldError before anything runs."""
+
+    label_kind, field = "FMU", "plant.fmu"  # in messages: 'the FMU <path>'; the field of load failures
 
     def __init__(self, fmu, *, initial_pose, Lambda, dt: float, substeps: int, inputs: dict, outputs: dict,
                  extra_outputs=(), parameters=None, pose_parameters=None, interface: str = "auto",
@@ -70,19 +79,10 @@ class FmuPlant:
         if fmi_version != "auto" and not md.fmiVersion.startswith(fmi_version):
             raise FieldError("plant.fmi_version", f"{path}: the FMU implements FMI {md.fmiVersion}, "
                              f"not FMI {fmi_version}")
-        values = dict(parameters or {})
-        if pose_parameters:
-            values.update({pose_parameters[k]: float(initial_pose[i]) for i, k in enumerate(("x", "y", "psi"))})
+        values = {**(parameters or {}), **_pose_values(pose_parameters, initial_pose)}
         interface = check_mapping(md, path, interface, inputs, outputs, extra_outputs, values, forces if loop else None,
                                   velocity if loop else None)
-        self.loop = loop
-        self.inputs = [forces[k] for k in ("X", "Y", "N")] if loop else [inputs[k] for k in ("u", "v", "r")]
-        self.velocity = [velocity[k] for k in ("u", "v", "r")] if loop else []
-        self.outputs = [outputs[k] for k in ("x", "y", "psi")]
-        self.extra = list(extra_outputs)
-        self.Lambda = np.asarray(Lambda, float)
-        self.h = dt / substeps
-        self.S = substeps
+        self._map(Lambda, dt, substeps, inputs, outputs, extra_outputs, loop, forces, velocity)
         options = dict(me_substeps=me_substeps, me_solver=me_solver, me_rtol=me_rtol)
         try:
             if isolation == "process":
@@ -97,18 +97,39 @@ class FmuPlant:
             raise FieldError("plant.fmu", f"cannot load the FMU: {err}") from None
         except Exception as err:  # fmpy: a missing symbol, a binary that does not load, instantiate failing
             raise FieldError("plant.fmu", f"{path}: cannot load the FMU ({type(err).__name__}: {err})") from None
+        self._start(values, initial_pose, loop, dt, substeps)
+
+    def _map(self, Lambda, dt, substeps, inputs, outputs, extra_outputs, loop, forces, velocity) -> None:
+        """The mapping's variable names and the communication step (after the mapping checks)."""
+        self.loop = loop
+        self.inputs = [forces[k] for k in ("X", "Y", "N")] if loop else [inputs[k] for k in ("u", "v", "r")]
+        self.velocity = [velocity[k] for k in ("u", "v", "r")] if loop else []
+        self.outputs = [outputs[k] for k in ("x", "y", "psi")]
+        self.extra = list(extra_outputs)
+        self.Lambda = np.asarray(Lambda, float)
+        self.h = dt / substeps
+        self.S = substeps
+
+    @property
+    def label(self) -> str:
+        return f"the {self.label_kind} {self.path}"
+
+    def _start(self, values: dict, initial_pose, loop, dt: float, substeps: int) -> None:
+        """Set the values, initialize self.session, check the pose against initial_pose, start the loop;
+        closes the session and raises FieldError if any of it fails."""
+        path = self.path
         try:
             self.session.set(values)
             self.session.initialize()
-            eta0 = self.session.get_real(self.outputs)
-            if not np.allclose(eta0, initial_pose, atol=1e-6):
-                raise FieldError("vessel.initial_pose", f"the FMU starts at {np.round(eta0, 6).tolist()} but the "
-                                 f"scenario at {list(initial_pose)}: set plant.pose_parameters (or the FMU's start "
-                                 "values) to match")
             self.input_refs = self.session.refs(self.inputs)
             self.output_refs = self.session.refs(self.outputs)
             self.extra_refs = extra_refs = self.session.refs(self.extra)
             self.vel_refs = self.session.refs(self.velocity)
+            eta0 = self.session.get_real(self.output_refs)
+            if not np.allclose(eta0, initial_pose, atol=1e-6):
+                raise FieldError("vessel.initial_pose", f"the {self.label_kind} starts at {np.round(eta0, 6).tolist()} but the "
+                                 f"scenario at {list(initial_pose)}: set plant.pose_parameters (or the FMU's start "
+                                 "values) to match")
             if loop is not None:
                 self.session.set_loop(loop.as_dict(), self.vel_refs)
                 self._nu0 = loop_body_velocity(loop, self.session.get_real(self.vel_refs), eta0[2])
@@ -119,7 +140,7 @@ class FmuPlant:
             self.session.close()
             if isinstance(err, FieldError) or not isinstance(err, Exception):
                 raise
-            raise FieldError("plant.fmu", _init_failed(path, err)) from None
+            raise FieldError(self.field, _init_failed(path, err)) from None
         self.extra_log: list[np.ndarray] = []
         self.loop_log: list[np.ndarray] = []  # with a velocity loop: the force at t_k (3) and nu at t_k+1 (3)
 
@@ -148,10 +169,10 @@ class FmuPlant:
         except FmuError:
             raise
         except FloatingPointError as err:  # in-process: a non-finite pose
-            raise FmuError(f"the FMU {self.path} {err}") from None
+            raise FmuError(f"{self.label} {err}") from None
         except Exception as err:  # in-process: fmpy's FMICallException, a ctypes error
             t = self.session.t  # the failing step's start: it advances only after a step succeeded
-            raise FmuError(f"the FMU {self.path} failed in the step from t = {t:.6g} s to {t + h:.6g} s: "
+            raise FmuError(f"{self.label} failed in the step from t = {t:.6g} s to {t + h:.6g} s: "
                            f"{type(err).__name__}: {err}") from None
         self._eta = eta[:, -1].copy()
         if self.loop is not None:
