@@ -23,6 +23,11 @@ the plant), turning the commanded body velocities (inputs u_ref, v_ref, r_ref) i
 
 where nu_ref,r is the reference expressed relative to the water (nu_ref itself by default).
 
+With the Boolean parameter force_input = true the controller is bypassed: the inputs X, Y (N) and N (N m)
+are the body-frame forces, tau = sat([X, Y, N]) (the same per-axis limits tau_max_*), and u_ref, v_ref,
+r_ref are ignored; the current acts as before. This is the force-driven plant of usvx's own velocity
+loop (usvx.control.velocity_loop, docs/method.md section 6.4).
+
 Run-time imports: math, numpy and pythonfmu, and two of usvx's own standalone files that fmu/build.py packs
 into the FMU's resources: usvx/model/integrate.py (the one RK4 step) and usvx/fmi/units.py (the unit table).
 The FMU runs inside the importing Python process. xml.etree (standard library) is used when pythonfmu writes
@@ -110,6 +115,11 @@ _INPUTS = [
     ("v_ref", "m/s", "commanded sway velocity (relative to the water unless track_ground_velocity)"),
     ("r_ref", "rad/s", "commanded yaw rate"),
 ]
+_FORCE_INPUTS = [  # used with force_input = true (registered after the outputs: earlier references unchanged)
+    ("X", "N", "surge force, body frame (force_input = true)"),
+    ("Y", "N", "sway force, body frame (force_input = true)"),
+    ("N", "N.m", "yaw moment (force_input = true)"),
+]
 _OUTPUTS = [
     ("x", "m", "x position, earth frame"),
     ("y", "m", "y position, earth frame"),
@@ -141,7 +151,9 @@ class Vessel3DOF(Fmi2Slave):
         for name, start, _, _ in _FIXED + _TUNABLE:
             setattr(self, name, start)
         self.track_ground_velocity = False
+        self.force_input = False
         self.u_ref = self.v_ref = self.r_ref = 0.0
+        self.X = self.Y = self.N = 0.0
         self._state = [0.0] * 9  # x, y, psi, u, v, r, z_u, z_v, z_r
         self._minv = None
 
@@ -172,6 +184,14 @@ class Vessel3DOF(Fmi2Slave):
                                             causality=Fmi2Causality.output,
                                             variability=Fmi2Variability.continuous,
                                             getter=getters[name], setter=None))
+        self.register_variable(Boolean(
+            "force_input", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
+            description="false: the inner PI controller turns u_ref, v_ref, r_ref into thrust; true: the inputs "
+                        "X, Y, N are the body-frame forces (saturated at tau_max_*), the controller is bypassed"))
+        for name, unit, desc in _FORCE_INPUTS:
+            self.register_variable(UnitReal(name, unit=unit, description=desc,
+                                            causality=Fmi2Causality.input,
+                                            variability=Fmi2Variability.continuous))
         self._reset_state()
 
     # ------------------------------------------------------------------ FMI life cycle
@@ -235,6 +255,12 @@ class Vessel3DOF(Fmi2Slave):
 
     def _control(self, s):
         """Saturated and unsaturated thrust for the state s and the current inputs."""
+        if self.force_input:  # the inputs are the forces: no controller (its integrator stays at rest)
+            cmd = (self.X, self.Y, self.N)
+            sat = (min(max(cmd[0], -self.tau_max_X), self.tau_max_X),
+                   min(max(cmd[1], -self.tau_max_Y), self.tau_max_Y),
+                   min(max(cmd[2], -self.tau_max_N), self.tau_max_N))
+            return sat, cmd, (0.0, 0.0, 0.0)
         psi, u, v, r = s[2], s[3], s[4], s[5]
         uc, vc = self._current_body(psi)
         if self.track_ground_velocity:
@@ -273,6 +299,9 @@ class Vessel3DOF(Fmi2Slave):
         dv = i22 * f2 + i23 * f3 - r * uc
         dr = i32 * f2 + i33 * f3
         # back-calculation anti-windup in acceleration units: M^-1 (tau - tau_cmd)
+        if self.force_input:
+            cpsi, spsi = math.cos(psi), math.sin(psi)
+            return [cpsi * u - spsi * v, spsi * u + cpsi * v, r, du, dv, dr, 0.0, 0.0, 0.0]
         g1, g2, g3 = tau[0] - cmd[0], tau[1] - cmd[1], tau[2] - cmd[2]
         a1, a2, a3 = ia * g1, i22 * g2 + i23 * g3, i32 * g2 + i33 * g3
         dz = (err[0] + self.K_aw * a1 / self.Ki_u if self.Ki_u != 0.0 else 0.0,
@@ -295,7 +324,7 @@ class Vessel3DOF(Fmi2Slave):
         # ModelStructure: direct feedthrough only from the commands to the thrust; every output is an
         # initial unknown (initial="calculated", from the initial-state parameters and the inputs)
         index = {v.name: i + 1 for i, v in enumerate(self.vars.values())}
-        inputs = " ".join(str(index[name]) for name, _, _ in _INPUTS)
+        inputs = " ".join(str(index[name]) for name, _, _ in _INPUTS + _FORCE_INPUTS)
         structure = root.find("ModelStructure")
         for node in structure.find("Outputs"):
             name = list(self.vars.values())[int(node.get("index")) - 1].name

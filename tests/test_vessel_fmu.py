@@ -107,7 +107,10 @@ def test_interface_and_validation(fmu_file):
     for name, (causality, unit) in expected.items():
         assert var[name].causality == causality and var[name].unit == unit, name
     assert var["track_ground_velocity"].type == "Boolean"
-    assert {v.name for v in md.modelVariables if v.causality == "input"} == {"u_ref", "v_ref", "r_ref"}
+    assert var["force_input"].type == "Boolean" and var["force_input"].variability == "fixed"
+    # the velocity commands, and the forces used with force_input = true
+    assert {v.name for v in md.modelVariables if v.causality == "input"} == {"u_ref", "v_ref", "r_ref", "X", "Y", "N"}
+    assert [(var[n].unit) for n in ("X", "Y", "N")] == ["N", "N", "N.m"]
     assert {v.name for v in md.modelVariables if v.causality == "output"} == set(OUTPUTS)
     assert all(v.description for v in md.modelVariables)
     assert float(var["m"].start) == 23.8 and float(var["tau_max_Y"].start) == 1.5

@@ -1,6 +1,6 @@
 """The `usvx` command line: parse, call, print, exit (the method it runs: docs/method.md).
 
-Commands: run, validate, schema, bench, sweep, report, export-fmu, inspect.
+Commands: run, validate, schema, bench, sweep, report, export-fmu, inspect, identify.
 Exit codes: 0 success, 1 a run (or a sweep point) that failed, 2 bad input (nothing is run),
 130 a sweep interrupted by Ctrl-C (its finished points are kept).
 """
@@ -353,6 +353,45 @@ def calibrate(
     if not quiet:
         typer.echo(f"tube.w_max = {cal.w_max} ({cal.margin:g} x the largest {cal.signal} seen over {len(cal.runs)} "
                    f"runs) -> {out}" + ("" if cal.consistent else " (WARNING: not verified: no round stayed within it)"))
+
+
+@app.command()
+def identify(
+    file: Path = typer.Argument(..., help="Scenario YAML file with plant.velocity_loop.identify."),
+    out: Optional[Path] = typer.Option(None, "--out", help="YAML file for M and D (default: print them)."),
+    diagonal: bool = typer.Option(False, "--diagonal", help="Fit diagonal M and D (default: full 3x3)."),
+):
+    """Estimate the velocity loop's M and D from step responses of the plant (docs/method.md section 6.6):
+    one experiment with zero force and one force step per body axis, each on a fresh plant; prints
+    (or writes to --out) the M and D to paste into plant.velocity_loop, with the fit error."""
+    from .experiment.identify import IdentifyFailed, identify as run_identify, snippet
+    from .io.atomic import atomic_write_text
+
+    if out is not None and out.is_dir():
+        _fail(f"--out: {out} is a directory; give the file name for M and D")
+    if out is not None and not out.parent.is_dir():
+        _fail(f"--out: the folder {out.parent} does not exist")
+    lines = None
+    try:
+        sc, lines = load_scenario(file)
+        result = run_identify(sc, diagonal)
+    except InputError as err:
+        _fail(str(err))
+    except FieldError as err:
+        _fail(_design_message(file, lines, err) if lines is not None else f"{file}: {err.field}: {err}")
+    except IdentifyFailed as err:
+        _fail(f"{file}: {err}; nothing was written", 1)
+    except KeyboardInterrupt:
+        _fail("interrupted; nothing was written", 130)
+    text = snippet(result, str(file))
+    if out is None:
+        typer.echo(text, nl=False)
+        return
+    try:
+        atomic_write_text(out, text)
+    except OSError as err:
+        _fail(f"--out: cannot write {out}: {err.strerror or err}")
+    typer.echo(f"M and D (fit error {', '.join(f'{e:.3g}' for e in result.fit.error)}) -> {out}")
 
 
 @app.command()

@@ -1,4 +1,4 @@
-"""The velocity loop of a force-driven plant (docs/method.md section 6.3).
+"""The velocity loop of a force-driven plant (docs/method.md section 6.4).
 
 The tube MPC and its ancillary law (eq. 27) command a body velocity nu_c = [u, v, r]. A plant whose
 inputs are forces gets, at every communication point t_i (held over [t_i, t_i + h]),

@@ -523,16 +523,17 @@ class Plant(Strict):
         default=None, description="kind: system: the OspSystemStructure.xml (or .ssp) file, relative to the scenario file.")
     fmu_dir: Union[str, None] = Field(
         default=None, description="kind: system: the folder the structure's FMU sources are found in (instead of the "
-        "structure's own folder); relative to the scenario file; ${NAME} takes the environment variable NAME.")
+        "structure's own folder); relative to the scenario file; ${NAME} takes the environment variable NAME, ${NAME:-default} falls back to default.")
     velocity_loop: Union[VelocityLoop, None] = Field(
         default=None, description="For a plant whose inputs are forces: usvx's velocity loop turns the velocity "
         "command into forces (plant.inputs is then unused).")
     fmi_version: Literal["auto", "1", "2", "3"] = Field(
-        default="auto", description="FMI version the FMU must implement ('auto': whichever it has)."
+        default="auto", description="FMI version the FMU must implement: '1' (1.0), '2' (2.0), '3' (3.x) or 'auto' "
+        "(whichever it has; usvx runs all three)."
     )
     interface: Literal["auto", "cs", "me"] = Field(
         default="auto", description="'cs' (Co-Simulation), 'me' (Model Exchange, integrated by usvx with me_solver) or 'auto' "
-        "(CS if present)."
+        "(CS if present). An FMI 1.0 FMU has one of the two (CS and ME are separate archives)."
     )
     inputs: dict[Literal["u", "v", "r"], str] = Field(
         default={"u": "u", "v": "v", "r": "r"}, description="usvx's velocity commands -> FMU input names."
@@ -553,8 +554,9 @@ class Plant(Strict):
     me_rtol: float = Field(default=1e-8, gt=0, lt=1, description="Model Exchange with CVode: relative tolerance.")
     me_substeps: int = Field(default=4, ge=1, le=1000, description="Model Exchange with RK4: steps per communication step.")
     isolation: Literal["process", "none"] = Field(
-        default="process", description="'process': the FMU runs in a child process, so a crash, an exit() or a hang "
-        "of the FMU ends the run with its partial results (exit 1); 'none': in usvx's own process (a little faster)."
+        default="process", description="'process': the FMU (or the system's libcosim execution) runs in a child "
+        "process, so a crash, an exit() or a hang of an FMU ends the run with its partial results (exit 1); 'none': "
+        "in usvx's own process (a little faster)."
     )
     step_timeout: float = Field(
         default=30.0, gt=0, le=86400, allow_inf_nan=False, strict=True,
@@ -708,17 +710,21 @@ def with_paths_from(sc: Scenario, folder) -> Scenario:
 
 
 def _expand(value: str) -> str:
-    """${NAME} -> the environment variable NAME (FieldError naming plant.fmu_dir if it is not set)."""
+    """${NAME} -> the environment variable NAME (FieldError naming plant.fmu_dir if it is not set);
+    ${NAME:-default} -> NAME if set and not empty, else default."""
     import os
 
     def sub(m):
-        if m.group(1) not in os.environ:
-            from ..errors import FieldError
+        name, default = m.group(1), m.group(3)
+        if os.environ.get(name):
+            return os.environ[name]
+        if default is not None:
+            return default
+        from ..errors import FieldError
 
-            raise FieldError("plant.fmu_dir", f"{value}: the environment variable {m.group(1)} is not set")
-        return os.environ[m.group(1)]
+        raise FieldError("plant.fmu_dir", f"{value}: the environment variable {name} is not set")
 
-    return re.sub(r"\$\{([A-Za-z_][A-Za-z0-9_]*)\}", sub, value)
+    return re.sub(r"\$\{([A-Za-z_][A-Za-z0-9_]*)(:-([^}]*))?\}", sub, value)
 
 
 def load_scenario(path) -> tuple[Scenario, LineMap]:

@@ -1,0 +1,144 @@
+"""Estimating the velocity loop's M and D from step responses (docs/method.md section 6.6).
+
+The model of a force-driven vessel that the velocity loop's feedforward uses (section 6.4) is the
+linear 3-DOF model
+
+    M nu_dot + D nu = tau + b,          nu = [u, v, r] (body), tau = [X, Y, N] (body),
+
+with b a constant bias per axis (a current, a drift, an offset of the actuators). Integrating from
+the start of each experiment avoids differentiating measured velocities:
+
+    M (nu(t) - nu(0)) + D int_0^t nu ds - b t = int_0^t tau ds.
+
+Each row of M, D and b enters one scalar equation per sample; stacking the samples of all experiments
+gives one linear least-squares problem per axis with the same regressor matrix
+[nu - nu(0), int nu, -t] (9 columns; 3 with `diagonal`: M and D diagonal). tau is held over each
+sample interval (its integral is exact); int nu is the trapezoidal rule on the samples.
+
+Reported: the fit error per axis, the RMS of the residual relative to the RMS of int tau_i (0 for
+data from the linear model itself), and the condition number of the regressor matrix with its columns
+scaled to unit length. A fit whose regressors are (nearly) dependent - an axis that was not excited,
+a velocity that did not change - raises FieldError naming `field`. No I/O here.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import FieldError
+
+MAX_CONDITION = 1e7  # above it the regressors are too close to dependent to trust the numbers
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """One experiment sampled at the points t (n,), starting at t[0]: nu (n, 3) the body velocity at the
+    points, tau (n - 1, 3) the body force held over [t_k, t_k+1]. Units: s; m/s, m/s, rad/s; N, N, N m."""
+
+    t: np.ndarray
+    nu: np.ndarray
+    tau: np.ndarray
+
+
+@dataclass(frozen=True)
+class Fit:
+    """M, D (3x3), b (3,), the relative RMS residual per axis, the condition number, and the structure."""
+
+    M: np.ndarray
+    D: np.ndarray
+    b: np.ndarray
+    error: np.ndarray
+    condition: float
+    diagonal: bool
+    samples: int
+
+
+def regressors(rec: StepRecord) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """For the samples k >= 1 of one experiment: nu_k - nu_0 (m, 3), int_0^t_k nu (m, 3), t_k - t_0 (m,) and
+    int_0^t_k tau (m, 3)."""
+    t = np.asarray(rec.t, float)
+    nu = np.asarray(rec.nu, float)
+    tau = np.asarray(rec.tau, float)
+    if t.ndim != 1 or nu.shape != (len(t), 3) or tau.shape != (len(t) - 1, 3):
+        raise ValueError(f"a step record needs t (n,), nu (n, 3), tau (n-1, 3); got {t.shape}, {nu.shape}, "
+                         f"{tau.shape}")
+    dt = np.diff(t)[:, None]
+    int_nu = np.cumsum(0.5 * (nu[1:] + nu[:-1]) * dt, axis=0)
+    int_tau = np.cumsum(tau * dt, axis=0)
+    return nu[1:] - nu[0], int_nu, t[1:] - t[0], int_tau
+
+
+def fit(records, diagonal: bool = False, field: str = "plant.velocity_loop.identify",
+        max_condition: float = MAX_CONDITION) -> Fit:
+    """Least squares of M (nu - nu0) + D int nu - b t = int tau over all records (full 3x3 M and D, or
+    diagonal). Raises FieldError(field) when the regressors are singular or ill-conditioned, or the data
+    are not finite."""
+    parts = [regressors(r) for r in records]
+    if not parts or sum(len(p[2]) for p in parts) < 10:
+        raise FieldError(field, "too few samples to fit M and D: lengthen the experiments (duration) or shorten "
+                         "the communication step")
+    dnu = np.vstack([p[0] for p in parts])
+    inu = np.vstack([p[1] for p in parts])
+    t = np.concatenate([p[2] for p in parts])
+    y = np.vstack([p[3] for p in parts])
+    if not (np.all(np.isfinite(dnu)) and np.all(np.isfinite(inu)) and np.all(np.isfinite(y))):
+        raise FieldError(field, "the step responses contain non-finite values")
+    M, D, b = np.zeros((3, 3)), np.zeros((3, 3)), np.zeros(3)
+    error = np.zeros(3)
+    worst = 0.0
+    axes = ("surge", "sway", "yaw")
+    for i in range(3):
+        if diagonal:
+            A = np.column_stack([dnu[:, i], inu[:, i], -t])
+        else:
+            A = np.column_stack([dnu, inu, -t])
+        cond = _condition(A)
+        worst = max(worst, cond)
+        if not cond <= max_condition:
+            what = (f"the {axes[i]} velocity" if diagonal else "the velocities u, v, r")
+            raise FieldError(field, f"the fit of M and D is singular or ill-conditioned (condition number "
+                             f"{cond:.3g} > {max_condition:.0e} for the {axes[i]} equation): {what} did not respond "
+                             "to the steps in a way that tells inertia, damping and bias apart (an axis not "
+                             "excited, a velocity that stays constant); raise amplitude or duration, or check "
+                             "the force and velocity mapping")
+        theta, *_ = np.linalg.lstsq(A, y[:, i], rcond=None)
+        if diagonal:
+            M[i, i], D[i, i], b[i] = theta
+        else:
+            M[i], D[i], b[i] = theta[0:3], theta[3:6], theta[6]
+        scale = np.sqrt(np.mean(y[:, i] ** 2))
+        if scale == 0.0:
+            raise FieldError(field, f"no {axes[i]} force was applied: each amplitude must be > 0")
+        error[i] = np.sqrt(np.mean((A @ theta - y[:, i]) ** 2)) / scale
+    return Fit(M, D, b, error, worst, diagonal, len(t))
+
+
+def _condition(A: np.ndarray) -> float:
+    """2-norm condition number of A with its columns scaled to unit length (inf if a column is zero)."""
+    norms = np.linalg.norm(A, axis=0)
+    if np.any(norms == 0) or not np.all(np.isfinite(norms)):
+        return float("inf")
+    s = np.linalg.svd(A / norms, compute_uv=False)
+    return float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
+
+
+def simulate_linear(M, D, b, tau, nu0, t) -> np.ndarray:
+    """The exact response of M nu_dot + D nu = tau + b to tau held over [t_k, t_k+1] (zero-order hold,
+    matrix exponential): nu at the points t (n,). A reference for tests and for judging a fit."""
+    from scipy.linalg import expm
+
+    M, D = np.asarray(M, float), np.asarray(D, float)
+    A = -np.linalg.solve(M, D)
+    Minv = np.linalg.inv(M)
+    nu = np.zeros((len(t), 3))
+    nu[0] = nu0
+    for k in range(len(t) - 1):
+        h = t[k + 1] - t[k]
+        # augmented exponential: [[A, Minv f], [0, 0]] gives x(h) = e^{Ah} x0 + int_0^h e^{As} ds Minv f
+        E = np.zeros((4, 4))
+        E[:3, :3] = A * h
+        E[:3, 3] = Minv @ (np.asarray(tau[k], float) + b) * h
+        P = expm(E)
+        nu[k + 1] = P[:3, :3] @ nu[k] + P[:3, 3]
+    return nu
