@@ -61,3 +61,14 @@ plant:
       - [-0.0770227, -0.102046, 1.94361]
     identify: {amplitude: [0.1, 0.05, 0.02], duration: 60.0}
 output: {dir: runs/cosim_vessel_forces}
+# The runs `usvx calibrate` sizes the tube from: random start offsets (up to 5 cm, 0.05 rad) and
+# current directions, seeds 1000-1009; the Monte-Carlo check (sweep_cosim_forces_mc.yaml) uses
+# seeds 0-49.
+calibration:
+  repeat: 10
+  seed: 1000
+  random:
+    vessel.initial_pose: {uniform: [[-0.05, -0.05, -0.05], [0.05, 0.05, 0.05]]}
+    plant.parameters.current_direction: {uniform: [0.0, 6.283185307179586]}
+  margin: 1.2
+  rounds: 4

@@ -1,0 +1,49 @@
+# The OSP DP-ship demonstrator's vessel (OSOM: 2365 t, 107 m, waves Hs 1.5 m from north, current
+# 0.2 m/s) with its thrust allocation (ThMPC) and wave filter (NLPobserver), run by libcosim; usvx's
+# tube MPC and velocity loop take the place of the demonstrator's DP controller. Hold position and
+# heading: a 20 m box, surge legs north and south, sway legs east and west. The FMUs are third-party and not in this repository: set
+# USVX_DP_SHIP to the osp-dp-ship folder (default: ../../shared/third_party/osp-dp-ship from here).
+name: dp_ship_box
+description: DP ship, a 20 m box of four legs (north, east, south, west) at constant heading 0.
+vessel: {initial_pose: [0.0, 0.0, 0.0]}
+constraints:
+  error_max: [5.0, 5.0, 0.1]
+  velocity_min: [-0.5, -0.5, -0.01]
+  velocity_max: [0.5, 0.5, 0.01]
+  velocity_bounds_on: absolute
+disturbance: {kind: none}
+command:
+  kind: schedule
+  points:
+  - {t: 0.0, pose: [0.0, 0.0, 0.0]}
+  - {t: 100.0, pose: [20.0, 0.0, 0.0]}
+  - {t: 400.0, pose: [20.0, 20.0, 0.0]}
+  - {t: 700.0, pose: [0.0, 20.0, 0.0]}
+  - {t: 1000.0, pose: [0.0, 0.0, 0.0]}
+# critically damped: each 20 m leg settles (99 %) in 6.64 / wn = 190 s of its 300 s
+filter: {zeta: 1.0, wn: 0.035}
+gains: {Lambda: [-0.1, -0.1, -0.1], P: lyapunov, terminal_level: 0.03}
+tube: {shape: box, w_max: [0.05, 0.05, 0.002]}
+mpc: {horizon: 20, dt: 1.0}
+simulation: {duration: 1300.0, substeps: 5, steady_window: 100.0}
+plant:
+  kind: system
+  structure: ../fmu/dp_ship/OspSystemStructure.xml
+  fmu_dir: ${USVX_DP_SHIP:-../../shared/third_party/osp-dp-ship}
+  outputs: {x: "NLPobserver.y_hat[1]", y: "NLPobserver.y_hat[2]", psi: "NLPobserver.y_hat[3]"}
+  extra_outputs: [ThMPC.Fxg, ThMPC.Fyg, ThMPC.Mzg, "OSOM.q[1]", "OSOM.q[2]", "OSOM.q[3]"]
+  velocity_loop:
+    forces: {X: ThMPC.refx, Y: ThMPC.refy, N: ThMPC.refMz}
+    force_frame: earth
+    velocity: {u: "NLPobserver.v_hat[1]", v: "NLPobserver.v_hat[2]", r: "NLPobserver.v_hat[3]"}
+    velocity_frame: earth
+    # M from `usvx identify scenarios/dp_ship_hold.yaml --diagonal` (fit error X 0.80, Y 0.23, N 0.12: ThMPC
+    # realises the demand with a lag the linear model does not have); D: its Y and N, and 5e4 kg/s for X,
+    # whose fitted damping came out negative (-7.1e4). The loop's integral action covers the rest.
+    M: [5.05e6, 9.85e6, 1.11e10]
+    D: [5.0e4, 7.37e4, 7.76e7]
+    bandwidth: 0.3
+    integral_time: 10.0
+    force_max: [1.0e6, 8.0e5, 5.0e7]
+    identify: {amplitude: [2.0e5, 2.0e5, 1.0e7], duration: 100.0}
+output: {dir: runs/dp_ship_box, plots: true}
