@@ -14,8 +14,8 @@ constraints:
 disturbance: {kind: none}
 command: {kind: setpoint, pose: [0.0, 0.0, 0.0]}
 filter: {zeta: 1.0, wn: 0.05}
-gains: {Lambda: [-0.1, -0.1, -0.1], P: lyapunov, terminal_level: 0.03}
-tube: {shape: box, w_max: [0.05, 0.05, 0.002]}
+gains: {Lambda: [-0.1, -0.03, -0.1], P: lyapunov, terminal_level: 0.03}
+tube: {shape: box, w_max: [0.05, 0.03, 0.002]}
 mpc: {horizon: 20, dt: 1.0}
 simulation: {duration: 300.0, substeps: 5, steady_window: 100.0}
 plant:
@@ -34,8 +34,10 @@ plant:
     # whose fitted damping came out negative (-7.1e4). The loop's integral action covers the rest.
     M: [5.05e6, 9.85e6, 1.11e10]
     D: [5.0e4, 7.37e4, 7.76e7]
-    bandwidth: 0.3
-    integral_time: 10.0
+    # sway is the slow axis: ThMPC builds sway force slowly (tunnel thruster, azimuths turning), and a
+    # sway loop as fast as surge and yaw (0.3 rad/s) ends in a growing limit cycle on any sway move
+    bandwidth: [0.3, 0.1, 0.3]
+    integral_time: [10.0, 30.0, 10.0]
     force_max: [1.0e6, 8.0e5, 5.0e7]
     identify: {amplitude: [2.0e5, 2.0e5, 1.0e7], duration: 100.0}
 output: {dir: runs/dp_ship_hold, plots: true}

@@ -45,7 +45,7 @@ from usvx.fmi.session import FmuSession, extract, read  # noqa: E402
 from usvx.spec.loader import load_model  # noqa: E402
 from usvx.spec.scenario import Scenario  # noqa: E402
 
-OSP = Path("/work/shared/third_party/osp-dp-ship")
+OSP = Path(os.environ.get("USVX_DP_SHIP", "/nonexistent-osp-dp-ship"))  # the OSP DP-ship FMUs (.ci/run sets it)
 ANCHOR = 'if (i->phase != RUNNING) return fail(i, "fmi2DoStep", "call fmi2ExitInitializationMode first");'
 FAULTS = {  # C run by fmi2DoStep from t = 1 s on
     "abort": "abort();",
@@ -467,7 +467,7 @@ def test_real_fmi_1_fmus_are_listed_and_read(tmp_path):
 
     fmu = OSP / "OSOM.fmu"
     if not fmu.is_file():
-        pytest.skip(f"{OSP} is absent (the OSP dp-ship FMI 1.0 FMUs)")
+        pytest.skip("USVX_DP_SHIP is not set: export USVX_DP_SHIP=/path/to/osp-dp-ship (the OSP DP-ship FMUs)")
     md = read(fmu)  # FMI 1.0 runs since issue 9 (tests/test_fmi1.py drives it)
     assert md.fmiVersion == "1.0" and md.coSimulation is not None
     res = CliRunner().invoke(app, ["inspect", str(fmu)])

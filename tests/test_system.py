@@ -139,25 +139,37 @@ def test_session_steps_the_structure_as_libcosimpy_does(dp_ship, tmp_path, isola
 
 
 # ------------------------------------------------------------------ the closed loop
-def test_closed_loop_on_the_dp_ship_100_s(dp_ship, tmp_path):
-    """usvx's velocity loop drives ThMPC from NLPobserver's y_hat, v_hat for 100 s: the run completes,
-    stays finite and near the start, logs the demand and the realised forces, leaves TMPDIR empty."""
-    path = _dp_scenario(tmp_path / "hold.yaml", duration=100.0)
+def test_the_shipped_dp_ship_hold_keeps_its_calibrated_tube_for_100_s(dp_ship, tmp_path):
+    """scenarios/dp_ship_hold.yaml (its tube calibrated on other set points, docs/method.md section
+    4.5) for its first 100 s: usvx's velocity loop drives ThMPC from NLPobserver's y_hat, v_hat. The
+    tube holds (ratio <= 1, no constraint violation), ThMPC realises the demanded global forces (the
+    realised Fxg follows the demand tau_X once the drift force is built up), and TMPDIR stays empty."""
+    data = yaml.safe_load((ROOT / "scenarios" / "dp_ship_hold.yaml").read_text())
+    data["simulation"]["duration"] = 100.0
+    data["plant"]["structure"] = str(STRUCTURE)
+    data["plant"]["fmu_dir"] = str(dp_ship)
+    data["output"] = {"dir": str(tmp_path / "out"), "plots": False}
+    path = tmp_path / "hold.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
     r = _cli(["run", path, "-q"], tmp_path / "tmp")
     assert r.returncode == 0, r.stderr
     assert list((tmp_path / "tmp").iterdir()) == []  # no resolved structure, no unpacked FMU left
-    out = tmp_path / "out_hold"
-    ts = pd.read_parquet(out / "timeseries.parquet")
-    assert len(ts) == 101
-    pose = ts[["x", "y", "psi"]].to_numpy()
-    assert np.all(np.isfinite(pose))
-    assert np.hypot(pose[:, 0], pose[:, 1]).max() < 3.0 and np.abs(pose[:, 2]).max() < 0.05
-    tau = ts[["tau_X", "tau_Y", "tau_N"]].to_numpy()[:-1]
-    assert np.all(np.isfinite(tau)) and np.abs(tau).max() > 1e3  # the loop did push
-    assert np.all(np.abs(tau) <= np.array([1.5e6, 1.0e6, 5.0e7]) + 1e-6)
-    assert np.all(np.isfinite(ts["fmu_ThMPC.Fxg"].to_numpy()[:-1]))
-    m = json.loads((out / "metrics.json").read_text())
+    ts = pd.read_parquet(tmp_path / "out" / "timeseries.parquet")
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert m["completed"] is True and m["steps"] == 100
+    assert m["constraint_violations"] == 0
+    assert m["tube_max_ratio"] <= 1.0
+    pose = ts[["x", "y", "psi"]].to_numpy()
+    assert np.all(np.isfinite(pose)) and np.hypot(pose[:, 0], pose[:, 1]).max() < 1.0
+    tau = ts[["tau_X", "tau_Y", "tau_N"]].to_numpy()[:-1]
+    force_max = np.asarray(data["plant"]["velocity_loop"]["force_max"], float)
+    assert np.all(np.abs(tau) <= force_max + 1e-6) and np.abs(tau[:, 0]).max() > 1e4  # the loop did push
+    # ThMPC realises the demand: the realised surge force (sampled at t_k+1's start, so the row
+    # after) within 25 % of the demand's RMS over the last 50 s
+    late = slice(50, 99)
+    demand = tau[late, 0]
+    realised = ts["fmu_ThMPC.Fxg"].to_numpy()[1:][late]
+    assert np.sqrt(np.mean((realised - demand) ** 2)) < 0.25 * np.sqrt(np.mean(demand ** 2))
 
 
 # ------------------------------------------------------------------ bad input: exit 2, the field named

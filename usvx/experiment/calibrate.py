@@ -42,6 +42,8 @@ class Calibration:
     signal: str  # 'w' or 'w_tilde' (offset_free)
     margin: float
     runs: list[str]  # the runs' labels (seeds and drawn values)
+    seeds: list  # each run's seed (None: no seed)
+    varied: list[str]  # the fields the runs vary (axes and random draws)
     rounds: list[Round]
     consistent: bool  # the last round's w seen is within the calibrated bound
 
@@ -137,4 +139,5 @@ def calibrate(sc: Scenario, data: dict, path: str | Path = "scenario", workers: 
     last = rounds[-1]
     consistent = not last.failed and len(rounds) > 1 and _within(shape, last.w_max, last.w_axes_seen, last.w_norm_seen)
     final = last.w_max if consistent else _bound(shape, last.w_axes_seen, last.w_norm_seen, cal.margin)
-    return Calibration(final, signal, cal.margin, [p.label() for p in points], rounds, consistent)
+    return Calibration(final, signal, cal.margin, [p.label() for p in points], [p.seed for p in points],
+                       list(cal.axes) + list(cal.random), rounds, consistent)

@@ -98,6 +98,13 @@ def calibrated_text(data: dict, source: Path, dest: Path, cal, command: str) -> 
     import datetime
 
     data = dict(data)
+    seeds = [x for x in cal.seeds if x is not None]
+    name = str(data.get("name", "scenario"))
+    data["name"] = f"{name}_calibrated"
+    output = dict(data.get("output") or {})
+    if isinstance(output.get("dir"), str) and name in output["dir"]:
+        output["dir"] = output["dir"].replace(name, data["name"])
+        data["output"] = output
     data["tube"] = dict(data.get("tube") or {}) | {"w_max": cal.w_max}
     plant = dict(data.get("plant") or {})
     for key in ("fmu", "structure", "fmu_dir"):
@@ -111,8 +118,9 @@ def calibrated_text(data: dict, source: Path, dest: Path, cal, command: str) -> 
 
     lines = [
         f"# Calibrated by `{command}` on {datetime.date.today().isoformat()} from {source.name}.",
-        f"# tube.w_max = {cal.margin:g} x the largest {cal.signal} seen over {len(cal.runs)} run(s) on this plant "
-        f"({', '.join(cal.runs[:4])}{', ...' if len(cal.runs) > 4 else ''}),",
+        f"# tube.w_max = {cal.margin:g} x the largest {cal.signal} seen over {len(cal.runs)} run(s) on this plant"
+        + (f", seeds {min(seeds)}-{max(seeds)}" if seeds else "")
+        + (f", varying {', '.join(cal.varied)}" if cal.varied else "") + ",",
         f"# in {len(cal.rounds)} round(s); per round: w_max used -> max |{cal.signal}_i| seen, max ||{cal.signal}|| seen, "
         "tube max ratio, violations:",
     ]
