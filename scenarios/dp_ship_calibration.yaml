@@ -2,7 +2,7 @@
 # 0.2 m/s) with its thrust allocation (ThMPC) and wave filter (NLPobserver), run by libcosim; usvx's
 # tube MPC and velocity loop take the place of the demonstrator's DP controller. Hold position and
 # heading at the origin for 300 s. The FMUs are third-party and not in this repository: set
-# USVX_DP_SHIP to the osp-dp-ship folder (default: ../../shared/third_party/osp-dp-ship from here).
+# USVX_DP_SHIP to the osp-dp-ship folder (export USVX_DP_SHIP=/path/to/osp-dp-ship).
 name: dp_ship_calibration
 description: DP ship, the runs the tube of the dp_ship_* scenarios is calibrated on (usvx calibrate).
 vessel: {initial_pose: [0.0, 0.0, 0.0]}
@@ -21,7 +21,7 @@ simulation: {duration: 300.0, substeps: 5, steady_window: 100.0}
 plant:
   kind: system
   structure: ../fmu/dp_ship/OspSystemStructure.xml
-  fmu_dir: ${USVX_DP_SHIP:-../../shared/third_party/osp-dp-ship}
+  fmu_dir: ${USVX_DP_SHIP}
   outputs: {x: "NLPobserver.y_hat[1]", y: "NLPobserver.y_hat[2]", psi: "NLPobserver.y_hat[3]"}
   extra_outputs: [ThMPC.Fxg, ThMPC.Fyg, ThMPC.Mzg, "OSOM.q[1]", "OSOM.q[2]", "OSOM.q[3]"]
   velocity_loop:

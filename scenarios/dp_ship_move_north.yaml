@@ -2,7 +2,7 @@
 # 0.2 m/s) with its thrust allocation (ThMPC) and wave filter (NLPobserver), run by libcosim; usvx's
 # tube MPC and velocity loop take the place of the demonstrator's DP controller. Hold position and
 # heading at the origin for 300 s, then move 10 m north and hold to 700 s. The FMUs are third-party and not in this repository: set
-# USVX_DP_SHIP to the osp-dp-ship folder (default: ../../shared/third_party/osp-dp-ship from here).
+# USVX_DP_SHIP to the osp-dp-ship folder (export USVX_DP_SHIP=/path/to/osp-dp-ship).
 name: dp_ship_move_north
 description: DP ship, hold 300 s, move 10 m north (filtered step, about 200 s), hold to 700 s.
 vessel: {initial_pose: [0.0, 0.0, 0.0]}
@@ -20,13 +20,15 @@ command:
 # critically damped: 99 % of the 10 m in 6.64 / wn = 190 s
 filter: {zeta: 1.0, wn: 0.035}
 gains: {Lambda: [-0.1, -0.03, -0.1], P: lyapunov, terminal_level: 0.03}
-tube: {shape: box, w_max: [0.05, 0.03, 0.002]}
+# tube.w_max: calibrated by `usvx calibrate scenarios/dp_ship_calibration.yaml` (holds at other set
+# points, margin 1.2; see scenarios/dp_ship_calibrated.yaml): an empirical bound
+tube: {shape: box, w_max: [0.05272, 0.009967, 0.0001935]}
 mpc: {horizon: 20, dt: 1.0}
 simulation: {duration: 700.0, substeps: 5, steady_window: 200.0}
 plant:
   kind: system
   structure: ../fmu/dp_ship/OspSystemStructure.xml
-  fmu_dir: ${USVX_DP_SHIP:-../../shared/third_party/osp-dp-ship}
+  fmu_dir: ${USVX_DP_SHIP}
   outputs: {x: "NLPobserver.y_hat[1]", y: "NLPobserver.y_hat[2]", psi: "NLPobserver.y_hat[3]"}
   extra_outputs: [ThMPC.Fxg, ThMPC.Fyg, ThMPC.Mzg, "OSOM.q[1]", "OSOM.q[2]", "OSOM.q[3]"]
   velocity_loop:

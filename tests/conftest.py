@@ -1,6 +1,7 @@
 import os
 import pathlib
 import shutil
+import subprocess
 import sys
 
 import pytest
@@ -66,3 +67,13 @@ def console_script(name: str, fallback: list[str]) -> list[str]:
         return [str(exe)]
     found = shutil.which(name)
     return [found] if found else fallback
+
+
+@pytest.fixture(scope="session")
+def vessel_fmu(tmp_path_factory) -> pathlib.Path:
+    """The CyberShip II FMU (fmu/vessel3dof.py), built once per test session by fmu/build.py."""
+    out = tmp_path_factory.mktemp("vessel_fmu")
+    root = pathlib.Path(__file__).resolve().parents[1]
+    res = subprocess.run([sys.executable, str(root / "fmu" / "build.py"), str(out)], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    return out / "Vessel3DOF.fmu"

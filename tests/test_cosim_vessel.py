@@ -1,6 +1,4 @@
 """Closed loop with a third-party-exported FMU plant: CyberShip II (pythonfmu) under the tube MPC."""
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,12 +13,6 @@ from usvx.spec.scenario import Scenario
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def vessel_fmu(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("vessel_fmu")
-    res = subprocess.run([sys.executable, str(ROOT / "fmu" / "build.py"), str(out)], capture_output=True, text=True)
-    assert res.returncode == 0, res.stderr
-    return out / "Vessel3DOF.fmu"
 
 
 def _load(name, fmu: Path, **changes) -> Scenario:
@@ -90,3 +82,26 @@ def test_initial_pose_mismatch_is_an_error(vessel_fmu):
     with pytest.raises(FieldError) as err:
         experiment.build(Scenario.model_validate(data))
     assert err.value.field == "vessel.initial_pose" and "pose_parameters" in str(err.value)
+
+
+@pytest.mark.parametrize("pose, direction", [([0.03, -0.02, 0.04], 2.0), ([-0.04, 0.045, -0.03], 5.5)])
+def test_the_calibrated_tube_holds_on_the_force_driven_vessel_off_the_calibration_seeds(vessel_fmu, pose, direction):
+    """cosim_vessel_forces_calibrated.yaml (tube calibrated on seeds 1000-1009, docs/method.md section
+    4.5) from a start and current direction not among its calibration draws: the run's w stays
+    within the calibrated bound, so the tube holds (Lemma 1: ratio <= 1) and no constraint is
+    violated. An empirical bound: this checks it on two more runs (the README's 50-run sweep on more)."""
+    sc = _load("cosim_vessel_forces_calibrated", vessel_fmu, vessel={"initial_pose": pose})
+    sc.plant.parameters["current_direction"] = direction
+    exp = experiment.build(Scenario.model_validate(sc.model_dump(mode="json")))
+    try:
+        res = experiment.run(exp)
+        m = metrics.compute(exp, res)
+    finally:
+        exp.close()
+    assert res.error is None and m["completed"]
+    assert m["w_bound_exceeded"] is False
+    assert m["tube_max_ratio"] <= 1.0
+    assert m["constraint_violations"] == 0
+    # the velocity loop drives the FMU's force inputs: the demanded forces are logged and bounded
+    tau = res.timeseries[["tau_X", "tau_Y", "tau_N"]].to_numpy()[:-1]
+    assert np.all(np.abs(tau) <= np.asarray(sc.plant.velocity_loop.force_max) + 1e-9)

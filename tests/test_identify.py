@@ -110,12 +110,6 @@ def test_steps_alone_cannot_tell_the_bias_from_the_damping():
 
 
 # ------------------------------------------------------------------ on the CyberShip II FMU
-@pytest.fixture(scope="module")
-def vessel_fmu(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("vessel_fmu")
-    res = subprocess.run([sys.executable, str(ROOT / "fmu" / "build.py"), str(out)], capture_output=True, text=True)
-    assert res.returncode == 0, res.stderr
-    return out / "Vessel3DOF.fmu"
 
 
 def _linear_model(fmu: Path) -> tuple[np.ndarray, np.ndarray]:

@@ -144,12 +144,6 @@ def test_earth_frame_is_the_rotated_body_frame(psi):
 
 
 # --------------------------------------------------------------- end to end on the CyberShip II FMU
-@pytest.fixture(scope="module")
-def vessel_fmu(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("vessel_fmu")
-    res = subprocess.run([sys.executable, str(ROOT / "fmu" / "build.py"), str(out)], capture_output=True, text=True)
-    assert res.returncode == 0, res.stderr
-    return out / "Vessel3DOF.fmu"
 
 
 def _usvx(*args):

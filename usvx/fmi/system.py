@@ -192,7 +192,7 @@ def split_name(structure: SystemStructure, name: str, field: str) -> tuple[str, 
         hint = f" (did you mean {close[0] + '.' + name.split('.', 1)[1]!r}?)"
     else:
         hint = f" (its instances: {', '.join(structure.instances)})"
-    what = "is not of the form 'instance.variable'" if "." not in name else f"names no instance of the structure"
+    what = "is not of the form 'instance.variable'" if "." not in name else "names no instance of the structure"
     raise FieldError(field, f"{structure.path}: {name!r} {what}: a system's variables are named "
                      f"'instance.variable'{hint}")
 

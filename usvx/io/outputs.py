@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import shutil
 import tempfile
 from pathlib import Path
@@ -107,10 +108,18 @@ def calibrated_text(data: dict, source: Path, dest: Path, cal, command: str) -> 
         data["output"] = output
     data["tube"] = dict(data.get("tube") or {}) | {"w_max": cal.w_max}
     plant = dict(data.get("plant") or {})
+    def moved(value: str) -> str:  # a path relative to the source's folder, made relative to dest's
+        if not value or "$" in value or Path(value).is_absolute():
+            return value
+        return os.path.relpath((source.parent / value).resolve(), dest.parent.resolve())
+
     for key in ("fmu", "structure", "fmu_dir"):
         value = plant.get(key)
-        if isinstance(value, str) and "${" not in value and not Path(value).is_absolute():
-            plant[key] = os.path.relpath((source.parent / value).resolve(), dest.parent.resolve())
+        if isinstance(value, str):
+            # ${NAME:-default}: the default is a path too
+            value = re.sub(r"(\$\{[A-Za-z_][A-Za-z0-9_]*:-)([^}]*)(\})", lambda m: m.group(1) + moved(m.group(2)) + m.group(3),
+                           value)
+            plant[key] = moved(value)
     if plant:
         data["plant"] = plant
     def fmt(v):
