@@ -1,11 +1,11 @@
 # Calibrated by `usvx calibrate cosim_vessel_forces.yaml` on 2026-12-15 from cosim_vessel_forces.yaml.
-# tube.w_max = 1.2 x the largest w seen over 10 run(s) on this plant (vessel.initial_pose=[0.002138573797506274, 0.010384184700..., plant.parameters.current_direction=1.2770444863112067, seed=1000, vessel.initial_pose=[0.011259492856995089, -0.04842995321..., plant.parameters.current_direction=5.390282248700143, seed=1001, vessel.initial_pose=[-0.011917884051688407, -0.0142810662..., plant.parameters.current_direction=2.4472499033851602, seed=1002, vessel.initial_pose=[-0.03122426317313666, -0.02432941897..., plant.parameters.current_direction=4.151875805092948, seed=1003, ...),
+# tube.w_max = 1.2 x the largest w seen over 10 run(s) on this plant, seeds 1000-1009, varying vessel.initial_pose, plant.parameters.current_direction,
 # in 2 round(s); per round: w_max used -> max |w_i| seen, max ||w|| seen, tube max ratio, violations:
 #   0: auto -> [0.00917709, 0.0168237, 0.0137342], 0.0203541, 6.997, 0
 #   1: [0.01102, 0.02019, 0.01649] -> [0.00905501, 0.0169167, 0.0143325], 0.0196965, 0.3968, 0
 # The last round stayed within the calibrated bound.
 # EMPIRICAL: the bound holds on these runs only; verify it on other seeds (a Monte-Carlo sweep).
-name: cosim_vessel_forces
+name: cosim_vessel_forces_calibrated
 vessel:
   initial_pose: [0.0, 0.0, 0.0]
 constraints:
@@ -53,7 +53,7 @@ plant:
     identify:
       amplitude: [0.1, 0.05, 0.02]
       duration: 60.0
-output: {dir: runs/cosim_vessel_forces}
+output: {dir: runs/cosim_vessel_forces_calibrated}
 calibration:
   repeat: 10
   seed: 1000
