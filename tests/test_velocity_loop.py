@@ -204,3 +204,19 @@ def test_velocity_loop_on_the_velocity_input_fmu_exits_2(vessel_fmu, tmp_path):
     assert p.returncode == 2 and "Traceback" not in p.stderr
     assert "plant.velocity_loop.forces.X" in p.stderr and "m/s" in p.stderr
     assert not (tmp_path / "run").exists()
+
+
+def test_the_slew_limit_bounds_each_change_and_freezes_the_integrator():
+    """force_rate_max: every step's force differs from the last by at most rate h (force frame); while
+    the limit cuts, the integrator does not integrate (conditional integration, as for saturation)."""
+    M, D = np.diag([10.0, 20.0, 2.0]), np.diag([1.0, 2.0, 0.5])
+    rate, h = np.array([5.0, 5.0, 1.0]), 0.05
+    design = VelocityLoopDesign.from_bandwidth(M, D, 2.0, 1.0, 0.0, [1e3, 1e3, 1e3], force_rate_max=rate)
+    loop = VelocityLoop(design)
+    prev = np.zeros(3)
+    for k in range(40):  # a step command far beyond what the slew limit allows within these 2 s
+        tau = loop.force(np.array([1.0, -1.0, 0.5]), np.zeros(3), np.zeros(3), 0.0, h)
+        assert np.all(np.abs(tau - prev) <= rate * h * (1 + 1e-12))
+        prev = tau
+    assert np.allclose(np.abs(prev), rate * h * 40)  # it slewed at the limit all along
+    assert np.allclose(loop.integral, 0.0)  # and never integrated: the error pushed into the limit throughout

@@ -8,8 +8,9 @@ inputs are forces gets, at every communication point t_i (held over [t_i, t_i + 
 with nu the measured body velocity (from body outputs, or nu = R(psi)^T eta_dot from earth-frame
 rates), nu_c_dot the feedforward's rate over the step, and e_dot a backward difference. In the
 earth force frame tau = R(psi) tau_body. Each component is saturated at +-force_max (in the force
-frame), and the integrator is frozen on a body axis while its error pushes further into the
-saturation (conditional integration: no windup). Units: N, N, N m; m/s, m/s, rad/s; s.
+frame) and, with force_rate_max, changes by at most force_rate_max h per step (the actuator's slew
+rate); the integrator is frozen on a body axis while its error pushes further into either limit
+(conditional integration: no windup). Units: N, N, N m; m/s, m/s, rad/s; s.
 """
 from __future__ import annotations
 
@@ -42,15 +43,18 @@ class VelocityLoopDesign:
     force_max: np.ndarray
     force_frame: str = "body"
     velocity_frame: str = "body"
+    force_rate_max: np.ndarray | None = None  # |d tau_i / dt| <= force_rate_max_i [N/s, N/s, N m/s], force frame
 
     @classmethod
     def from_bandwidth(cls, M, D, bandwidth, integral_time, derivative_time, force_max, force_frame="body",
-                       velocity_frame="body") -> "VelocityLoopDesign":
+                       velocity_frame="body", force_rate_max=None) -> "VelocityLoopDesign":
         """Kp = M_ii wb, Ki = Kp / Ti (0 without Ti), Kd = Kp Td, per body axis."""
         M, D = _matrix(M), _matrix(D)
         kp = np.diag(M) * _per_axis(bandwidth)
         ki = np.zeros(3) if integral_time is None else kp / _per_axis(integral_time)
-        return cls(M, D, kp, ki, kp * _per_axis(derivative_time), _per_axis(force_max), force_frame, velocity_frame)
+        rate = None if force_rate_max is None else _per_axis(force_rate_max)
+        return cls(M, D, kp, ki, kp * _per_axis(derivative_time), _per_axis(force_max), force_frame, velocity_frame,
+                   rate)
 
     def as_dict(self) -> dict:
         """Plain lists (to send to an isolated FMU's process)."""
@@ -67,6 +71,7 @@ class VelocityLoop:
     def __init__(self, design: VelocityLoopDesign):
         self.design = design
         self.integral = np.zeros(3)
+        self.tau_prev = np.zeros(3)  # the force held over the last step (force frame), for the rate limit
         self.e_prev: np.ndarray | None = None
 
     def body_velocity(self, measured, psi: float) -> np.ndarray:
@@ -84,11 +89,16 @@ class VelocityLoop:
         R = rotation(psi)
         if d.force_frame == "earth":
             tau = R @ tau
-        sat = np.clip(tau, -d.force_max, d.force_max)
+        lo, hi = -d.force_max, d.force_max
+        if d.force_rate_max is not None:  # the slew limit: what the actuator can change within h
+            lo = np.maximum(lo, self.tau_prev - d.force_rate_max * h)
+            hi = np.minimum(hi, self.tau_prev + d.force_rate_max * h)
+        sat = np.clip(tau, lo, hi)
         excess = tau - sat
         if d.force_frame == "earth":
             excess = R.T @ excess
         frozen = (np.abs(excess) > 0) & (excess * e > 0)  # integrating would push further into saturation
         self.integral = self.integral + np.where(frozen, 0.0, e * h)
         self.e_prev = e
+        self.tau_prev = sat
         return sat

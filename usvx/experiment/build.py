@@ -232,7 +232,7 @@ def velocity_loop_design(vl, identify: bool = False) -> VelocityLoopDesign:
     M = np.eye(3) if M is None else M
     D = np.zeros(3) if D is None else D
     design = VelocityLoopDesign.from_bandwidth(M, D, vl.bandwidth, vl.integral_time, vl.derivative_time,
-                                               vl.force_max, vl.force_frame, vl.velocity_frame)
+                                               vl.force_max, vl.force_frame, vl.velocity_frame, vl.force_rate_max)
     if not identify and np.any(np.diag(design.M) <= 0):
         raise FieldError("plant.velocity_loop.M", f"the diagonal of M must be positive (inertia), got "
                          f"{np.diag(design.M).tolist()}")

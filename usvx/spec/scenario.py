@@ -498,6 +498,9 @@ class VelocityLoop(Strict):
     derivative_time: GainVec = Field(default=0.0, description="Derivative time Td per axis, s: Kd = Kp Td (0: PI).")
     force_max: _vec(3, gt=0, le=1e15) = Field(description="Saturation |tau_i| <= force_max_i [N, N, N m], in "
                                               "force_frame.")
+    force_rate_max: Union[_vec(3, gt=0, le=1e15), None] = Field(
+        default=None, description="Slew limit |d tau_i / dt| <= force_rate_max_i [N/s, N/s, N m/s], in force_frame "
+        "(the rate a thrust allocation realises force changes at); null: none.")
     identify: Union[Identify, None] = Field(default=None, description="Step experiments for `usvx identify`.")
 
     @field_validator("M", "D")
