@@ -17,17 +17,17 @@ command:
   points:
   - {t: 0.0, pose: [0.0, 0.0, 0.0]}
   - {t: 100.0, pose: [20.0, 0.0, 0.0]}
-  - {t: 400.0, pose: [20.0, 20.0, 0.0]}
-  - {t: 700.0, pose: [0.0, 20.0, 0.0]}
-  - {t: 1000.0, pose: [0.0, 0.0, 0.0]}
-# critically damped: each 20 m leg settles (99 %) in 6.64 / wn = 190 s of its 300 s
-filter: {zeta: 1.0, wn: 0.035}
+  - {t: 500.0, pose: [20.0, 20.0, 0.0]}
+  - {t: 900.0, pose: [0.0, 20.0, 0.0]}
+  - {t: 1300.0, pose: [0.0, 0.0, 0.0]}
+# critically damped: each 20 m leg 90 % done in 3.89 / wn = 259 s of its 400 s (99 % in 443 s)
+filter: {zeta: 1.0, wn: 0.015}
 gains: {Lambda: [-0.1, -0.03, -0.1], P: lyapunov, terminal_level: 0.03}
 # tube.w_max: calibrated by `usvx calibrate scenarios/dp_ship_calibration.yaml` (holds at other set
 # points, margin 1.2; see scenarios/dp_ship_calibrated.yaml): an empirical bound
 tube: {shape: box, w_max: [0.05272, 0.009967, 0.0001935]}
 mpc: {horizon: 20, dt: 1.0}
-simulation: {duration: 1300.0, substeps: 5, steady_window: 100.0}
+simulation: {duration: 1700.0, substeps: 5, steady_window: 100.0}
 plant:
   kind: system
   structure: ../fmu/dp_ship/OspSystemStructure.xml

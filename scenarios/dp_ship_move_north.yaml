@@ -4,7 +4,7 @@
 # heading at the origin for 300 s, then move 10 m north and hold to 700 s. The FMUs are third-party and not in this repository: set
 # USVX_DP_SHIP to the osp-dp-ship folder (export USVX_DP_SHIP=/path/to/osp-dp-ship).
 name: dp_ship_move_north
-description: DP ship, hold 300 s, move 10 m north (filtered step, about 200 s), hold to 700 s.
+description: DP ship, hold 300 s, move 10 m north (filtered step, 90 % in 195 s), hold to 700 s.
 vessel: {initial_pose: [0.0, 0.0, 0.0]}
 constraints:
   error_max: [5.0, 5.0, 0.1]
@@ -17,8 +17,10 @@ command:
   points:
   - {t: 0.0, pose: [0.0, 0.0, 0.0]}
   - {t: 300.0, pose: [10.0, 0.0, 0.0]}
-# critically damped: 99 % of the 10 m in 6.64 / wn = 190 s
-filter: {zeta: 1.0, wn: 0.035}
+# critically damped: 90 % of the 10 m in 3.89 / wn = 195 s (99 % in 332 s); a faster filter (wn = 0.035:
+# 190 s to 99 %) asks ThMPC for force changes faster than it realises them (about 4 kN/s) and the
+# surge loop goes into a growing limit cycle
+filter: {zeta: 1.0, wn: 0.02}
 gains: {Lambda: [-0.1, -0.03, -0.1], P: lyapunov, terminal_level: 0.03}
 # tube.w_max: calibrated by `usvx calibrate scenarios/dp_ship_calibration.yaml` (holds at other set
 # points, margin 1.2; see scenarios/dp_ship_calibrated.yaml): an empirical bound
