@@ -321,14 +321,26 @@ def test_crash_of_the_child_removes_the_folder_at_once(fmus, tmpdir_):
 def test_ctrl_c_during_a_hanging_step_kills_the_child(fmus, tmpdir_):
     s = _session(fmus["hang"], step_timeout=60.0)
     pid, main = s.pid, threading.get_ident()
-    timer = threading.Timer(1.0, signal.pthread_kill, (main, signal.SIGINT))
-    timer.start()
+    done = threading.Event()
+
+    def ctrl_c_once_hanging():
+        # the FMU hangs in its step from t = 1 s: wait until the session got there (s.t is 1 s once
+        # the last good step returned), then a little longer, then Ctrl-C; not a fixed delay, which
+        # on a loaded machine can land before the hang
+        while s.t < 1.0 - 1e-9 and not done.wait(0.01):
+            pass
+        if not done.wait(0.5):
+            signal.pthread_kill(main, signal.SIGINT)
+
+    watcher = threading.Thread(target=ctrl_c_once_hanging, daemon=True)
+    watcher.start()
     t0 = time.monotonic()
     try:
         with pytest.raises(KeyboardInterrupt):
             _step_until_failure(s)
     finally:
-        timer.cancel()
+        done.set()
+        watcher.join()
     assert time.monotonic() - t0 < 30  # not the 60 s watchdog
     assert not _pid_alive(pid) and list(tmpdir_.iterdir()) == []
 

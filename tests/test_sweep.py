@@ -51,7 +51,7 @@ LAMBDAS = [[-0.5, -0.5, -0.5], [-1.0, -1.0, -1.0]]
 # the table's plots take ~1 s per axis, and every non-quiet run draws them)
 S12_LAMBDAS = [[lam] * 3 for lam in (-0.5, -0.75, -1.0, -1.25, -1.5, -2.0)]
 S12_AXES = {"gains.Lambda": S12_LAMBDAS, "tube.shape": ["ball", "box"]}
-S12_DURATION = 4.0
+S12_DURATION = 10.0  # s: long enough that >= 3 of 12 points are saved well before the last, even on a loaded machine
 
 
 # ------------------------------------------------------------------------ helpers
@@ -476,7 +476,7 @@ def test_uninterrupted_run(s12_reference):
     assert list(df["gains.Lambda"]) == [json.dumps(lam) for lam in S12_LAMBDAS for _ in range(2)]
     assert list(df["tube.shape"]) == ["ball", "box"] * 6
     assert list(df.tube_size_shape) == list(df["tube.shape"])
-    assert (df.duration_s == S12_DURATION).all() and (df.steps == 40).all()
+    assert (df.duration_s == S12_DURATION).all() and (df.steps == round(S12_DURATION / 0.1)).all()
     assert np.isfinite(df.iae).all() and (df.iae > 0).all()
     # every point's file, its run folder and the manifest
     assert sorted(point_files(out)) == sorted(df.id)
