@@ -1,6 +1,7 @@
 import os
 import pathlib
 import shutil
+import signal
 import subprocess
 import sys
 
@@ -67,6 +68,13 @@ def console_script(name: str, fallback: list[str]) -> list[str]:
         return [str(exe)]
     found = shutil.which(name)
     return [found] if found else fallback
+
+
+# A shell starts background jobs with SIGINT ignored (`pytest ... &`, `nohup`), and Python then keeps it
+# ignored: the Ctrl-C tests would see no KeyboardInterrupt, in this process or in the usvx processes
+# they start (which inherit the ignored disposition). Take SIGINT back, as in a terminal.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(scope="session")
