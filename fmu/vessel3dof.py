@@ -157,22 +157,13 @@ class Vessel3DOF(Fmi2Slave):
         self._state = [0.0] * 9  # x, y, psi, u, v, r, z_u, z_v, z_r
         self._minv = None
 
-        for name, start, unit, desc in _FIXED:
-            self.register_variable(UnitReal(name, unit=unit, description=desc,
-                                            causality=Fmi2Causality.parameter,
-                                            variability=Fmi2Variability.fixed))
-        for name, start, unit, desc in _TUNABLE:
-            self.register_variable(UnitReal(name, unit=unit, description=desc,
-                                            causality=Fmi2Causality.parameter,
-                                            variability=Fmi2Variability.tunable))
+        for rows, variability in ((_FIXED, Fmi2Variability.fixed), (_TUNABLE, Fmi2Variability.tunable)):
+            self._register_reals([(n, u, d) for n, _, u, d in rows], Fmi2Causality.parameter, variability)
         self.register_variable(Boolean(
             "track_ground_velocity", causality=Fmi2Causality.parameter, variability=Fmi2Variability.tunable,
             description="false: the controller tracks the velocity relative to the water (with zero commands "
                         "the vessel drifts with the current); true: it tracks the velocity over ground"))
-        for name, unit, desc in _INPUTS:
-            self.register_variable(UnitReal(name, unit=unit, description=desc,
-                                            causality=Fmi2Causality.input,
-                                            variability=Fmi2Variability.continuous))
+        self._register_reals(_INPUTS, Fmi2Causality.input, Fmi2Variability.continuous)
         getters = {
             "x": lambda: self._state[0], "y": lambda: self._state[1], "psi": lambda: self._state[2],
             "u": lambda: self._state[3], "v": lambda: self._state[4], "r": lambda: self._state[5],
@@ -188,11 +179,15 @@ class Vessel3DOF(Fmi2Slave):
             "force_input", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
             description="false: the inner PI controller turns u_ref, v_ref, r_ref into thrust; true: the inputs "
                         "X, Y, N are the body-frame forces (saturated at tau_max_*), the controller is bypassed"))
-        for name, unit, desc in _FORCE_INPUTS:
-            self.register_variable(UnitReal(name, unit=unit, description=desc,
-                                            causality=Fmi2Causality.input,
-                                            variability=Fmi2Variability.continuous))
+        self._register_reals(_FORCE_INPUTS, Fmi2Causality.input, Fmi2Variability.continuous)
         self._reset_state()
+
+    def _register_reals(self, rows, causality, variability) -> None:
+        """Register (name, unit, description) rows as real variables, in order (the order fixes the
+        value references)."""
+        for name, unit, desc in rows:
+            self.register_variable(UnitReal(name, unit=unit, description=desc, causality=causality,
+                                            variability=variability))
 
     # ------------------------------------------------------------------ FMI life cycle
     def exit_initialization_mode(self):

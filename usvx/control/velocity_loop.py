@@ -56,6 +56,11 @@ class VelocityLoopDesign:
         return cls(M, D, kp, ki, kp * _per_axis(derivative_time), _per_axis(force_max), force_frame, velocity_frame,
                    rate)
 
+    def body_velocity(self, measured, psi: float) -> np.ndarray:
+        """nu (body) from the plant's velocity outputs: as they are, or R(psi)^T times earth-frame rates."""
+        measured = np.asarray(measured, float)
+        return measured if self.velocity_frame == "body" else rotation(psi).T @ measured
+
     def as_dict(self) -> dict:
         """Plain lists (to send to an isolated FMU's process)."""
         return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.__dict__.items()}
@@ -75,9 +80,8 @@ class VelocityLoop:
         self.e_prev: np.ndarray | None = None
 
     def body_velocity(self, measured, psi: float) -> np.ndarray:
-        """nu (body) from the plant's velocity outputs: as they are, or R(psi)^T times earth-frame rates."""
-        measured = np.asarray(measured, float)
-        return measured if self.design.velocity_frame == "body" else rotation(psi).T @ measured
+        """VelocityLoopDesign.body_velocity of this loop's design."""
+        return self.design.body_velocity(measured, psi)
 
     def force(self, nu_c, nu_c_dot, nu, psi: float, h: float) -> np.ndarray:
         """The force to hold over the next step of h s (force frame), and the integrator's update."""

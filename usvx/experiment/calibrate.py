@@ -99,7 +99,6 @@ def calibrate(sc: Scenario, data: dict, path: str | Path = "scenario", workers: 
                          "offset_free)")
     cal = sc.calibration
     resolved = sc.model_dump(mode="json")  # the paths resolved: the points run from anywhere
-    resolved["calibration"] = data.get("calibration")
     points = calibration_points(resolved, path)
     signal = "w_tilde" if sc.controller.kind == "offset_free" else "w"
     shape = sc.tube.shape

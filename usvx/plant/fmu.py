@@ -40,13 +40,6 @@ def _rows(log: list, n: int, width: int) -> np.ndarray:
     return out
 
 
-def loop_body_velocity(design, measured, psi: float) -> np.ndarray:
-    """The body velocity from a velocity loop's measured outputs (usvx.control.velocity_loop)."""
-    from ..control.velocity_loop import VelocityLoop
-
-    return VelocityLoop(design).body_velocity(measured, psi)
-
-
 def _init_failed(path: Path, err: Exception) -> str:
     # an FmuError names the FMU and the call already
     return f"initialization failed: {err}" if isinstance(err, FmuError) else f"{path}: initialization failed: {err}"
@@ -132,7 +125,7 @@ class FmuPlant:
                                  "values) to match")
             if loop is not None:
                 self.session.set_loop(loop.as_dict(), self.vel_refs)
-                self._nu0 = loop_body_velocity(loop, self.session.get_real(self.vel_refs), eta0[2])
+                self._nu0 = loop.body_velocity(self.session.get_real(self.vel_refs), eta0[2])
             self._eta = np.asarray(eta0, float)  # the pose at the next sample, read with the last step
             self._extra = self.session.get_real(extra_refs) if self.extra else None
             self._nominal = nominal_function(float(dt), int(substeps))

@@ -503,16 +503,6 @@ class VelocityLoop(Strict):
         "(the rate a thrust allocation realises force changes at); null: none.")
     identify: Union[Identify, None] = Field(default=None, description="Step experiments for `usvx identify`.")
 
-    @field_validator("M", "D")
-    @classmethod
-    def _square(cls, v):
-        if v is None:
-            return v
-        m = np.diag(v) if not isinstance(v[0], list) else np.asarray(v, float)
-        if not np.all(np.isfinite(m)):
-            raise ValueError("must be finite")
-        return v
-
 
 class Plant(Strict):
     """The plant: usvx's built-in kinematics (eq. 1), an FMU stepped through fmpy at dt / substeps, or a
@@ -523,7 +513,8 @@ class Plant(Strict):
         "OspSystemStructure.xml run by libcosim; variables are named 'instance.variable').")
     fmu: Union[str, None] = Field(default=None, description="FMU file (relative to the scenario file), for kind: fmu.")
     structure: Union[str, None] = Field(
-        default=None, description="kind: system: the OspSystemStructure.xml (or .ssp) file, relative to the scenario file.")
+        default=None, description="kind: system: the OspSystemStructure.xml file, relative to the scenario file (SSP "
+        "files are not read yet).")
     fmu_dir: Union[str, None] = Field(
         default=None, description="kind: system: the folder the structure's FMU sources are found in (instead of the "
         "structure's own folder); relative to the scenario file; ${NAME} takes the environment variable NAME, ${NAME:-default} falls back to default.")
