@@ -13,8 +13,23 @@ from typing import Optional
 import typer
 
 from .errors import FieldError, InputError
-from .spec.loader import LineMap, load_yaml
-from .spec.scenario import Scenario, load_scenario
+
+# The schema (pydantic, numpy, yaml) and everything heavier (casadi, scipy, pandas, matplotlib, dask,
+# fmpy, libcosimpy) are imported by the commands that use them, so `usvx --help` starts fast.
+
+
+def load_scenario(path):
+    """usvx.spec.scenario.load_scenario, imported on first use."""
+    from .spec.scenario import load_scenario as load
+
+    return load(path)
+
+
+def load_yaml(path):
+    """usvx.spec.loader.load_yaml, imported on first use."""
+    from .spec.loader import load_yaml as load
+
+    return load(path)
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Tube MPC experiments for unmanned surface vessels.")
@@ -25,7 +40,7 @@ def _fail(message: str, code: int = 2):
     raise typer.Exit(code)
 
 
-def _design_message(path: Path, lines: LineMap, err) -> str:
+def _design_message(path: Path, lines, err) -> str:
     loc = tuple(err.field.split("."))
     line = lines.line(loc)
     where = f"{path}:{line}" if line else str(path)
@@ -74,6 +89,8 @@ def validate(file: Path = typer.Argument(..., help="Scenario YAML file.")):
 @app.command()
 def schema():
     """Print the JSON Schema of scenario files."""
+    from .spec.scenario import Scenario
+
     typer.echo(json.dumps(Scenario.model_json_schema(), indent=2))
 
 
@@ -155,13 +172,39 @@ def bench(
     solvers: str = typer.Option("daqp,hpipm", help="Comma-separated QP solvers."),
     plant: Optional[Path] = typer.Option(None, "--plant", help="Instead: time the run of FILE against this "
                                          "scenario (e.g. the same with an FMU plant), median of 7 runs."),
+    build_time: bool = typer.Option(False, "--build", help="Instead: the build time of FILE's pipeline (build "
+                                    "and first-step check): cold (the first in this process) and warm (median of 7 "
+                                    "later builds, each with the --vary field changed)."),
+    whole: bool = typer.Option(False, "--whole", help="Instead: in-process build + run time of FILE, median of 7 "
+                               "(after a first one)."),
+    sweep_points: Optional[int] = typer.Option(None, "--sweep", help="Instead: run N points of FILE, the --vary "
+                                               "field varied, through the sweep machinery; print points per second."),
+    workers: Optional[int] = typer.Option(None, "--workers", help="Local worker processes for --sweep (default: cores)."),
+    vary: Optional[str] = typer.Option(None, "--vary", help="Dotted field that --build and --sweep vary (default: "
+                                       "the scenario's first seed field, else tube.w_max)."),
 ):
-    """Print the controller time per step (linearization, tightening and QP) by horizon and solver."""
+    """Print the controller time per step (linearization, tightening and QP) by horizon and solver.
+
+    With --build, --whole and/or --sweep N: those figures instead, for FILE as written (its own
+    horizon and solver)."""
+    import os
+
     from .control.qp import SOLVERS
     from .experiment.bench import bench_controller, bench_run
 
+    modes = [m for m, on in (("--build", build_time), ("--whole", whole), ("--sweep", sweep_points is not None)) if on]
+    if plant is not None and modes:
+        _fail(f"--plant cannot be combined with {', '.join(modes)}")
+    if sweep_points is not None and not 1 <= sweep_points <= 100_000:
+        _fail(f"--sweep: the number of points must be between 1 and 100000, got {sweep_points}")
+    if workers is not None and workers < 1:
+        _fail(f"--workers: expected a number of processes >= 1, got {workers}")
+    if workers is not None and sweep_points is None:
+        _fail("--workers: only used with --sweep N")
+    if vary is not None and not (build_time or sweep_points is not None):
+        _fail("--vary: only used with --build or --sweep N")
     try:
-        sc, _ = load_scenario(file)
+        sc, lines = load_scenario(file)
         hs = [int(h) for h in horizons.split(",")]
         other = load_scenario(plant)[0] if plant else None
     except InputError as err:
@@ -173,6 +216,9 @@ def bench(
     bad = [s_ for s_ in solvers.split(",") if s_.strip() not in SOLVERS]
     if bad:
         _fail(f"--solvers: {', '.join(bad)} not among {', '.join(SOLVERS)}")
+    if modes:
+        _bench_modes(file, sc, lines, build_time, whole, sweep_points, workers or os.cpu_count() or 1, vary)
+        return
     if other is not None:
         try:
             a, b = bench_run(sc), bench_run(other)
@@ -193,6 +239,40 @@ def bench(
             except FieldError as err:
                 _fail(f"{file}: horizon {h}: {err.field}: {err}")
             typer.echo(f"{s:<8} {h:>4} {r['median_us']:>10.1f} {r['p95_us']:>10.1f} {r['steps']:>6} {r['ok']:>5}")
+
+
+def _bench_modes(file, sc, lines, build_time, whole, n_sweep, workers, vary):
+    """`usvx bench --build / --whole / --sweep N`: one table each, in that order (the build first, so
+    its cold figure is the process's first build)."""
+    from .experiment import bench as b
+
+    w = max(8, len(sc.name))
+    try:
+        field = b.vary_field(sc, vary) if (build_time or n_sweep is not None) else None
+        if build_time:
+            r = b.bench_build(sc, field, path=str(file))
+            typer.echo(f"{'build':<{w}} {'cold s':>8} {'warm s':>8} {'warm min s':>10} {'warm builds':>11}  varied")
+            typer.echo(f"{sc.name:<{w}} {r['cold_s']:>8.4f} {r['warm_s']:>8.4f} {r['warm_min_s']:>10.4f} "
+                       f"{r['warm_builds']:>11}  {field}")
+        if whole:
+            r = b.bench_whole(sc)
+            typer.echo(f"{'whole':<{w}} {'first s':>8} {'median s':>8} {'min s':>8} {'build s':>8} {'run s':>8} "
+                       f"{'repeats':>7} {'steps':>6}")
+            typer.echo(f"{sc.name:<{w}} {r['first_s']:>8.4f} {r['median_s']:>8.4f} {r['min_s']:>8.4f} "
+                       f"{r['build_median_s']:>8.4f} {r['run_median_s']:>8.4f} {r['repeats']:>7} {r['steps']:>6}")
+        if n_sweep is not None:
+            r = b.bench_sweep(sc, field, n_sweep, workers, str(file))
+            typer.echo(f"{'sweep':<{w}} {'points':>6} {'workers':>7} {'wall s':>8} {'points/s':>8} {'point s':>8} "
+                       f"{'failed':>6}  varied")
+            typer.echo(f"{sc.name:<{w}} {r['points']:>6} {r['workers']:>7} {r['wall_s']:>8.3f} {r['points_per_s']:>8.2f} "
+                       f"{r['point_median_s']:>8.3f} {r['failed']:>6}  {field}")
+            bad = [x for x in r["results"] if x["status"] != "ok"]
+            if bad:
+                _fail(f"{len(bad)} of {r['points']} points failed: {bad[0]['error']}", 1)
+    except InputError as err:
+        _fail(str(err))
+    except FieldError as err:
+        _fail(_design_message(file, lines, err))
 
 
 @app.command()
@@ -469,3 +549,73 @@ def export_fmu_cmd(
     except ExportError as err:
         _fail(f"{file}: {err}")
     typer.echo(f"{path}: FMI {fmi}.0 FMU of {sc.name}'s plant")
+
+
+def _export_build(file: Path, system: bool = False):
+    """Load, check and build a scenario for an export (no first-step check: the controller exports whatever
+    it plans); exit 2 on bad input."""
+    from . import experiment
+    from .fmi.controller import check_exportable
+
+    try:
+        sc, lines = load_scenario(file)
+        check_exportable(sc, system)
+        return experiment.build(sc), lines
+    except InputError as err:
+        _fail(str(err))
+    except FieldError as err:
+        _fail(_design_message(file, lines, err))
+
+
+@app.command("export-controller")
+def export_controller_cmd(
+    file: Path = typer.Argument(..., help="Scenario YAML file (its controller, reference and constraints are exported)."),
+    out: Path = typer.Option(..., "--out", help="FMU file to write, e.g. build/paper_controller.fmu."),
+    fmi: int = typer.Option(2, "--fmi", help="FMI version: 2 or 3."),
+):
+    """Export the scenario's tube MPC as a native Co-Simulation FMU: pose in, velocity command out."""
+    if fmi not in (2, 3):
+        _fail(f"--fmi: {fmi} is not an FMI version usvx exports (allowed: 2, 3)")
+    from .fmi.controller import export_controller
+    from .fmi.export import ExportError
+
+    exp, lines = _export_build(file)
+    try:
+        path = export_controller(exp, out, fmi_version=fmi)
+    except FieldError as err:
+        _fail(_design_message(file, lines, err))
+    except ExportError as err:
+        _fail(f"{file}: {err}")
+    finally:
+        exp.close()
+    typer.echo(f"{path}: FMI {fmi}.0 Co-Simulation FMU of {exp.scenario.name}'s {exp.scenario.controller.kind} "
+               f"controller (N = {exp.problem.horizon}, dt = {exp.problem.dt:g} s, reference to "
+               f"t = {exp.scenario.simulation.duration:g} s)")
+
+
+@app.command("export-system")
+def export_system_cmd(
+    file: Path = typer.Argument(..., help="Scenario YAML file (plant.kind builtin or fmu)."),
+    out: Path = typer.Option(..., "--out", help="Folder to write the FMUs, OspSystemStructure.xml and system.ssp into."),
+):
+    """Export the closed loop (controller FMU, plant FMU, OspSystemStructure.xml, system.ssp) for other masters."""
+    from .fmi.export import ExportError
+    from .fmi.system_export import export_system
+
+    if out.exists() and not out.is_dir():
+        _fail(f"--out: {out} exists and is not a folder")
+    exp, lines = _export_build(file, system=True)
+    try:
+        paths = export_system(exp, out)
+    except FieldError as err:
+        _fail(_design_message(file, lines, err))
+    except ExportError as err:
+        _fail(f"{file}: {err}")
+    finally:
+        exp.close()
+    for key in ("controller", "plant", "structure", "ssp"):
+        typer.echo(f"{paths[key]}")
+    step = exp.scenario.mpc.dt / exp.scenario.simulation.substeps
+    typer.echo(f"run it with ecos: ecos simulate --path {paths['ssp']} --stepSize {step:g} --stopTime "
+               f"{exp.scenario.simulation.duration:g}; with libcosimpy: CosimExecution.from_osp_config_file"
+               f"('{paths['structure']}')")

@@ -1,11 +1,13 @@
-/* FMI 2.0 wrapper (Co-Simulation and Model Exchange) of the usvx plant, see usvx_model.h. */
+/* FMI 2.0 wrapper of usvx's FMUs: the plant (Co-Simulation and Model Exchange, usvx_model.h) or, with
+ * USVX_CS_ONLY, the controller (Co-Simulation, usvx_controller.h). */
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "fmi2Functions.h"
-#include "usvx_model.h"
+#include "usvx_config.h"
+#include USVX_CORE_HEADER /* usvx_model.h (the plant) or usvx_controller.h */
 
 typedef enum { INSTANTIATED, INITIALIZATION, RUNNING, TERMINATED } Phase;
 
@@ -35,7 +37,16 @@ static void logmsg(Instance *c, fmi2Status status, const char *category, const c
     va_start(ap, fmt);
     vsnprintf(buf, sizeof(buf), fmt, ap);
     va_end(ap);
-    c->cb.logger(c->cb.componentEnvironment, c->name, status, category, "%s", buf);
+    {   /* the message as the format, '%' escaped: loggers that do not format varargs see the text itself */
+        char esc[2 * sizeof(buf)];
+        size_t i, j;
+        for (i = 0, j = 0; buf[i] && j + 2 < sizeof(esc); i++) {
+            if (buf[i] == '%') esc[j++] = '%';
+            esc[j++] = buf[i];
+        }
+        esc[j] = '\0';
+        c->cb.logger(c->cb.componentEnvironment, c->name, status, category, esc);
+    }
 }
 
 static fmi2Status unsupported(fmi2Component c, const char *function) {
@@ -46,6 +57,17 @@ static fmi2Status unsupported(fmi2Component c, const char *function) {
 static fmi2Status fail(Instance *c, const char *function, const char *msg) {
     logmsg(c, fmi2Error, "logStatusError", "%s: %s", function, msg);
     return fmi2Error;
+}
+
+/* Pass on what the model asked to log (the controller's warnings on bad inputs); returns status. */
+static fmi2Status flush(Instance *c, fmi2Status status) {
+#ifdef USVX_HAS_LOG
+    const char *text;
+    if (usvx_take_log(&c->m, &text)) logmsg(c, fmi2Warning, "logStatusWarning", "%s", text);
+#else
+    (void)c;
+#endif
+    return status;
 }
 
 /* ------------------------------------------------------------------ common functions */
@@ -72,6 +94,12 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                fmuGUID ? fmuGUID : "(null)", USVX_TOKEN);
         return NULL;
     }
+#ifdef USVX_CS_ONLY
+    if (fmuType != fmi2CoSimulation) {
+        logmsg(&tmp, fmi2Error, "logStatusError", "fmi2Instantiate: this FMU implements Co-Simulation only");
+        return NULL;
+    }
+#endif
     c = (Instance *)(tmp.cb.allocateMemory ? tmp.cb.allocateMemory(1, sizeof(Instance)) : calloc(1, sizeof(Instance)));
     if (c == NULL) return NULL;
     memset(c, 0, sizeof(*c));
@@ -138,8 +166,8 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
     size_t k;
     if (i == NULL) return fmi2Error;
     for (k = 0; k < nvr; k++)
-        if (usvx_get(&i->m, vr[k], &value[k], &msg)) return fail(i, "fmi2GetReal", msg);
-    return fmi2OK;
+        if (usvx_get(&i->m, vr[k], &value[k], &msg)) return flush(i, fail(i, "fmi2GetReal", msg));
+    return flush(i, fmi2OK);
 }
 
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
@@ -275,16 +303,26 @@ fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time) {
 fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t nx) {
     Instance *i = (Instance *)c;
     if (i == NULL) return fmi2Error;
+#ifdef USVX_CS_ONLY
+    (void)x; (void)nx;
+    return unsupported(c, "fmi2SetContinuousStates (Co-Simulation only)");
+#else
     if (nx != 3) return fail(i, "fmi2SetContinuousStates", "this FMU has 3 continuous states");
     memcpy(i->m.eta, x, 3 * sizeof(double));
+#endif
     return fmi2OK;
 }
 
 fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real derivatives[], size_t nx) {
     Instance *i = (Instance *)c;
     if (i == NULL) return fmi2Error;
+#ifdef USVX_CS_ONLY
+    (void)derivatives; (void)nx;
+    return unsupported(c, "fmi2GetDerivatives (Co-Simulation only)");
+#else
     if (nx != 3) return fail(i, "fmi2GetDerivatives", "this FMU has 3 continuous states");
     usvx_derivatives(&i->m, derivatives);
+#endif
     return fmi2OK;
 }
 
@@ -296,8 +334,13 @@ fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real eventIndicators[], s
 fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx) {
     Instance *i = (Instance *)c;
     if (i == NULL) return fmi2Error;
+#ifdef USVX_CS_ONLY
+    (void)x; (void)nx;
+    return unsupported(c, "fmi2GetContinuousStates (Co-Simulation only)");
+#else
     if (nx != 3) return fail(i, "fmi2GetContinuousStates", "this FMU has 3 continuous states");
     memcpy(x, i->m.eta, 3 * sizeof(double));
+#endif
     return fmi2OK;
 }
 
@@ -328,8 +371,8 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
     (void)noSetFMUStatePriorToCurrentPoint;
     if (i == NULL) return fmi2Error;
     if (i->phase != RUNNING) return fail(i, "fmi2DoStep", "call fmi2ExitInitializationMode first");
-    if (usvx_do_step(&i->m, currentCommunicationPoint, communicationStepSize, &msg)) return fail(i, "fmi2DoStep", msg);
-    return fmi2OK;
+    if (usvx_do_step(&i->m, currentCommunicationPoint, communicationStepSize, &msg)) return flush(i, fail(i, "fmi2DoStep", msg));
+    return flush(i, fmi2OK);
 }
 
 fmi2Status fmi2CancelStep(fmi2Component c) {

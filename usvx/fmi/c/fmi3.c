@@ -1,11 +1,13 @@
-/* FMI 3.0 wrapper (Co-Simulation and Model Exchange) of the usvx plant, see usvx_model.h. */
+/* FMI 3.0 wrapper of usvx's FMUs: the plant (Co-Simulation and Model Exchange, usvx_model.h) or, with
+ * USVX_CS_ONLY, the controller (Co-Simulation, usvx_controller.h). */
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "fmi3Functions.h"
-#include "usvx_model.h"
+#include "usvx_config.h"
+#include USVX_CORE_HEADER /* usvx_model.h (the plant) or usvx_controller.h */
 
 typedef enum { INSTANTIATED, INITIALIZATION, RUNNING, TERMINATED } Phase;
 typedef enum { ME, CS } Kind;
@@ -43,6 +45,17 @@ static void logmsg(Instance *c, fmi3Status status, const char *category, const c
 static fmi3Status fail(Instance *c, const char *function, const char *msg) {
     logmsg(c, fmi3Error, "logStatusError", "%s: %s", function, msg);
     return fmi3Error;
+}
+
+/* Pass on what the model asked to log (the controller's warnings on bad inputs); returns status. */
+static fmi3Status flush(Instance *c, fmi3Status status) {
+#ifdef USVX_HAS_LOG
+    const char *text;
+    if (usvx_take_log(&c->m, &text)) logmsg(c, fmi3Warning, "logStatusWarning", "%s", text);
+#else
+    (void)c;
+#endif
+    return status;
 }
 
 #define UNSUPPORTED(name) fail((Instance *)instance, name, "not supported by this FMU")
@@ -84,7 +97,19 @@ fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String in
                                           fmi3Boolean visible, fmi3Boolean loggingOn, fmi3InstanceEnvironment instanceEnvironment,
                                           fmi3LogMessageCallback logMessage) {
     (void)resourcePath; (void)visible;
+#ifdef USVX_CS_ONLY
+    {
+        Instance tmp;
+        (void)instanceName; (void)instantiationToken; (void)loggingOn;
+        memset(&tmp, 0, sizeof(tmp));
+        tmp.env = instanceEnvironment;
+        tmp.logger = logMessage;
+        logmsg(&tmp, fmi3Error, "logStatusError", "fmi3InstantiateModelExchange: this FMU implements Co-Simulation only");
+        return NULL;
+    }
+#else
     return instantiate(ME, instanceName, instantiationToken, loggingOn, instanceEnvironment, logMessage);
+#endif
 }
 
 fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String instantiationToken, fmi3String resourcePath,
@@ -161,8 +186,8 @@ fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference valueR
     if (c == NULL) return fmi3Error;
     if (nValues != nValueReferences) return fail(c, "fmi3GetFloat64", "all variables are scalars: nValues must equal nValueReferences");
     for (k = 0; k < nValueReferences; k++)
-        if (usvx_get(&c->m, valueReferences[k], &values[k], &msg)) return fail(c, "fmi3GetFloat64", msg);
-    return fmi3OK;
+        if (usvx_get(&c->m, valueReferences[k], &values[k], &msg)) return flush(c, fail(c, "fmi3GetFloat64", msg));
+    return flush(c, fmi3OK);
 }
 
 fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
@@ -414,16 +439,26 @@ fmi3Status fmi3SetTime(fmi3Instance instance, fmi3Float64 time) {
 fmi3Status fmi3SetContinuousStates(fmi3Instance instance, const fmi3Float64 continuousStates[], size_t nContinuousStates) {
     Instance *c = (Instance *)instance;
     if (c == NULL) return fmi3Error;
+#ifdef USVX_CS_ONLY
+    (void)continuousStates; (void)nContinuousStates;
+    return UNSUPPORTED("fmi3SetContinuousStates");
+#else
     if (nContinuousStates != 3) return fail(c, "fmi3SetContinuousStates", "this FMU has 3 continuous states");
     memcpy(c->m.eta, continuousStates, 3 * sizeof(double));
+#endif
     return fmi3OK;
 }
 
 fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance, fmi3Float64 derivatives[], size_t nContinuousStates) {
     Instance *c = (Instance *)instance;
     if (c == NULL) return fmi3Error;
+#ifdef USVX_CS_ONLY
+    (void)derivatives; (void)nContinuousStates;
+    return UNSUPPORTED("fmi3GetContinuousStateDerivatives");
+#else
     if (nContinuousStates != 3) return fail(c, "fmi3GetContinuousStateDerivatives", "this FMU has 3 continuous states");
     usvx_derivatives(&c->m, derivatives);
+#endif
     return fmi3OK;
 }
 
@@ -435,8 +470,13 @@ fmi3Status fmi3GetEventIndicators(fmi3Instance instance, fmi3Float64 eventIndica
 fmi3Status fmi3GetContinuousStates(fmi3Instance instance, fmi3Float64 continuousStates[], size_t nContinuousStates) {
     Instance *c = (Instance *)instance;
     if (c == NULL) return fmi3Error;
+#ifdef USVX_CS_ONLY
+    (void)continuousStates; (void)nContinuousStates;
+    return UNSUPPORTED("fmi3GetContinuousStates");
+#else
     if (nContinuousStates != 3) return fail(c, "fmi3GetContinuousStates", "this FMU has 3 continuous states");
     memcpy(continuousStates, c->m.eta, 3 * sizeof(double));
+#endif
     return fmi3OK;
 }
 
@@ -455,7 +495,11 @@ fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *nEventI
 
 fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *nContinuousStates) {
     if (instance == NULL) return fmi3Error;
+#ifdef USVX_CS_ONLY
+    *nContinuousStates = 0;
+#else
     *nContinuousStates = 3;
+#endif
     return fmi3OK;
 }
 
@@ -471,7 +515,8 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
     if (c == NULL) return fmi3Error;
     if (c->kind != CS) return fail(c, "fmi3DoStep", "the instance was not instantiated for Co-Simulation");
     if (c->phase != RUNNING) return fail(c, "fmi3DoStep", "call fmi3ExitInitializationMode first");
-    if (usvx_do_step(&c->m, currentCommunicationPoint, communicationStepSize, &msg)) return fail(c, "fmi3DoStep", msg);
+    if (usvx_do_step(&c->m, currentCommunicationPoint, communicationStepSize, &msg)) return flush(c, fail(c, "fmi3DoStep", msg));
+    (void)flush(c, fmi3OK);
     *eventHandlingNeeded = fmi3False;
     *terminateSimulation = fmi3False;
     *earlyReturn = fmi3False;

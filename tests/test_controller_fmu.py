@@ -1,0 +1,445 @@
+"""The controller as an FMU (docs/method.md sections 7.2-7.3): `usvx export-controller` and `usvx export-system`.
+
+References the FMU is checked against:
+- usvx's own closed loop: `usvx run` of the same scenario with the exported plant FMU (the same QP solver,
+  DAQP, and the same hold rule). fmpy stepping both FMUs Gauss-Seidel (pose to the controller, its command to
+  the plant, then both step) must reproduce it to 1e-9 m.
+- three independent masters that step all FMUs before exchanging values (Jacobi): libcosimpy (from the
+  OspSystemStructure.xml and from the SSP), ecospy (its API and its `ecos` program, from the SSP) and an
+  fmpy Jacobi loop written here. They agree with each other to 1e-9 m (the `ecos` CSV to its 6 decimals). Such
+  a master applies each command one communication step later than usvx does, so it differs from `usvx run` by
+  that delay: the difference is bounded here, and measured in the README.
+"""
+from __future__ import annotations
+
+import ctypes
+import os
+import re
+import shutil
+import stat
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import ROOT, console_script, need_module, unavailable
+
+fmpy = need_module("fmpy", "pip install -e '.[test]'")
+
+from usvx.experiment.build import build  # noqa: E402
+from usvx.experiment.run import run  # noqa: E402
+from usvx.spec.scenario import Scenario  # noqa: E402
+
+SCENARIOS = ("paper", "circle_current")
+POSE, COMMAND = ("x", "y", "psi"), ("u", "v", "r")
+
+
+def usvx(*args, cwd=ROOT):
+    return subprocess.run([*console_script("usvx", [sys.executable, "-m", "usvx"]), *map(str, args)],
+                          capture_output=True, text=True, cwd=cwd, timeout=300)
+
+
+def scenario_data(name: str) -> dict:
+    return yaml.safe_load((ROOT / "scenarios" / f"{name}.yaml").read_text())
+
+
+@pytest.fixture(scope="module")
+def systems(tmp_path_factory) -> dict[str, Path]:
+    """`usvx export-system` of each scenario: {name: folder}."""
+    out = {}
+    for name in SCENARIOS:
+        folder = tmp_path_factory.mktemp(f"system_{name}")
+        proc = usvx("export-system", ROOT / "scenarios" / f"{name}.yaml", "--out", folder)
+        assert proc.returncode == 0, proc.stderr
+        out[name] = folder
+    return out
+
+
+@pytest.fixture(scope="module")
+def fmu3(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("fmu3") / "paper_controller.fmu"
+    proc = usvx("export-controller", ROOT / "scenarios" / "paper.yaml", "--out", path, "--fmi", "3")
+    assert proc.returncode == 0, proc.stderr
+    assert "FMI 3.0 Co-Simulation FMU of paper's tube controller" in proc.stdout
+    return path
+
+
+@pytest.fixture(scope="module")
+def usvx_runs(systems) -> dict[str, np.ndarray]:
+    """`usvx run` of each scenario with its exported plant FMU (in process): the pose at the samples."""
+    out = {}
+    for name, folder in systems.items():
+        data = scenario_data(name)
+        data["plant"] = {"kind": "fmu", "fmu": str(folder / "plant.fmu"), "interface": "cs", "isolation": "none"}
+        res = run(build(Scenario.model_validate(data)))
+        assert res.error is None
+        out[name] = res.timeseries[list(POSE)].to_numpy()
+    return out
+
+
+def scenario_steps(name: str) -> tuple[int, int, float]:
+    """(substeps S, communication steps of the run, h = dt / S)."""
+    sc = Scenario.model_validate(scenario_data(name))
+    S = sc.simulation.substeps
+    n = int(round(sc.simulation.duration / sc.mpc.dt)) * S
+    return S, n, sc.mpc.dt / S
+
+
+# ------------------------------------------------------------------------------ an fmpy master
+class Slave:
+    """An FMU instantiated for Co-Simulation through fmpy (FMI 2.0 or 3.0), values by name."""
+
+    def __init__(self, path: Path, name: str, log: list | None = None):
+        md = fmpy.read_model_description(str(path))
+        self.vr = {v.name: v.valueReference for v in md.modelVariables}
+        self.fmi3 = md.fmiVersion.startswith("3")
+        unzipped = fmpy.extract(str(path))
+        kw = dict(unzipDirectory=unzipped, modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        if self.fmi3:
+            from fmpy.fmi3 import FMU3Slave
+
+            self.s = FMU3Slave(guid=md.guid, **kw)
+            logger = None
+            if log is not None:
+                from fmpy.fmi3 import fmi3LogMessageCallback
+
+                logger = fmi3LogMessageCallback(lambda env, status, cat, msg: log.append(msg.decode()))
+            self.s.instantiate(loggingOn=log is not None, logMessage=logger)
+            self.s.enterInitializationMode(startTime=0.0)
+        else:
+            from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, calloc, free
+
+            self.s = FMU2Slave(guid=md.guid, **kw)
+            callbacks = None
+            if log is not None:
+                callbacks = fmi2CallbackFunctions()
+                callbacks.logger = fmi2CallbackLoggerTYPE(lambda env, inst, status, cat, msg: log.append(msg.decode()))
+                callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+                callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+                self._callbacks = callbacks
+            self.s.instantiate(callbacks=callbacks, loggingOn=log is not None)
+            self.s.setupExperiment(startTime=0.0)
+            self.s.enterInitializationMode()
+        self.s.exitInitializationMode()
+
+    def get(self, *names) -> list[float]:
+        refs = [self.vr[n] for n in names]
+        return list(self.s.getFloat64(refs) if self.fmi3 else self.s.getReal(refs))
+
+    def set(self, names, values) -> None:
+        refs = [self.vr[n] for n in names]
+        (self.s.setFloat64 if self.fmi3 else self.s.setReal)(refs, [float(v) for v in values])
+
+    def step(self, t: float, h: float) -> None:
+        self.s.doStep(t, h)
+
+    def close(self) -> None:
+        self.s.terminate()
+        self.s.freeInstance()
+
+
+def fmpy_master(controller: Path, plant: Path, n: int, h: float, jacobi: bool, every: int = 1, pose=None):
+    """Step both FMUs n times; the plant's pose (and the controller's status) every `every` steps.
+    pose(i, eta) -> the pose given to the controller (default: the plant's)."""
+    c, p = Slave(controller, "controller"), Slave(plant, "plant")
+    traj, status = [], []
+    command = c.get(*COMMAND)
+    try:
+        for i in range(n + 1):
+            eta = p.get(*POSE)
+            if i % every == 0:
+                traj.append(eta)
+            if i == n:
+                break
+            c.set(POSE, eta if pose is None else pose(i, eta))
+            if not jacobi:
+                command = c.get(*COMMAND)
+            p.set(COMMAND, command)
+            c.step(i * h, h)
+            p.step(i * h, h)
+            status.append(c.get("status")[0])
+            if jacobi:
+                command = c.get(*COMMAND)
+    finally:
+        c.close()
+        p.close()
+    return np.array(traj), np.array(status)
+
+
+# ------------------------------------------------------------------------------ validity
+def fmutool_log(path: Path) -> str:
+    exe = Path(sys.executable).with_name("fmutool")
+    exe = str(exe) if exe.exists() else shutil.which("fmutool")
+    if not exe:
+        unavailable("fmutool (fmu-manipulation-toolbox) is not installed; pip install -e '.[test]'")
+    proc = subprocess.run([exe, "-input", str(path), "-check"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return re.sub(r"\x1b\[[0-9;]*m", "", proc.stdout + proc.stderr)
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_controller_fmu_passes_both_checkers(systems, fmu3, version):
+    from fmpy.validation import validate_fmu
+
+    path = systems["paper"] / "controller.fmu" if version == 2 else fmu3
+    assert validate_fmu(str(path)) == []
+    log = fmutool_log(path)
+    levels = [line.split("|")[0].strip() for line in log.splitlines() if "|" in line]
+    assert "ERROR" not in levels and "CRITICAL" not in levels and "WARNING" not in levels, log
+    assert f"This FMU seems to be compliant with FMI-{version}.0." in log, log
+    assert f"No semantic error against the FMI-{version} standard." in log, log
+    md = fmpy.read_model_description(str(path))
+    assert md.modelExchange is None and md.coSimulation is not None
+    names = {v.name: v for v in md.modelVariables}
+    assert [n for n in POSE if names[n].causality == "input"] == list(POSE)
+    assert {"u", "v", "r", "ebar_x", "ebar_y", "ebar_psi", "status", "solve_time"} <= {
+        n for n, v in names.items() if v.causality == "output"}
+    with zipfile.ZipFile(path) as zf:
+        files = set(zf.namelist())
+        platform = "linux64" if version == 2 else "x86_64-linux"
+        binary = zf.read(f"binaries/{platform}/{md.coSimulation.modelIdentifier}.so")
+    assert "documentation/licenses/DAQP-LICENSE.txt" in files
+    assert md.guid.encode() in binary
+
+
+def test_the_binary_needs_no_python_and_no_casadi(systems, tmp_path):
+    with zipfile.ZipFile(systems["paper"] / "controller.fmu") as zf:
+        zf.extractall(tmp_path)
+    so = next((tmp_path / "binaries" / "linux64").glob("*.so"))
+    out = subprocess.run(["ldd", str(so)], capture_output=True, text=True).stdout
+    assert "not found" not in out
+    assert not re.search(r"python|casadi|daqp", out, re.I), out
+    ctypes.CDLL(str(so))  # loads on its own
+
+
+# ------------------------------------------------------------------------------ usvx's own loop
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_gauss_seidel_master_reproduces_usvx_run(systems, usvx_runs, name):
+    S, n, h = scenario_steps(name)
+    folder = systems[name]
+    traj, status = fmpy_master(folder / "controller.fmu", folder / "plant.fmu", n, h, jacobi=False, every=S)
+    ref = usvx_runs[name]
+    assert traj.shape == ref.shape
+    assert np.abs(traj - ref).max() <= 1e-9
+    assert set(status) == {0.0}
+
+
+def test_fmi3_controller_reproduces_usvx_run(systems, usvx_runs, fmu3):
+    S, n, h = scenario_steps("paper")
+    traj, _ = fmpy_master(fmu3, systems["paper"] / "plant.fmu", n, h, jacobi=False, every=S)
+    assert np.abs(traj - usvx_runs["paper"]).max() <= 1e-9
+
+
+# ------------------------------------------------------------------------------ third-party masters
+def libcosim_run(execution, n: int, overrides=None):
+    """Step a libcosimpy execution n times; the plant's pose and the controller's status after each step
+    (the observer has no values before the first)."""
+    from libcosimpy.CosimManipulator import CosimManipulator
+    from libcosimpy.CosimObserver import CosimObserver
+
+    observer = CosimObserver.create_last_value()
+    execution.add_observer(observer)
+    manipulator = CosimManipulator.create_override()
+    execution.add_manipulator(manipulator)
+    index = {s.name.decode(): s.index for s in execution.slave_infos()}
+    refs = {k: {v.name.decode(): v.reference for v in execution.slave_variables(i)} for k, i in index.items()}
+    traj, status = [], []
+    for i in range(n + 1):
+        if overrides and i in overrides:
+            manipulator.slave_real_values(index["controller"], [refs["controller"]["x"]], [overrides[i]])
+        if i:
+            assert execution.step()
+            traj.append(observer.last_real_values(index["plant"], [refs["plant"][a] for a in POSE]))
+            status.append(observer.last_real_values(index["controller"], [refs["controller"]["status"]])[0])
+    return np.array(traj), np.array(status)
+
+
+def import_ecospy():
+    try:
+        import ecospy
+    except OSError as e:  # its native library needs libtbb.so.12
+        unavailable(f"ecospy's native library cannot be loaded ({e}); apt-get install libtbb12")
+    except ImportError as e:
+        unavailable(f"ecospy cannot be imported ({e}); pip install -e '.[test]'")
+    return ecospy
+
+
+def ecos_program(tmp_path: Path) -> Path:
+    ecospy = import_ecospy()
+    exe = Path(ecospy.__file__).parent / "binaries" / "ecos"
+    if not os.access(exe, os.X_OK):  # the wheel ships it without the executable bit
+        exe = Path(shutil.copy(exe, tmp_path / "ecos"))
+        exe.chmod(exe.stat().st_mode | stat.S_IXUSR)
+    return exe
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_jacobi_masters_agree_and_differ_from_usvx_by_the_step_delay(systems, usvx_runs, name, tmp_path):
+    need_module("libcosimpy", "pip install -e .")
+    from libcosimpy.CosimExecution import CosimExecution
+
+    S, n, h = scenario_steps(name)
+    folder = systems[name]
+    ours, _ = fmpy_master(folder / "controller.fmu", folder / "plant.fmu", n, h, jacobi=True)
+    osp, osp_status = libcosim_run(CosimExecution.from_osp_config_file(str(folder / "OspSystemStructure.xml")), n)
+    ssp, _ = libcosim_run(CosimExecution.from_ssp_file(str(folder / "system.ssp")), n)
+    ours = ours[1:]
+    assert np.abs(osp - ours).max() <= 1e-9
+    assert np.abs(ssp - osp).max() <= 1e-12
+    assert set(osp_status) == {0.0}
+
+    ecospy = import_ecospy()
+    from ecospy.lib import EcosLib
+
+    EcosLib.set_log_level("err")
+    with ecospy.EcosSimulation(step_size=h, ssp_path=str(folder / "system.ssp")) as sim:
+        sim.init()
+        traj = []
+        for i in range(n + 1):
+            if i:
+                sim.step()
+            traj.append([sim.get_real(f"plant::{a}") for a in POSE])
+        sim.terminate()
+    assert np.abs(np.array(traj)[1:] - osp).max() <= 1e-9
+
+    proc = subprocess.run([str(ecos_program(tmp_path)), "simulate", "--path", str(folder / "system.ssp"), "--stepSize",
+                           repr(h), "--stopTime", repr(n * h), "--noParallel", "-l", "warn"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    import pandas as pd
+
+    csv = pd.read_csv(tmp_path / "system.csv", skipinitialspace=True)
+    steps = np.rint(csv["time"].to_numpy() / h).astype(int)
+    assert np.array_equal(np.sort(steps), np.arange(len(steps))) and len(steps) >= n  # it stops before t_end's row
+    program = csv[[f"plant::{a}[REAL]" for a in POSE]].to_numpy()[np.argsort(steps)]
+    assert np.abs(program[1:] - osp[:len(program) - 1]).max() <= 1e-6  # the CSV holds 6 decimals
+
+    # the command lags one communication step behind usvx's loop: a difference of order h, not of 1e-9
+    delay_gap = np.abs(osp[S - 1::S] - usvx_runs[name][1:]).max()
+    assert 1e-6 < delay_gap <= 0.1
+
+
+# ------------------------------------------------------------------------------ bad inputs
+def test_nan_and_far_off_poses_in_libcosim_keep_the_run_going(systems):
+    """NaN from mid-interval over two samples (status 2: the shifted plan, no feedback), the measured pose again
+    (status 0: the QP is feasible again), then a pose 50 m off (status 1: infeasible, the shifted plan)."""
+    need_module("libcosimpy", "pip install -e .")
+    from libcosimpy.CosimEnums import CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimManipulator import CosimManipulator
+    from libcosimpy.CosimObserver import CosimObserver
+
+    execution = CosimExecution.from_osp_config_file(str(systems["paper"] / "OspSystemStructure.xml"))
+    observer = CosimObserver.create_last_value()
+    execution.add_observer(observer)
+    manipulator = CosimManipulator.create_override()
+    execution.add_manipulator(manipulator)
+    index = {s.name.decode(): s.index for s in execution.slave_infos()}
+    ctrl = index["controller"]
+    cref = {v.name.decode(): v.reference for v in execution.slave_variables(ctrl)}
+    status, commands = [], []
+    for i in range(200):
+        if i == 45:
+            manipulator.slave_real_values(ctrl, [cref["x"]], [float("nan")])
+        if i == 75:  # the connection drives the input again
+            assert manipulator.reset_variables(ctrl, CosimVariableType.REAL, [cref["x"]])
+        if i == 150:
+            manipulator.slave_real_values(ctrl, [cref["x"]], [50.0])
+        assert execution.step()
+        status.append(observer.last_real_values(ctrl, [cref["status"]])[0])
+        commands.append(observer.last_real_values(ctrl, [cref[c] for c in COMMAND]))
+    status = np.array(status)
+    assert np.all(np.isfinite(commands))
+    assert set(status[:45]) == {0.0}
+    assert set(status[46:75]) == {2.0}
+    assert set(status[90:150]) == {0.0}
+    assert 1.0 in set(status[151:])
+
+
+def test_nan_pose_is_logged_and_the_plan_shifts(systems):
+    S, n, h = scenario_steps("paper")
+    log = []
+    c = Slave(systems["paper"] / "controller.fmu", "c", log)
+    try:
+        c.set(POSE, [0.0, 0.0, 0.0])
+        first = c.get(*COMMAND)
+        for i in range(S):
+            c.step(i * h, h)
+        c.set(POSE, [float("nan"), 0.0, 0.0])  # at the sample t = dt
+        command = c.get(*COMMAND, "status", "ebar_x")
+        c.step(S * h, h)
+        c.set(POSE, [0.0, float("inf"), 0.0])
+        between = c.get(*COMMAND, "status")
+    finally:
+        c.close()
+    assert np.all(np.isfinite(first)) and np.all(np.isfinite(command)) and np.all(np.isfinite(between))
+    assert command[3] == 2.0 and between[3] == 2.0
+    assert any("the pose input is not finite" in m and "shifted previous plan" in m for m in log), log
+    assert any("holding omega_bar without feedback" in m for m in log), log
+
+
+def test_communication_steps_that_miss_the_grid_are_refused_with_a_message(systems):
+    S, n, h = scenario_steps("paper")
+    from fmpy.fmi1 import FMICallException
+
+    for bad, expected in ((1.5 * h, "multiple of dt / substeps"), ((S + 1) * h, "crosses a sample time")):
+        log = []
+        c = Slave(systems["paper"] / "controller.fmu", "c", log)
+        try:
+            with pytest.raises(FMICallException):
+                c.step(0.0, bad)
+        finally:
+            c.close()
+        assert any(expected in m for m in log), log
+    log = []
+    c = Slave(systems["paper"] / "controller.fmu", "c", log)
+    try:
+        for i in range(n // 5):  # a coarser step that divides dt runs
+            c.step(i * 5 * h, 5 * h)
+        assert c.get("status") == [0.0]
+        with pytest.raises(FMICallException):
+            c.step(n * h, 5 * h)  # past the end of the exported reference
+    finally:
+        c.close()
+    assert any("past the end of the exported reference" in m for m in log), log
+
+
+def test_fmu_state_restores_the_controller_exactly(systems):
+    S, n, h = scenario_steps("paper")
+    c = Slave(systems["paper"] / "controller.fmu", "c")
+    try:
+        for i in range(3 * S + 4):
+            c.set(POSE, [0.01 * i, -0.02 * i, 0.001 * i])
+            c.step(i * h, h)
+        state = c.s.getFMUstate()
+        runs = []
+        for _ in range(2):
+            c.s.setFMUstate(state)
+            out = []
+            for i in range(3 * S + 4, 5 * S):
+                c.set(POSE, [0.3, 0.1, 0.2])
+                out.append(c.get(*COMMAND, "ebar_x"))
+                c.step(i * h, h)
+            runs.append(np.array(out))
+        c.s.freeFMUstate(state)
+    finally:
+        c.close()
+    assert np.array_equal(runs[0], runs[1])
+
+
+# ------------------------------------------------------------------------------ the commands
+def test_what_cannot_be_exported_exits_2_naming_the_field(tmp_path):
+    proc = usvx("export-controller", ROOT / "scenarios" / "paper_random_offset_free.yaml", "--out", tmp_path / "c.fmu")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert "controller.kind" in proc.stderr and "allowed: tube, nominal" in proc.stderr
+    proc = usvx("export-controller", ROOT / "scenarios" / "cosim_vessel_forces.yaml", "--out", tmp_path / "c.fmu")
+    assert proc.returncode == 2 and "plant.velocity_loop" in proc.stderr, proc.stderr
+    proc = usvx("export-system", ROOT / "scenarios" / "dp_ship_hold.yaml", "--out", tmp_path / "sys")
+    assert proc.returncode == 2 and ("plant.kind" in proc.stderr or "plant.velocity_loop" in proc.stderr), proc.stderr
+    proc = usvx("export-controller", ROOT / "scenarios" / "paper.yaml", "--out", tmp_path / "c.fmu", "--fmi", "4")
+    assert proc.returncode == 2 and "allowed: 2, 3" in proc.stderr
+    assert not list(tmp_path.iterdir())

@@ -1,0 +1,258 @@
+/* The usvx controller FMU (see usvx_controller.h): sampling, the fallback of Theorem 1, eq. 27 between samples. */
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#include "usvx_controller.h"
+#include "usvx_ctrl.h"
+
+extern const double usvx_reference[UC_N_NODES][6]; /* eta_bar (x, y, psi), nu_bar (u, v, r) per node */
+
+static const double POSE0[3] = UC_POSE0;
+#define HSUB (UC_DT / UC_S)           /* the substep, s */
+#define HNODE (UC_DT / (2.0 * UC_S))  /* the reference table's spacing, s */
+
+typedef int (*CasadiFn)(const casadi_real **, casadi_real **, casadi_int *, casadi_real *, int);
+typedef int (*CasadiWork)(casadi_int *, casadi_int *, casadi_int *, casadi_int *);
+
+/* Call a generated Function with its work arrays on the heap (the QP's are large). 0 on success. */
+static int call(CasadiFn f, CasadiWork work, int (*checkout)(void), void (*release)(int), int n_in, int n_out,
+                const double **in, double **out) {
+    casadi_int na, nr, niw, nw;
+    const casadi_real **arg;
+    casadi_real **res, *w;
+    casadi_int *iw;
+    int mem, flag = -1, k;
+    work(&na, &nr, &niw, &nw);
+    arg = (const casadi_real **)calloc((size_t)na + 1, sizeof(*arg));
+    res = (casadi_real **)calloc((size_t)nr + 1, sizeof(*res));
+    iw = (casadi_int *)calloc((size_t)niw + 1, sizeof(*iw));
+    w = (casadi_real *)calloc((size_t)nw + 1, sizeof(*w));
+    if (arg && res && iw && w) {
+        for (k = 0; k < n_in; k++) arg[k] = in[k];
+        for (k = 0; k < n_out; k++) res[k] = out[k];
+        mem = checkout();
+        if (mem >= 0) {
+            flag = f(arg, res, iw, w, mem);
+            release(mem);
+        }
+    }
+    free(arg); free(res); free(iw); free(w);
+    return flag;
+}
+
+#define CALL(name, n_in, n_out, in, out) \
+    call(name, name##_work, name##_checkout, name##_release, n_in, n_out, in, out)
+
+static void say(UsvxModel *m, const char *fmt, double t, const char *what) {
+    snprintf(m->log, sizeof(m->log), fmt, t, what);
+    m->log_pending = 1;
+}
+
+int usvx_take_log(UsvxModel *m, const char **text) {
+    if (!m->log_pending) return 0;
+    m->log_pending = 0;
+    *text = m->log;
+    return 1;
+}
+
+void usvx_reset(UsvxModel *m) {
+    memset(m, 0, sizeof(*m));
+    memcpy(m->pose, POSE0, sizeof(m->pose));
+    m->dt = UC_DT;
+    m->h = HSUB;
+    m->evaluated_at = NAN;
+    m->dirty = 1;
+    m->k = -1;
+}
+
+static int finite3(const double v[3]) { return isfinite(v[0]) && isfinite(v[1]) && isfinite(v[2]); }
+
+/* The substep index of time t, or -1 if t is not on the substep grid. */
+static long substep_of(double t) {
+    double n = t / HSUB;
+    long r = lround(n);
+    return (r >= 0 && fabs(n - (double)r) <= 1e-6 * (1.0 + fabs(n))) ? r : -1;
+}
+
+/* omega = omega_bar + on K(node) (e - e_bar): the law of eq. 27 at one node (usvx_ctrl_law). */
+static int law(const double omega_bar[3], const double e[3], const double e_bar[3], double on, long node,
+               double omega[3]) {
+    const double ref3[3] = {usvx_reference[node][2], usvx_reference[node][3], usvx_reference[node][4]};
+    const double *in[5] = {omega_bar, e, e_bar, &on, ref3};
+    double *out[1] = {omega};
+    return CALL(usvx_ctrl_law, 5, 1, in, out);
+}
+
+/* The decision at sample k from the pose now and the decision before it (the fallback of Theorem 1). */
+static int decide(UsvxModel *m, long k) {
+    long j0 = 2 * k * UC_S, j, c;
+    UcDecision *d = &m->cur;
+    const UcDecision *p = &m->prev;
+    double e[3], x[UC_NV], cost = NAN, viol = NAN, empty = NAN, window[4 * (2 * UC_N + 1)], nodes[9 * (2 * UC_S + 1)];
+    const double zero[3] = {0.0, 0.0, 0.0};
+    int finite = finite3(m->pose), ok = 0, flag;
+    struct timespec t0, t1;
+
+    for (c = 0; c < 3; c++) e[c] = m->pose[c] - usvx_reference[j0][c];
+    d->has_plan = p->valid && p->has_plan;
+    d->shift = p->valid ? p->shift : 0;
+    if (d->has_plan) memcpy(d->plan, p->plan, sizeof(d->plan));
+    m->out[UC_OUT_SOLVE] = 0.0;
+    if (finite) {
+        for (c = 0; c <= 2 * UC_N; c++)
+            for (j = 0; j < 4; j++) window[4 * c + j] = usvx_reference[j0 + c * UC_S][2 + j];
+        {
+            const double *in[2] = {e, window};
+            double *out[4] = {x, &cost, &viol, &empty};
+            clock_gettime(CLOCK_MONOTONIC, &t0);
+            flag = CALL(usvx_ctrl_step, 2, 4, in, out);
+            clock_gettime(CLOCK_MONOTONIC, &t1);
+        }
+        m->out[UC_OUT_SOLVE] = (double)(t1.tv_sec - t0.tv_sec) + 1e-9 * (double)(t1.tv_nsec - t0.tv_nsec);
+        ok = flag == 0 && !(empty > 1e-12) && viol <= 1e-6;  /* the check of usvx.control.mpc.plan_status */
+        for (c = 0; ok && c < UC_NV; c++) ok = isfinite(x[c]);
+    }
+    if (ok) {
+        for (c = 0; c < UC_N; c++) memcpy(d->plan + 3 * c, x + 6 * c + 3, 3 * sizeof(double));
+        memcpy(d->e_bar0, x, 3 * sizeof(double));
+        memcpy(d->omega_bar, x + 3, 3 * sizeof(double));
+        d->has_plan = 1;
+        d->shift = 0;
+        m->out[UC_OUT_STATUS] = 0.0;
+        m->out[UC_OUT_COST] = cost;
+    } else if (d->has_plan && p->valid) {  /* the shifted previous plan from the carried nominal state */
+        const double *carried = p->traj + 3 * UC_S;
+        d->shift += 1;
+        memcpy(d->e_bar0, (UC_TUBE || !finite) ? carried : e, 3 * sizeof(double));
+        if (d->shift < UC_N) memcpy(d->omega_bar, d->plan + 3 * d->shift, 3 * sizeof(double));
+        else if (law(zero, d->e_bar0, zero, 1.0, j0, d->omega_bar)) return -1;  /* K(t) e_bar beyond the horizon */
+        m->out[UC_OUT_STATUS] = finite ? 1.0 : 2.0;
+        m->out[UC_OUT_COST] = NAN;
+        if (!finite) say(m, "t = %g s: the pose input is not finite (%s); applying the shifted previous plan", m->time,
+                         "NaN or inf");
+    } else {  /* nothing to fall back on: no command beyond the reference's own */
+        memcpy(d->e_bar0, finite ? e : zero, 3 * sizeof(double));
+        memset(d->omega_bar, 0, sizeof(d->omega_bar));
+        m->out[UC_OUT_STATUS] = 2.0;
+        m->out[UC_OUT_COST] = NAN;
+        say(m, "t = %g s: %s and there is no earlier plan: commanding the reference velocity alone", m->time,
+            finite ? (empty > 1e-12 ? "the QP is infeasible" : "the QP failed") : "the pose input is not finite");
+    }
+    for (c = 0; c <= 2 * UC_S; c++) {
+        for (j = 0; j < 6; j++) nodes[9 * c + j] = usvx_reference[j0 + c][j];
+        nodes[9 * c + 6] = nodes[9 * c + 7] = nodes[9 * c + 8] = 0.0;  /* d: unused by the nominal model */
+    }
+    {
+        const double *in[3] = {d->e_bar0, d->omega_bar, nodes};
+        double *out[1] = {d->traj};
+        if (CALL(usvx_ctrl_nominal, 3, 1, in, out)) return -1;
+    }
+    d->valid = 1;
+    return 0;
+}
+
+/* The outputs at the current communication point (deciding first at a sample). */
+static int evaluate(UsvxModel *m, const char **msg) {
+    long n = substep_of(m->time), k, i, j, jm, c;
+    double e[3], omega[3];
+    const double zero[3] = {0.0, 0.0, 0.0};
+    int finite = finite3(m->pose);
+    if (n < 0) { *msg = "the communication point is not on the controller's grid of dt / substeps"; return -1; }
+    k = n / UC_S;
+    i = n % UC_S;
+    if (k > UC_N_SAMPLES) { *msg = "the time is past the end of the exported reference (simulation.duration)"; return -1; }
+    if (i == 0 && (k != m->k || m->dirty)) {
+        if (k != m->k) {
+            m->prev = m->cur;
+            if (m->k >= 0 && k != m->k + 1) m->prev.valid = 0;  /* a jump in time: no carried state */
+            m->k = k;
+            m->nan_logged = 0;
+        }
+        if (decide(m, k)) { *msg = "a generated function failed (out of memory?)"; return -1; }
+    } else if (k != m->k) {
+        *msg = "the first communication point must be a sample time (a multiple of dt)";
+        return -1;
+    }
+    j = 2 * n;
+    jm = j + lround(m->h / HNODE / 2.0);  /* the held step's midpoint */
+    if (jm >= UC_N_NODES) jm = UC_N_NODES - 1;
+    for (c = 0; c < 3; c++) e[c] = m->pose[c] - usvx_reference[j][c];
+    if (!finite && i != 0) {
+        m->out[UC_OUT_STATUS] = 2.0;
+        if (!m->nan_logged) say(m, "t = %g s: the pose input is not finite (%s); holding omega_bar without feedback",
+                                m->time, "NaN or inf");
+        m->nan_logged = 1;
+    }
+    if (law(m->cur.omega_bar, finite ? e : zero, m->cur.traj + 3 * i, finite ? UC_ANCILLARY : 0.0, j, omega)) {
+        *msg = "a generated function failed (out of memory?)";
+        return -1;
+    }
+    for (c = 0; c < 3; c++) {
+        m->out[UC_OUT_NU + c] = usvx_reference[jm][3 + c] + omega[c];
+        m->out[UC_OUT_EBAR + c] = m->cur.traj[3 * i + c];
+        m->out[UC_OUT_REF + c] = usvx_reference[j][c];
+    }
+    m->evaluated_at = m->time;
+    m->dirty = 0;
+    return 0;
+}
+
+int usvx_do_step(UsvxModel *m, double t0, double h, const char **msg) {
+    long n0 = substep_of(t0), nh = substep_of(h);
+    if (!(h > 0.0) || !isfinite(h) || nh <= 0) {
+        *msg = "the communication step must be a positive multiple of dt / substeps (the controller's grid)";
+        return -1;
+    }
+    if (n0 < 0 || fabs(t0 - m->time) > 1e-9 * (1.0 + fabs(t0))) {
+        *msg = "the step does not start at the controller's current communication point";
+        return -1;
+    }
+    if (n0 % UC_S + nh > UC_S) {
+        *msg = "the communication step crosses a sample time: it must divide dt (steps must end at every multiple of dt)";
+        return -1;
+    }
+    if ((n0 + nh) > UC_N_SAMPLES * UC_S) {
+        *msg = "the step ends past the end of the exported reference (simulation.duration): re-export with a longer duration";
+        return -1;
+    }
+    if (m->dirty || !(m->evaluated_at == t0)) {
+        m->h = h;
+        if (evaluate(m, msg)) return -1;
+    }
+    m->time = (double)(n0 + nh) * HSUB;
+    m->h = h;
+    return 0;
+}
+
+int usvx_get(UsvxModel *m, unsigned int vr, double *value, const char **msg) {
+    if (vr == UC_VR_TIME) *value = m->time;
+    else if (vr >= UC_VR_POSE && vr < UC_VR_POSE + 3) *value = m->pose[vr - UC_VR_POSE];
+    else if (vr >= UC_VR_OUT && vr < UC_VR_OUT + UC_N_OUT) {
+        if (m->dirty || !(m->evaluated_at == m->evaluated_at)) {
+            if (evaluate(m, msg)) return -1;
+        }
+        *value = m->out[vr - UC_VR_OUT];
+    }
+    else if (vr == UC_VR_DT) *value = m->dt;
+    else { *msg = "unknown value reference of a Real variable"; return -1; }
+    return 0;
+}
+
+int usvx_set(UsvxModel *m, unsigned int vr, double value, const char **msg) {
+    if (vr >= UC_VR_POSE && vr < UC_VR_POSE + 3) {  /* NaN and inf are accepted: the status reports them */
+        m->pose[vr - UC_VR_POSE] = value;
+        m->dirty = 1;  /* the outputs follow the inputs (direct feedthrough), at a sample the decision too */
+    }
+    else if (vr == UC_VR_DT) {
+        if (value != UC_DT) { *msg = "dt is fixed at export (the QP, the tube and the reference table are built for it): "
+                                     "re-export with the scenario's mpc.dt"; return -1; }
+    }
+    else if (vr == UC_VR_TIME || (vr >= UC_VR_OUT && vr < UC_VR_OUT + UC_N_OUT)) {
+        *msg = "time and the outputs cannot be set"; return -1;
+    }
+    else { *msg = "unknown value reference of a Real variable"; return -1; }
+    return 0;
+}

@@ -1,0 +1,59 @@
+/* The tube MPC controller of usvx as a Co-Simulation FMU (docs/method.md section 7.2), shared by the FMI 2.0
+ * and 3.0 wrappers.
+ *
+ * Inputs: the measured pose x (m), y (m), psi (rad), earth frame. Outputs: the velocity command u, v (m/s),
+ * r (rad/s), body frame; the nominal error e_bar*(t) (earth frame); the reference pose; the status (0 ok,
+ * 1 fallback: the QP failed and the shifted previous plan is applied, 2 failed: a non-finite pose or no plan
+ * to fall back on); the last QP's solve time (s) and cost.
+ *
+ * At a sample t_k = k dt the controller solves the QP from e = eta - eta_bar(t_k) (usvx_ctrl_step, data and
+ * DAQP in CasADi-generated C) and propagates e_bar*(t) over the interval (usvx_ctrl_nominal); at every
+ * communication point t_i of the interval it applies eq. 27 (usvx_ctrl_law):
+ *     nu = nu_bar(t_i + h/2) + omega_bar*_k + K(t_i) (e(t_i) - e_bar*(t_i)),
+ * held by the plant over the next step h (the hold rule of usvx's FMU plants). Outputs have direct
+ * feedthrough: set the pose, then read the command (a Gauss-Seidel master); a master that steps all FMUs
+ * before exchanging values (libcosim, ecos) applies each command one communication step later.
+ * The reference eta_bar, nu_bar is the scenario's command filter, tabulated at export on usvx's grid of
+ * dt / (2 S) (usvx_reference.c). usvx_config.h (generated) holds sizes, value references and constants.
+ */
+#ifndef USVX_CONTROLLER_H
+#define USVX_CONTROLLER_H
+
+#include "usvx_config.h"
+
+/* What the controller applies over one sampling interval. */
+typedef struct {
+    int has_plan;                   /* a QP has succeeded: plan holds its omega_bar sequence */
+    int shift;                      /* samples since that plan was computed */
+    double plan[3 * UC_N];          /* omega_bar*_0..N-1 of the last successful QP */
+    double e_bar0[3], omega_bar[3];
+    double traj[3 * (UC_S + 1)];    /* e_bar*(t) at the S + 1 substep instants of the interval */
+    int valid;                      /* 0 before the first decision */
+} UcDecision;
+
+/* Everything that defines the state of an instance: an FMU state is a copy of this struct. */
+typedef struct {
+    double time;                    /* the current communication point, s */
+    double pose[3];                 /* inputs */
+    double out[UC_N_OUT];           /* outputs, in value-reference order */
+    double dt;                      /* the sample time parameter, s (fixed at export) */
+    double h;                       /* the communication step the hold assumes: the last doStep's, first dt/S */
+    double evaluated_at;            /* time of the outputs in out[], NAN before any */
+    int dirty;                      /* inputs set since out[] was computed */
+    int initialized;
+    long k;                         /* the sample whose decision is cur, -1 before the first */
+    UcDecision cur, prev;           /* the decision at sample k, and the one before it */
+    int nan_logged;                 /* a non-finite pose between samples was logged in this interval */
+    char log[400];                  /* a message for the wrapper's logger, if log_pending */
+    int log_pending;
+} UsvxModel;
+
+/* Status of usvx_get / usvx_set / usvx_do_step: 0 ok, else an error whose message is in *msg. */
+void usvx_reset(UsvxModel *m);
+int usvx_get(UsvxModel *m, unsigned int vr, double *value, const char **msg);
+int usvx_set(UsvxModel *m, unsigned int vr, double value, const char **msg);
+int usvx_do_step(UsvxModel *m, double t0, double h, const char **msg);
+/* 1 and the message if one is pending (then cleared), else 0. */
+int usvx_take_log(UsvxModel *m, const char **text);
+
+#endif

@@ -1,0 +1,232 @@
+"""Export the controller of a scenario (docs/method.md section 7.2) as a native Co-Simulation FMU.
+
+The FMU holds the tube MPC of the scenario, compiled: the QP's data function and DAQP (CasADi-generated C,
+linked against the DAQP library of the casadi wheel, MIT licence packed in documentation/licenses), the
+nominal propagation e_bar*(t) and the law of eq. 27 (CasADi-generated C), the receding-horizon logic and
+the fallback of Theorem 1 (usvx/fmi/c/usvx_controller.c), and the scenario's reference tabulated on usvx's
+grid. It needs neither Python nor CasADi at run time.
+
+Variables (value reference = position in variables()): time; inputs x, y, psi; outputs u, v, r, ebar_x,
+ebar_y, ebar_psi, ref_x, ref_y, ref_psi, status, solve_time, cost; the fixed parameter dt.
+"""
+from __future__ import annotations
+
+import shutil
+import tempfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+import casadi as ca
+import numpy as np
+
+from ..control.law import ancillary as ancillary_law
+from ..control.linearization import K_sym
+from ..control.mpc import NU, NX, TubeMpc, window_width
+from ..errors import FieldError
+from ..model.vessel import UNITS
+from ..plant.builtin import nominal_function
+from .export import (GCC_FLAGS, PLATFORM, TEMPLATES, ExportError, Var, compile_c, copy_fmi_headers, identifier_of,
+                     token_of, zip_fmu)
+from .units import BASE_UNITS
+
+__all__ = ["check_exportable", "export_controller", "variables", "KINDS", "STATUS"]
+
+KINDS = ("tube", "nominal")  # the controller kinds the FMU holds
+STATUS = {0: "ok", 1: "fallback", 2: "failed"}
+AXES = ("x", "y", "psi")
+
+
+def variables(pose0, dt: float) -> list[Var]:
+    """All variables, in value-reference order (usvx_config.h gets the same numbering)."""
+    ax_units = [UNITS[a] for a in AXES]
+    nu_units = [UNITS[n] for n in ("u", "v", "r")]
+    return [
+        Var("time", "independent", "continuous", "s", "Simulation time"),
+        *(Var(a, "input", "continuous", un, f"Measured {q} {a}, earth frame", float(p))
+          for a, un, q, p in zip(AXES, ax_units, ("position", "position", "heading"), pose0)),
+        *(Var(n, "output", "continuous", un, f"Velocity command {n}, body frame: nu_bar + omega_bar + K (e - e_bar)")
+          for n, un in zip(("u", "v", "r"), nu_units)),
+        *(Var(f"ebar_{a}", "output", "continuous", un, f"Nominal error e_bar*(t) on {a}, earth frame")
+          for a, un in zip(AXES, ax_units)),
+        *(Var(f"ref_{a}", "output", "continuous", un, f"Reference eta_bar on {a} (the command filter), earth frame")
+          for a, un in zip(AXES, ax_units)),
+        Var("status", "output", "discrete", "", "0 ok, 1 fallback (the QP failed: the shifted previous plan), "
+            "2 failed (a non-finite pose, or no plan to fall back on)"),
+        Var("solve_time", "output", "discrete", "s", "Wall time of the last QP (data and DAQP)"),
+        Var("cost", "output", "discrete", "", "Optimal cost of the last QP (NaN when it failed)"),
+        Var("dt", "parameter", "fixed", "s", "Sample time of the MPC (fixed at export)", float(dt)),
+    ]
+
+
+def functions(mpc: TubeMpc, Lambda, dt: float, substeps: int) -> list[ca.Function]:
+    """usvx_ctrl_step(e, ref) -> (x, cost, viol, empty): the QP's data and its solve; usvx_ctrl_nominal
+    (e_bar0, omega_bar, nodes) -> e_bar*(t) at the substeps; usvx_ctrl_law(omega_bar, e, e_bar, on,
+    (psi_bar, u_bar, v_bar)) -> omega of eq. 27."""
+    e, ref = ca.MX.sym("e", NX), ca.MX.sym("ref", 4, window_width(mpc.problem.horizon))
+    step = ca.Function("usvx_ctrl_step", [e, ref], list(mpc.step(e, ref)), ["e", "ref"], ["x", "cost", "viol", "empty"])
+    nom = nominal_function(dt, substeps)
+    args = [ca.MX.sym(n, nom.size1_in(i), nom.size2_in(i)) for i, n in enumerate(nom.name_in())]
+    nominal = ca.Function("usvx_ctrl_nominal", args, [nom(*args)], nom.name_in(), ["e_bar"])
+    wbar, ev, ebar, ref3 = (ca.SX.sym(n, 3) for n in ("omega_bar", "e", "e_bar", "ref3"))
+    on = ca.SX.sym("on")
+    omega = ancillary_law(wbar, K_sym(np.asarray(Lambda, float), ref3[0], ref3[1], ref3[2]), ev, ebar, on)
+    law = ca.Function("usvx_ctrl_law", [wbar, ev, ebar, on, ref3], [omega], ["omega_bar", "e", "e_bar", "on", "ref3"],
+                      ["omega"])
+    return [step, nominal, law]
+
+
+# ------------------------------------------------------------------------------ XML
+def model_description(vars_: list[Var], fmi_version: int, model_name: str, identifier: str, token: str,
+                      description: str, stop_time: float, step: float) -> ET.Element:
+    """The modelDescription.xml tree (FMI 2.0 or 3.0, Co-Simulation). Outputs depend on the inputs (direct
+    feedthrough) except the reference, which depends on time only."""
+    fmi2 = fmi_version == 2
+    ref = (lambda i: str(i + 1)) if fmi2 else str  # FMI 2: 1-based indices; FMI 3: value references
+    root = ET.Element("fmiModelDescription", {
+        "fmiVersion": f"{fmi_version}.0", "modelName": model_name, ("guid" if fmi2 else "instantiationToken"): token,
+        "description": description, "generationTool": "usvx", "variableNamingConvention": "flat",
+        **({"numberOfEventIndicators": "0"} if fmi2 else {})})
+    state = "FMUstate" if fmi2 else "FMUState"
+    ET.SubElement(root, "CoSimulation", {"modelIdentifier": identifier, f"canGetAndSet{state}": "true",
+                                         f"canSerialize{state}": "true", "canHandleVariableCommunicationStepSize": "true"})
+    units = ET.SubElement(root, "UnitDefinitions")
+    used = {v.unit for v in vars_}
+    for name, base in ((n, b) for n, b in BASE_UNITS.items() if n in used):
+        ET.SubElement(ET.SubElement(units, "Unit", name=name), "BaseUnit", {k: str(v) for k, v in base.items()})
+    cats = ET.SubElement(root, "LogCategories")
+    ET.SubElement(cats, "Category", name="logStatusError", description="Errors")
+    ET.SubElement(cats, "Category", name="logStatusWarning", description="Bad inputs and QP fallbacks")
+    ET.SubElement(root, "DefaultExperiment", startTime="0", stopTime=repr(stop_time), stepSize=repr(step))
+    mv = ET.SubElement(root, "ModelVariables")
+    for vr, v in enumerate(vars_):
+        attrs = {"name": v.name, "valueReference": str(vr), "description": v.description,
+                 "causality": v.causality, "variability": v.variability}
+        if v.causality == "output":
+            attrs["initial"] = "calculated"
+        elif v.causality == "parameter":
+            attrs["initial"] = "exact"
+        typed = {**({"unit": v.unit} if v.unit else {}), **({"start": repr(v.start)} if v.start is not None else {})}
+        if fmi2:
+            ET.SubElement(ET.SubElement(mv, "ScalarVariable", attrs), "Real", typed)
+        else:
+            ET.SubElement(mv, "Float64", {**attrs, **typed})
+    ms = ET.SubElement(root, "ModelStructure")
+    inputs = [i for i, v in enumerate(vars_) if v.causality == "input"]
+    outputs = [i for i, v in enumerate(vars_) if v.causality == "output"]
+    for group, tag in (("Outputs", "Output"), ("InitialUnknowns", "InitialUnknown")):
+        parent = ET.SubElement(ms, group) if fmi2 else ms
+        for i in outputs:
+            deps = [] if vars_[i].name.startswith("ref_") else inputs
+            ET.SubElement(parent, "Unknown" if fmi2 else tag,
+                          {"index" if fmi2 else "valueReference": ref(i), "dependencies": " ".join(ref(j) for j in deps)})
+    ET.indent(root)
+    return root
+
+
+# -------------------------------------------------------------------------------- C
+SOURCES = ("usvx_controller.c", "usvx_ctrl.c", "usvx_reference.c")
+
+
+def _casadi_dir() -> Path:
+    return Path(ca.__file__).parent
+
+
+def generate_c(exp, mpc: TubeMpc, vars_: list[Var], fmi_version: int, identifier: str, token: str, dest: Path) -> None:
+    """Write the C sources (the FMI wrapper, the controller, the generated functions, the reference table)."""
+    sc, pb = exp.scenario, exp.problem
+    S = sc.simulation.substeps
+    cg = ca.CodeGenerator("usvx_ctrl.c", {"with_header": True})
+    for f in functions(mpc, pb.Lambda, pb.dt, S):
+        cg.add(f)
+    cg.generate(str(dest) + "/")
+    table = np.column_stack([exp.ref.eta_bar, exp.ref.nu_bar])
+    rows = ",\n".join("{" + ", ".join(float(x).hex() for x in row) + "}" for row in table)
+    (dest / "usvx_reference.c").write_text(
+        "/* The scenario's reference on usvx's grid of dt / (2 substeps): eta_bar (x, y, psi), nu_bar (u, v, r). */\n"
+        f'#include "usvx_config.h"\nconst double usvx_reference[UC_N_NODES][6] = {{\n{rows}\n}};\n')
+    vr = {v.name: i for i, v in enumerate(vars_)}
+    n_out = sum(v.causality == "output" for v in vars_)
+    config = [
+        "/* Generated by usvx.fmi.controller: identity, sizes, value references and constants of this FMU. */",
+        "#ifndef USVX_CONFIG_H", "#define USVX_CONFIG_H",
+        f'#define USVX_MODEL_IDENTIFIER "{identifier}"', f'#define USVX_TOKEN "{token}"',
+        '#define USVX_CORE_HEADER "usvx_controller.h"', "#define USVX_CS_ONLY 1", "#define USVX_HAS_LOG 1",
+        f"#define UC_N {pb.horizon}", f"#define UC_S {S}", f"#define UC_NV {mpc.nv}",
+        f"#define UC_N_SAMPLES {exp.n_steps}L", f"#define UC_N_NODES {len(table)}",
+        f"#define UC_DT {float(pb.dt).hex()}", f"#define UC_TUBE {int(pb.tube is not None)}",
+        f"#define UC_ANCILLARY {1.0 if sc.controller.kind == 'tube' else 0.0!r}",
+        "#define UC_POSE0 {" + ", ".join(float(p).hex() for p in sc.vessel.initial_pose) + "}",
+        f"#define UC_VR_TIME {vr['time']}", f"#define UC_VR_POSE {vr['x']}", f"#define UC_VR_OUT {vr['u']}",
+        f"#define UC_N_OUT {n_out}", f"#define UC_VR_DT {vr['dt']}",
+        *(f"#define UC_OUT_{k} {vr[n] - vr['u']}" for k, n in
+          (("NU", "u"), ("EBAR", "ebar_x"), ("REF", "ref_x"), ("STATUS", "status"), ("SOLVE", "solve_time"),
+           ("COST", "cost"))),
+        "#endif", ""]
+    (dest / "usvx_config.h").write_text("\n".join(config))
+    for f in (f"fmi{fmi_version}.c", "usvx_controller.c", "usvx_controller.h"):
+        shutil.copy(TEMPLATES / f, dest / f)
+    copy_fmi_headers(fmi_version, dest)
+
+
+def check_exportable(sc, system: bool = False) -> None:
+    """What the controller FMU (and, with system, export-system) cannot hold, as FieldErrors naming the field;
+    checked on the scenario alone, before anything is built."""
+    if sc.controller.kind not in KINDS:
+        raise FieldError("controller.kind", f"'{sc.controller.kind}' cannot be exported as an FMU yet (allowed: "
+                         f"{', '.join(KINDS)}): offset_free needs its disturbance observer inside the FMU, nmpc its "
+                         "SQP iterations, feedback has no MPC")
+    if sc.plant.velocity_loop is not None:
+        raise FieldError("plant.velocity_loop", "the exported controller commands body velocities u, v, r; a "
+                         "force-driven plant needs the velocity loop inside the FMU, which is not exported yet")
+    if system and sc.plant.kind not in ("builtin", "fmu"):
+        raise FieldError("plant.kind", f"export-system takes plant.kind builtin or fmu, not {sc.plant.kind!r}: a system "
+                         "plant is already a structure of FMUs; add the controller FMU to it")
+
+
+def export_controller(exp, out: Path, fmi_version: int = 2, model_name: str | None = None) -> Path:
+    """Export the controller of a built experiment as an FMU at `out` (a .fmu path, or an existing folder to
+    write <modelIdentifier>.fmu into); return the path of the FMU."""
+    sc = exp.scenario
+    if fmi_version not in PLATFORM:
+        raise ExportError(f"FMI version {fmi_version} is not supported: use 2 or 3")
+    check_exportable(sc)
+    model_name = model_name or f"usvx_{sc.name}_controller"
+    identifier = identifier_of(model_name)
+    out = Path(out)
+    if out.is_dir():
+        out = out / f"{identifier}.fmu"
+    mpc = TubeMpc(exp.problem, "daqp")  # DAQP: the QP plugin whose generated C is linked here
+    vars_ = variables(sc.vessel.initial_pose, exp.problem.dt)
+    step = exp.problem.dt / sc.simulation.substeps
+    description = (f"usvx {sc.controller.kind} MPC of scenario '{sc.name}' (N = {exp.problem.horizon}, "
+                   f"dt = {exp.problem.dt:g} s, DAQP): pose in, velocity command out")
+    lib = _casadi_dir() / "libdaqpstat.a"
+    if not lib.exists():
+        raise ExportError(f"the DAQP library {lib} is missing from the casadi package: reinstall casadi")
+    with tempfile.TemporaryDirectory(prefix="usvx-ctrl-") as tmp:
+        root = Path(tmp)
+        src = root / "sources"
+        src.mkdir()
+        draft = ET.tostring(model_description(vars_, fmi_version, model_name, identifier, "", description,
+                                              sc.simulation.duration, step))
+        generate_c(exp, mpc, vars_, fmi_version, identifier, "", src)
+        code = b"".join((src / f).read_bytes() for f in SOURCES)
+        token = token_of(draft, code, (TEMPLATES / f"fmi{fmi_version}.c").read_bytes())
+        generate_c(exp, mpc, vars_, fmi_version, identifier, token, src)
+        md = model_description(vars_, fmi_version, model_name, identifier, token, description,
+                               sc.simulation.duration, step)
+        ET.ElementTree(md).write(root / "modelDescription.xml", encoding="UTF-8", xml_declaration=True)
+        flags = ("-I", str(_casadi_dir() / "include"), "-DCASADI_MAX_NUM_THREADS=64", "-Wl,--exclude-libs,ALL")
+        try:
+            compile_c(src, [f"fmi{fmi_version}.c", *SOURCES], root / "binaries" / PLATFORM[fmi_version] / f"{identifier}.so",
+                      flags, (str(lib),))
+        except RuntimeError as err:
+            raise ExportError(str(err)) from None
+        licenses = root / "documentation" / "licenses"
+        licenses.mkdir(parents=True)
+        shutil.copy(_casadi_dir() / "include" / "licenses" / "daqp-external" / "LICENSE", licenses / "DAQP-LICENSE.txt")
+        (licenses / "README.txt").write_text(
+            "binaries/ link DAQP (Daniel Arnstrom, MIT licence: DAQP-LICENSE.txt), from the casadi wheel's libdaqpstat.a.\n"
+            "The rest of the C code is generated by CasADi (not copyrighted) or is usvx's own.\n")
+        shutil.rmtree(src)  # the generated C needs DAQP's headers and library to rebuild: shipped as a binary only
+        return zip_fmu(root, out)

@@ -1,0 +1,150 @@
+"""Export a scenario's closed loop (docs/method.md section 7.3): the controller FMU, the plant FMU and the
+files that connect them, for co-simulation masters that own time.
+
+    DIR/controller.fmu         usvx.fmi.controller: pose in, velocity command out
+    DIR/<plant>.fmu            the built-in plant exported by usvx.fmi.export, or a copy of the scenario's FMU
+    DIR/OspSystemStructure.xml libcosim (OSP): both FMUs, the connections, the base step dt / substeps
+    DIR/system.ssp             SSP 1.0 (SystemStructure.ssd and the FMUs in resources/): libcosim, ecos
+
+FMI 2.0 Co-Simulation, the version that libcosim, ecos and fmpy all run.
+"""
+from __future__ import annotations
+
+import shutil
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+from ..errors import FieldError
+from ..io.atomic import atomic_write
+from .controller import check_exportable, export_controller
+from .export import export_fmu
+
+__all__ = ["export_system", "OSP_NS", "SSD_NS", "SSC_NS"]
+
+OSP_NS = "http://opensimulationplatform.com/MSMI/OSPSystemStructure"
+SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
+SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
+OSP_SSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
+CONTROLLER = "controller"
+PLANT = "plant"
+
+
+def _plant(sc, out_dir: Path) -> tuple[Path, dict, dict, dict]:
+    """The plant FMU in out_dir, its {x, y, psi} outputs, {u, v, r} inputs and initial values."""
+    kind = sc.plant.kind
+    if kind == "builtin":
+        path = export_fmu(sc, out_dir / f"{PLANT}.fmu", fmi_version=2)
+        axes = {a: a for a in ("x", "y", "psi")}
+        return path, axes, {n: n for n in ("u", "v", "r")}, {}
+    from .session import read
+    from .variables import interfaces
+
+    src = Path(sc.plant.fmu)
+    md = read(src)
+    if not md.fmiVersion.startswith(("1.", "2.")) or "cs" not in interfaces(md):
+        raise FieldError("plant.fmu", f"{src}: libcosim runs FMI 1.0 and 2.0 Co-Simulation FMUs; this one is FMI "
+                         f"{md.fmiVersion} with {', '.join(interfaces(md)) or 'no'} interface")
+    path = out_dir / f"{PLANT}.fmu"
+    shutil.copyfile(src, path)
+    values = dict(sc.plant.parameters or {})
+    for i, a in enumerate(("x", "y", "psi")):
+        if sc.plant.pose_parameters and a in sc.plant.pose_parameters:
+            values[sc.plant.pose_parameters[a]] = float(sc.vessel.initial_pose[i])
+    return path, dict(sc.plant.outputs), dict(sc.plant.inputs), values
+
+
+def _connections(outputs: dict, inputs: dict) -> list[tuple[str, str, str, str]]:
+    """(source instance, variable, sink instance, variable): the pose to the controller, the command back."""
+    return ([(PLANT, outputs[a], CONTROLLER, a) for a in ("x", "y", "psi")]
+            + [(CONTROLLER, n, PLANT, inputs[n]) for n in ("u", "v", "r")])
+
+
+def osp_structure(plant_file: str, conns, values: dict, step: float) -> ET.Element:
+    """OspSystemStructure.xml: fixed-step algorithm at `step` s, sources relative to the file."""
+    root = ET.Element("OspSystemStructure", {"xmlns": OSP_NS, "version": "0.1"})
+    ET.SubElement(root, "StartTime").text = "0.0"
+    ET.SubElement(root, "BaseStepSize").text = repr(step)
+    ET.SubElement(root, "Algorithm").text = "fixedStep"
+    sims = ET.SubElement(root, "Simulators")
+    ET.SubElement(sims, "Simulator", name=CONTROLLER, source=f"{CONTROLLER}.fmu")
+    plant = ET.SubElement(sims, "Simulator", name=PLANT, source=plant_file)
+    if values:
+        init = ET.SubElement(plant, "InitialValues")
+        for name, v in values.items():
+            ET.SubElement(ET.SubElement(init, "InitialValue", variable=name), "Real", value=repr(float(v)))
+    cons = ET.SubElement(root, "Connections")
+    for a, av, b, bv in conns:
+        c = ET.SubElement(cons, "VariableConnection")
+        ET.SubElement(c, "Variable", simulator=a, name=av)
+        ET.SubElement(c, "Variable", simulator=b, name=bv)
+    ET.indent(root)
+    return root
+
+
+def ssd(name: str, plant_file: str, conns, values: dict, stop: float, step: float) -> ET.Element:
+    """SystemStructure.ssd (SSP 1.0): the two components, their connectors and connections."""
+    ET.register_namespace("ssd", SSD_NS)
+    ET.register_namespace("ssc", SSC_NS)
+    d, c = f"{{{SSD_NS}}}", f"{{{SSC_NS}}}"
+    root = ET.Element(d + "SystemStructureDescription", {"name": name, "version": "1.0"})
+    system = ET.SubElement(root, d + "System", name=name)
+    elements = ET.SubElement(system, d + "Elements")
+    kinds = {}
+    for a, av, b, bv in conns:
+        kinds.setdefault(a, []).append((av, "output"))
+        kinds.setdefault(b, []).append((bv, "input"))
+    for inst, src in ((CONTROLLER, f"resources/{CONTROLLER}.fmu"), (PLANT, f"resources/{plant_file}")):
+        comp = ET.SubElement(elements, d + "Component", {"name": inst, "source": src,
+                                                          "type": "application/x-fmu-sharedlibrary"})
+        connectors = ET.SubElement(comp, d + "Connectors")
+        for var, kind in kinds[inst]:
+            ET.SubElement(ET.SubElement(connectors, d + "Connector", name=var, kind=kind), c + "Real")
+        if inst == PLANT and values:
+            bindings = ET.SubElement(comp, d + "ParameterBindings")
+            binding = ET.SubElement(bindings, d + "ParameterBinding")
+            pvalues = ET.SubElement(binding, d + "ParameterValues")
+            ns = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+            ET.register_namespace("ssv", ns)
+            pset = ET.SubElement(pvalues, f"{{{ns}}}ParameterSet", version="1.0", name="initial")
+            params = ET.SubElement(pset, f"{{{ns}}}Parameters")
+            for var, v in values.items():
+                ET.SubElement(ET.SubElement(params, f"{{{ns}}}Parameter", name=var), f"{{{ns}}}Real", value=repr(float(v)))
+    connections = ET.SubElement(system, d + "Connections")
+    for a, av, b, bv in conns:
+        ET.SubElement(connections, d + "Connection", startElement=a, startConnector=av, endElement=b, endConnector=bv)
+    experiment = ET.SubElement(root, d + "DefaultExperiment", startTime="0", stopTime=repr(stop))
+    ET.register_namespace("osp", OSP_SSP_NS)  # libcosim's fixed-step algorithm, read from the annotation
+    note = ET.SubElement(ET.SubElement(experiment, d + "Annotations"), c + "Annotation", type="com.opensimulationplatform")
+    algorithm = ET.SubElement(note, f"{{{OSP_SSP_NS}}}Algorithm")
+    ET.SubElement(algorithm, f"{{{OSP_SSP_NS}}}FixedStepAlgorithm", baseStepSize=repr(step))
+    ET.indent(root)
+    return root
+
+
+def _write_xml(path: Path, root: ET.Element) -> Path:
+    return atomic_write(path, lambda tmp: ET.ElementTree(root).write(tmp, encoding="UTF-8", xml_declaration=True))
+
+
+def export_system(exp, out_dir: Path) -> dict[str, Path]:
+    """Write the closed loop of a built experiment into out_dir (created if missing); return the paths
+    {'controller', 'plant', 'structure', 'ssp'}."""
+    sc = exp.scenario
+    check_exportable(sc, system=True)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    controller = export_controller(exp, out_dir / f"{CONTROLLER}.fmu", fmi_version=2)
+    plant, outputs, inputs, values = _plant(sc, out_dir)
+    conns = _connections(outputs, inputs)
+    step = sc.mpc.dt / sc.simulation.substeps
+    structure = _write_xml(out_dir / "OspSystemStructure.xml", osp_structure(plant.name, conns, values, step))
+    ssd_root = ssd(f"usvx_{sc.name}", plant.name, conns, values, sc.simulation.duration, step)
+
+    def write_ssp(tmp: Path) -> None:
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
+            zf.writestr("SystemStructure.ssd", ET.tostring(ssd_root, encoding="UTF-8", xml_declaration=True))
+            zf.write(controller, f"resources/{controller.name}")
+            zf.write(plant, f"resources/{plant.name}")
+
+    ssp = atomic_write(out_dir / "system.ssp", write_ssp)
+    return {"controller": controller, "plant": plant, "structure": structure, "ssp": ssp}
