@@ -93,7 +93,7 @@ def scenario_steps(name: str) -> tuple[int, int, float]:
 class Slave:
     """An FMU instantiated for Co-Simulation through fmpy (FMI 2.0 or 3.0), values by name."""
 
-    def __init__(self, path: Path, name: str, log: list | None = None):
+    def __init__(self, path: Path, name: str, log: list | None = None, values: dict | None = None):
         md = fmpy.read_model_description(str(path))
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
         self.fmi3 = md.fmiVersion.startswith("3")
@@ -124,6 +124,11 @@ class Slave:
             self.s.instantiate(callbacks=callbacks, loggingOn=log is not None)
             self.s.setupExperiment(startTime=0.0)
             self.s.enterInitializationMode()
+        for k, v in (values or {}).items():
+            if isinstance(v, bool):
+                self.s.setBoolean([self.vr[k]], [v])
+            else:
+                self.set([k], [v])
         self.s.exitInitializationMode()
 
     def get(self, *names) -> list[float]:
@@ -142,28 +147,48 @@ class Slave:
         self.s.freeInstance()
 
 
-def fmpy_master(controller: Path, plant: Path, n: int, h: float, jacobi: bool, every: int = 1, pose=None):
-    """Step both FMUs n times; the plant's pose (and the controller's status) every `every` steps.
-    pose(i, eta) -> the pose given to the controller (default: the plant's)."""
-    c, p = Slave(controller, "controller"), Slave(plant, "plant")
+def structure(folder: Path) -> tuple[list, list, dict]:
+    """From the exported OspSystemStructure.xml: (plant -> controller), (controller -> plant) variable
+    pairs and the plant's initial values."""
+    from xml.etree import ElementTree as ET
+
+    ns = {"o": "http://opensimulationplatform.com/MSMI/OSPSystemStructure"}
+    root = ET.parse(folder / "OspSystemStructure.xml").getroot()
+    to_ctrl, to_plant = [], []
+    for c in root.iterfind("o:Connections/o:VariableConnection", ns):
+        (a, av), (b, bv) = ((v.get("simulator"), v.get("name")) for v in c.iterfind("o:Variable", ns))
+        (to_ctrl if a == "plant" else to_plant).append((av, bv))
+    values = {}
+    for v in root.iterfind("o:Simulators/o:Simulator[@name='plant']/o:InitialValues/o:InitialValue", ns):
+        (typed,) = list(v)
+        text = typed.get("value")
+        values[v.get("variable")] = text == "true" if typed.tag.endswith("Boolean") else float(text)
+    return to_ctrl, to_plant, values
+
+
+def fmpy_master(folder: Path, n: int, h: float, jacobi: bool, every: int = 1, controller: Path | None = None):
+    """Step the exported controller and plant of `folder` n times, wired as its OspSystemStructure.xml says;
+    the plant's pose every `every` steps and the controller's status after each step."""
+    to_ctrl, to_plant, values = structure(folder)
+    c, p = Slave(controller or folder / "controller.fmu", "controller"), Slave(folder / "plant.fmu", "plant", values=values)
     traj, status = [], []
-    command = c.get(*COMMAND)
+    command = c.get(*(b for b, _ in to_plant))
     try:
         for i in range(n + 1):
-            eta = p.get(*POSE)
+            meas = p.get(*(a for a, _ in to_ctrl))
             if i % every == 0:
-                traj.append(eta)
+                traj.append(p.get(*POSE))
             if i == n:
                 break
-            c.set(POSE, eta if pose is None else pose(i, eta))
+            c.set([b for _, b in to_ctrl], meas)
             if not jacobi:
-                command = c.get(*COMMAND)
-            p.set(COMMAND, command)
+                command = c.get(*(b for b, _ in to_plant))
+            p.set([b for _, b in to_plant], command)
             c.step(i * h, h)
             p.step(i * h, h)
             status.append(c.get("status")[0])
             if jacobi:
-                command = c.get(*COMMAND)
+                command = c.get(*(b for b, _ in to_plant))
     finally:
         c.close()
         p.close()
@@ -221,7 +246,7 @@ def test_the_binary_needs_no_python_and_no_casadi(systems, tmp_path):
 def test_gauss_seidel_master_reproduces_usvx_run(systems, usvx_runs, name):
     S, n, h = scenario_steps(name)
     folder = systems[name]
-    traj, status = fmpy_master(folder / "controller.fmu", folder / "plant.fmu", n, h, jacobi=False, every=S)
+    traj, status = fmpy_master(folder, n, h, jacobi=False, every=S)
     ref = usvx_runs[name]
     assert traj.shape == ref.shape
     assert np.abs(traj - ref).max() <= 1e-9
@@ -230,7 +255,7 @@ def test_gauss_seidel_master_reproduces_usvx_run(systems, usvx_runs, name):
 
 def test_fmi3_controller_reproduces_usvx_run(systems, usvx_runs, fmu3):
     S, n, h = scenario_steps("paper")
-    traj, _ = fmpy_master(fmu3, systems["paper"] / "plant.fmu", n, h, jacobi=False, every=S)
+    traj, _ = fmpy_master(systems["paper"], n, h, jacobi=False, every=S, controller=fmu3)
     assert np.abs(traj - usvx_runs["paper"]).max() <= 1e-9
 
 
@@ -284,7 +309,7 @@ def test_jacobi_masters_agree_and_differ_from_usvx_by_the_step_delay(systems, us
 
     S, n, h = scenario_steps(name)
     folder = systems[name]
-    ours, _ = fmpy_master(folder / "controller.fmu", folder / "plant.fmu", n, h, jacobi=True)
+    ours, _ = fmpy_master(folder, n, h, jacobi=True)
     osp, osp_status = libcosim_run(CosimExecution.from_osp_config_file(str(folder / "OspSystemStructure.xml")), n)
     ssp, _ = libcosim_run(CosimExecution.from_ssp_file(str(folder / "system.ssp")), n)
     ours = ours[1:]
@@ -436,10 +461,90 @@ def test_what_cannot_be_exported_exits_2_naming_the_field(tmp_path):
     proc = usvx("export-controller", ROOT / "scenarios" / "paper_random_offset_free.yaml", "--out", tmp_path / "c.fmu")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert "controller.kind" in proc.stderr and "allowed: tube, nominal" in proc.stderr
-    proc = usvx("export-controller", ROOT / "scenarios" / "cosim_vessel_forces.yaml", "--out", tmp_path / "c.fmu")
-    assert proc.returncode == 2 and "plant.velocity_loop" in proc.stderr, proc.stderr
-    proc = usvx("export-system", ROOT / "scenarios" / "dp_ship_hold.yaml", "--out", tmp_path / "sys")
-    assert proc.returncode == 2 and ("plant.kind" in proc.stderr or "plant.velocity_loop" in proc.stderr), proc.stderr
+    data = scenario_data("paper")
+    data["controller"] = {"kind": "nmpc"}
+    nmpc = tmp_path / "in" / "nmpc.yaml"
+    nmpc.parent.mkdir()
+    nmpc.write_text(yaml.safe_dump(data))
+    proc = usvx("export-system", nmpc, "--out", tmp_path / "sys")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert re.search(r"nmpc\.yaml:\d+: controller\.kind: 'nmpc' cannot be exported", proc.stderr), proc.stderr
     proc = usvx("export-controller", ROOT / "scenarios" / "paper.yaml", "--out", tmp_path / "c.fmu", "--fmi", "4")
     assert proc.returncode == 2 and "allowed: 2, 3" in proc.stderr
-    assert not list(tmp_path.iterdir())
+    proc = usvx("export-system", ROOT / "scenarios" / "paper.yaml", "--out", nmpc)
+    assert proc.returncode == 2 and "exists and is not a folder" in proc.stderr
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["in", "nmpc.yaml"]
+
+
+# ------------------------------------------------------------------------------ force-driven plants
+@pytest.fixture(scope="module")
+def forces_system(vessel_fmu, tmp_path_factory) -> tuple[Path, dict]:
+    """scenarios/cosim_vessel_forces.yaml (CyberShip II behind the velocity loop), 10 s, on the session's
+    vessel FMU: the scenario data and its `usvx export-system` folder."""
+    folder = tmp_path_factory.mktemp("forces")
+    data = scenario_data("cosim_vessel_forces")
+    data["plant"].update(fmu=str(vessel_fmu), isolation="none")
+    data["simulation"]["duration"] = 10.0
+    data.pop("calibration", None)
+    path = folder / "forces.yaml"
+    path.write_text(yaml.safe_dump(data))
+    proc = usvx("export-system", path, "--out", folder / "system")
+    assert proc.returncode == 0, proc.stderr
+    return folder / "system", data
+
+
+def test_the_velocity_loop_inside_the_fmu_reproduces_usvx_run_on_cybership(forces_system):
+    folder, data = forces_system
+    sc = Scenario.model_validate(data)
+    res = run(build(sc))
+    assert res.error is None
+    S = sc.simulation.substeps
+    h, n = sc.mpc.dt / S, int(round(sc.simulation.duration / sc.mpc.dt)) * S
+    md = fmpy.read_model_description(str(folder / "controller.fmu"))
+    names = {v.name for v in md.modelVariables}
+    assert {"u_meas", "v_meas", "r_meas", "tau_X", "tau_Y", "tau_N"} <= names
+    to_ctrl, to_plant, values = structure(folder)
+    assert ("u", "u_meas") in to_ctrl and ("tau_X", "X") in to_plant and values["force_input"] is True
+    traj, status = fmpy_master(folder, n, h, jacobi=False, every=S)
+    assert np.abs(traj - res.timeseries[list(POSE)].to_numpy()).max() <= 1e-9
+    assert set(status) == {0.0}
+
+
+def test_dp_ship_drop_in_runs_in_libcosim_and_holds_like_usvx(tmp_path):
+    """The OSP DP-ship demonstrator with usvx's controller FMU (velocity loop inside) in place of its DP
+    controller, run by libcosim alone, against `usvx run scenarios/dp_ship_hold.yaml` for 60 s."""
+    if not os.environ.get("USVX_DP_SHIP"):
+        pytest.skip("USVX_DP_SHIP is not set: export USVX_DP_SHIP=/path/to/osp-dp-ship (the OSP DP-ship FMUs)")
+    need_module("libcosimpy", "pip install -e .")
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimObserver import CosimObserver
+
+    from usvx.spec.scenario import load_scenario
+
+    proc = usvx("export-system", ROOT / "scenarios" / "dp_ship_hold.yaml", "--out", tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert not (tmp_path / "system.ssp").exists() and not (tmp_path / "plant.fmu").exists()
+    sc, _ = load_scenario(ROOT / "scenarios" / "dp_ship_hold.yaml")
+    sc.simulation.duration = 60.0
+    sc.plant.isolation = "none"
+    ref = run(build(sc)).timeseries[list(POSE)].to_numpy()  # NLPobserver.y_hat at the samples
+
+    execution = CosimExecution.from_osp_config_file(str(tmp_path / "OspSystemStructure.xml"))
+    observer = CosimObserver.create_last_value()
+    execution.add_observer(observer)
+    index = {s.name.decode(): s.index for s in execution.slave_infos()}
+    obs_refs = {v.name.decode(): v.reference for v in execution.slave_variables(index["NLPobserver"])}
+    ctrl_refs = {v.name.decode(): v.reference for v in execution.slave_variables(index["controller"])}
+    base, per_sample = 0.04, int(round(sc.mpc.dt / 0.04))
+    traj, status = [], []
+    for i in range(1, int(round(60.0 / base)) + 1):
+        assert execution.step()
+        if i % per_sample == 0:
+            traj.append(observer.last_real_values(index["NLPobserver"], [obs_refs[f"y_hat[{k}]"] for k in (1, 2, 3)]))
+            status.append(observer.last_real_values(index["controller"], [ctrl_refs["status"]])[0])
+    traj = np.array(traj)
+    assert set(status) == {0.0}
+    gap = np.abs(traj - ref[1:len(traj) + 1]).max(axis=0)
+    # libcosim applies each force demand one controller step (0.2 s) later than usvx does
+    assert np.all(gap <= [0.02, 0.005, 1e-4]), gap
+    assert np.abs(traj[:, :2]).max() <= 0.5  # it holds position (usvx's own run: 0.27 m)

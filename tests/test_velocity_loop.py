@@ -220,3 +220,26 @@ def test_the_slew_limit_bounds_each_change_and_freezes_the_integrator():
         prev = tau
     assert np.allclose(np.abs(prev), rate * h * 40)  # it slewed at the limit all along
     assert np.allclose(loop.integral, 0.0)  # and never integrated: the error pushed into the limit throughout
+
+
+@pytest.mark.parametrize("frames", [("body", "body"), ("earth", "earth")])
+def test_the_casadi_loop_of_the_controller_fmu_equals_the_numpy_loop(frames):
+    """loop_function (what the controller FMU compiles) against VelocityLoop, step by step, through
+    saturation, the slew limit and frozen integration: the same formula, two evaluators."""
+    from usvx.control.velocity_loop import loop_function
+
+    design = VelocityLoopDesign.from_bandwidth(M_FULL, D_FULL, [5.0, 5.0, 10.0], [0.8, 0.8, 0.4], [0.02, 0.0, 0.01],
+                                               [2.0, 1.5, 0.5], *frames, force_rate_max=[20.0, 15.0, 10.0])
+    f, loop = loop_function(design), VelocityLoop(design)
+    rng = np.random.default_rng(7)
+    state, h = np.zeros(9), 0.02
+    saturated = 0
+    for k in range(300):
+        nu_c, nu_c_dot = rng.normal(0, 0.3, 3), rng.normal(0, 0.5, 3)
+        meas, psi = rng.normal(0, 0.3, 3), rng.uniform(-np.pi, np.pi)
+        expected = loop.force(nu_c, nu_c_dot, loop.body_velocity(meas, psi), psi, h)
+        force, state = (np.asarray(x).ravel() for x in f(nu_c, nu_c_dot, meas, psi, h, float(k == 0), state))
+        assert np.allclose(force, expected, rtol=0, atol=1e-12)
+        assert np.allclose(state, np.concatenate([loop.integral, loop.e_prev, loop.tau_prev]), rtol=0, atol=1e-12)
+        saturated += int(np.any(np.abs(expected) >= design.force_max - 1e-12))
+    assert saturated > 20  # the limits were exercised

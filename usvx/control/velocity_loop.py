@@ -56,8 +56,13 @@ class VelocityLoopDesign:
         return cls(M, D, kp, ki, kp * _per_axis(derivative_time), _per_axis(force_max), force_frame, velocity_frame,
                    rate)
 
-    def body_velocity(self, measured, psi: float) -> np.ndarray:
-        """nu (body) from the plant's velocity outputs: as they are, or R(psi)^T times earth-frame rates."""
+    def body_velocity(self, measured, psi, ops=None):
+        """nu (body) from the plant's velocity outputs: as they are, or R(psi)^T times earth-frame rates
+        (numpy; with ops the casadi module, CasADi expressions)."""
+        if ops is not None:
+            from ..model.vessel import rotation_sym
+
+            return measured if self.velocity_frame == "body" else rotation_sym(psi).T @ measured
         measured = np.asarray(measured, float)
         return measured if self.velocity_frame == "body" else rotation(psi).T @ measured
 
@@ -70,8 +75,63 @@ class VelocityLoopDesign:
         return cls(**{k: (np.asarray(v, float) if isinstance(v, list) else v) for k, v in d.items()})
 
 
+def loop_step(d: VelocityLoopDesign, state, nu_c, nu_c_dot, nu, psi, h, first, ops=None):
+    """One step of the loop, written once for numpy (ops None) and CasADi (ops: the casadi module, SX inputs).
+
+    state = (integral of e, last e, last force), each 3; first: 1 on the run's first step (no e_dot yet).
+    Returns the force to hold over the next h s (force frame) and the next state."""
+    integral, e_prev, tau_prev = state
+    if ops is None:
+        R, fmin, fmax, absolute = rotation(psi), np.minimum, np.maximum, np.abs
+        M, D, kp, ki, kd, fmax_ = d.M, d.D, d.kp, d.ki, d.kd, d.force_max
+
+        def unless(frozen, value):
+            return np.where(frozen, 0.0, value)
+    else:
+        from ..model.vessel import rotation_sym
+
+        R, fmin, fmax, absolute = rotation_sym(psi), ops.fmin, ops.fmax, ops.fabs
+        M, D, kp, ki, kd, fmax_ = (ops.DM(x) for x in (d.M, d.D, d.kp, d.ki, d.kd, d.force_max))
+
+        def unless(frozen, value):
+            return ops.if_else(frozen, 0.0, value)
+    e = nu_c - nu
+    e_dot = (1.0 - first) * (e - e_prev) / h
+    tau = M @ nu_c_dot + D @ nu_c + kp * e + ki * integral + kd * e_dot
+    if d.force_frame == "earth":
+        tau = R @ tau
+    lo, hi = -fmax_, fmax_
+    if d.force_rate_max is not None:  # the slew limit: what the actuator can change within h
+        rate = d.force_rate_max if ops is None else ops.DM(d.force_rate_max)
+        lo = fmax(lo, tau_prev - rate * h)
+        hi = fmin(hi, tau_prev + rate * h)
+    sat = fmin(fmax(tau, lo), hi)
+    excess = tau - sat
+    if d.force_frame == "earth":
+        excess = R.T @ excess
+    if ops is None:
+        frozen = (absolute(excess) > 0) & (excess * e > 0)  # integrating would push further into saturation
+    else:
+        frozen = ops.logic_and(absolute(excess) > 0, excess * e > 0)
+    return sat, (integral + unless(frozen, e * h), e, sat)
+
+
+def loop_function(d: VelocityLoopDesign, name: str = "velocity_loop"):
+    """loop_step as a CasADi Function (nu_c, nu_c_dot, measured, psi, h, first, state (9)) -> (force, state (9)):
+    measured is the plant's velocity output in the design's velocity frame, psi the measured heading."""
+    import casadi as ca
+
+    nu_c, nu_c_dot, meas, state = (ca.SX.sym(n, k) for n, k in (("nu_c", 3), ("nu_c_dot", 3), ("measured", 3),
+                                                                 ("state", 9)))
+    psi, h, first = ca.SX.sym("psi"), ca.SX.sym("h"), ca.SX.sym("first")
+    nu = d.body_velocity(meas, psi, ca)
+    force, nxt = loop_step(d, (state[0:3], state[3:6], state[6:9]), nu_c, nu_c_dot, nu, psi, h, first, ca)
+    return ca.Function(name, [nu_c, nu_c_dot, meas, psi, h, first, state], [force, ca.vertcat(*nxt)],
+                       ["nu_c", "nu_c_dot", "measured", "psi", "h", "first", "state"], ["force", "state_next"])
+
+
 class VelocityLoop:
-    """The loop's state (the integral of e and the last e) over a run; construct once per run."""
+    """The loop's state (the integral of e, the last e and the last force) over a run; construct once per run."""
 
     def __init__(self, design: VelocityLoopDesign):
         self.design = design
@@ -85,24 +145,9 @@ class VelocityLoop:
 
     def force(self, nu_c, nu_c_dot, nu, psi: float, h: float) -> np.ndarray:
         """The force to hold over the next step of h s (force frame), and the integrator's update."""
-        d = self.design
-        nu_c, nu = np.asarray(nu_c, float), np.asarray(nu, float)
-        e = nu_c - nu
-        e_dot = np.zeros(3) if self.e_prev is None else (e - self.e_prev) / h
-        tau = d.M @ np.asarray(nu_c_dot, float) + d.D @ nu_c + d.kp * e + d.ki * self.integral + d.kd * e_dot
-        R = rotation(psi)
-        if d.force_frame == "earth":
-            tau = R @ tau
-        lo, hi = -d.force_max, d.force_max
-        if d.force_rate_max is not None:  # the slew limit: what the actuator can change within h
-            lo = np.maximum(lo, self.tau_prev - d.force_rate_max * h)
-            hi = np.minimum(hi, self.tau_prev + d.force_rate_max * h)
-        sat = np.clip(tau, lo, hi)
-        excess = tau - sat
-        if d.force_frame == "earth":
-            excess = R.T @ excess
-        frozen = (np.abs(excess) > 0) & (excess * e > 0)  # integrating would push further into saturation
-        self.integral = self.integral + np.where(frozen, 0.0, e * h)
-        self.e_prev = e
-        self.tau_prev = sat
+        first = self.e_prev is None
+        state = (self.integral, np.zeros(3) if first else self.e_prev, self.tau_prev)
+        sat, (self.integral, self.e_prev, self.tau_prev) = loop_step(
+            self.design, state, np.asarray(nu_c, float), np.asarray(nu_c_dot, float), np.asarray(nu, float), psi, h,
+            1.0 if first else 0.0)
         return sat

@@ -7,7 +7,10 @@ the fallback of Theorem 1 (usvx/fmi/c/usvx_controller.c), and the scenario's ref
 grid. It needs neither Python nor CasADi at run time.
 
 Variables (value reference = position in variables()): time; inputs x, y, psi; outputs u, v, r, ebar_x,
-ebar_y, ebar_psi, ref_x, ref_y, ref_psi, status, solve_time, cost; the fixed parameter dt.
+ebar_y, ebar_psi, ref_x, ref_y, ref_psi, status, solve_time, cost; the fixed parameter dt. With the scenario's
+plant.velocity_loop (a force-driven plant, docs/method.md section 6.4) the FMU holds the loop too: further
+inputs, the measured velocity (x_dot, y_dot, psi_dot in the earth frame or u_meas, v_meas, r_meas in the
+body frame), and outputs tau_X, tau_Y, tau_N (the force demand, in the loop's force frame).
 """
 from __future__ import annotations
 
@@ -21,8 +24,10 @@ import numpy as np
 
 from ..control.law import ancillary as ancillary_law
 from ..control.linearization import K_sym
-from ..control.mpc import NU, NX, TubeMpc, window_width
+from ..control.mpc import NX, TubeMpc, window_width
+from ..control.velocity_loop import loop_function
 from ..errors import FieldError
+from ..experiment.build import velocity_loop_design
 from ..model.vessel import UNITS
 from ..plant.builtin import nominal_function
 from .export import (GCC_FLAGS, PLATFORM, TEMPLATES, ExportError, Var, compile_c, copy_fmi_headers, identifier_of,
@@ -36,14 +41,28 @@ STATUS = {0: "ok", 1: "fallback", 2: "failed"}
 AXES = ("x", "y", "psi")
 
 
-def variables(pose0, dt: float) -> list[Var]:
-    """All variables, in value-reference order (usvx_config.h gets the same numbering)."""
+def velocity_inputs(loop) -> tuple[str, ...]:
+    """The names of the measured-velocity inputs of a loop design (none without a loop)."""
+    if loop is None:
+        return ()
+    return ("x_dot", "y_dot", "psi_dot") if loop.velocity_frame == "earth" else ("u_meas", "v_meas", "r_meas")
+
+
+def variables(pose0, dt: float, loop=None) -> list[Var]:
+    """All variables, in value-reference order (usvx_config.h gets the same numbering); loop: the
+    VelocityLoopDesign of a force-driven plant, or None."""
     ax_units = [UNITS[a] for a in AXES]
     nu_units = [UNITS[n] for n in ("u", "v", "r")]
+    frame = loop.force_frame if loop else ""
+    vel = [Var(n, "input", "continuous", un, f"Measured velocity {n}, {loop.velocity_frame} frame", 0.0)
+           for n, un in zip(velocity_inputs(loop), nu_units)]
+    forces = [Var(f"tau_{a}", "output", "continuous", un, f"Force demand {a} of the velocity loop, {frame} frame")
+              for a, un in zip(("X", "Y", "N"), ("N", "N", "N.m"))] if loop else []
     return [
         Var("time", "independent", "continuous", "s", "Simulation time"),
         *(Var(a, "input", "continuous", un, f"Measured {q} {a}, earth frame", float(p))
           for a, un, q, p in zip(AXES, ax_units, ("position", "position", "heading"), pose0)),
+        *vel,
         *(Var(n, "output", "continuous", un, f"Velocity command {n}, body frame: nu_bar + omega_bar + K (e - e_bar)")
           for n, un in zip(("u", "v", "r"), nu_units)),
         *(Var(f"ebar_{a}", "output", "continuous", un, f"Nominal error e_bar*(t) on {a}, earth frame")
@@ -54,14 +73,15 @@ def variables(pose0, dt: float) -> list[Var]:
             "2 failed (a non-finite pose, or no plan to fall back on)"),
         Var("solve_time", "output", "discrete", "s", "Wall time of the last QP (data and DAQP)"),
         Var("cost", "output", "discrete", "", "Optimal cost of the last QP (NaN when it failed)"),
+        *forces,
         Var("dt", "parameter", "fixed", "s", "Sample time of the MPC (fixed at export)", float(dt)),
     ]
 
 
-def functions(mpc: TubeMpc, Lambda, dt: float, substeps: int) -> list[ca.Function]:
+def functions(mpc: TubeMpc, Lambda, dt: float, substeps: int, loop=None) -> list[ca.Function]:
     """usvx_ctrl_step(e, ref) -> (x, cost, viol, empty): the QP's data and its solve; usvx_ctrl_nominal
     (e_bar0, omega_bar, nodes) -> e_bar*(t) at the substeps; usvx_ctrl_law(omega_bar, e, e_bar, on,
-    (psi_bar, u_bar, v_bar)) -> omega of eq. 27."""
+    (psi_bar, u_bar, v_bar)) -> omega of eq. 27; with a loop design, usvx_ctrl_loop (loop_function)."""
     e, ref = ca.MX.sym("e", NX), ca.MX.sym("ref", 4, window_width(mpc.problem.horizon))
     step = ca.Function("usvx_ctrl_step", [e, ref], list(mpc.step(e, ref)), ["e", "ref"], ["x", "cost", "viol", "empty"])
     nom = nominal_function(dt, substeps)
@@ -72,14 +92,14 @@ def functions(mpc: TubeMpc, Lambda, dt: float, substeps: int) -> list[ca.Functio
     omega = ancillary_law(wbar, K_sym(np.asarray(Lambda, float), ref3[0], ref3[1], ref3[2]), ev, ebar, on)
     law = ca.Function("usvx_ctrl_law", [wbar, ev, ebar, on, ref3], [omega], ["omega_bar", "e", "e_bar", "on", "ref3"],
                       ["omega"])
-    return [step, nominal, law]
+    return [step, nominal, law] + ([loop_function(loop, "usvx_ctrl_loop")] if loop is not None else [])
 
 
 # ------------------------------------------------------------------------------ XML
 def model_description(vars_: list[Var], fmi_version: int, model_name: str, identifier: str, token: str,
                       description: str, stop_time: float, step: float) -> ET.Element:
-    """The modelDescription.xml tree (FMI 2.0 or 3.0, Co-Simulation). Outputs depend on the inputs (direct
-    feedthrough) except the reference, which depends on time only."""
+    """The modelDescription.xml tree (FMI 2.0 or 3.0, Co-Simulation). Outputs depend on the pose (direct
+    feedthrough), the force demand on the measured velocity too, the reference on time only."""
     fmi2 = fmi_version == 2
     ref = (lambda i: str(i + 1)) if fmi2 else str  # FMI 2: 1-based indices; FMI 3: value references
     root = ET.Element("fmiModelDescription", {
@@ -112,11 +132,13 @@ def model_description(vars_: list[Var], fmi_version: int, model_name: str, ident
             ET.SubElement(mv, "Float64", {**attrs, **typed})
     ms = ET.SubElement(root, "ModelStructure")
     inputs = [i for i, v in enumerate(vars_) if v.causality == "input"]
+    pose = [i for i in inputs if vars_[i].name in AXES]
     outputs = [i for i, v in enumerate(vars_) if v.causality == "output"]
     for group, tag in (("Outputs", "Output"), ("InitialUnknowns", "InitialUnknown")):
         parent = ET.SubElement(ms, group) if fmi2 else ms
-        for i in outputs:
-            deps = [] if vars_[i].name.startswith("ref_") else inputs
+        for i in outputs:  # the force demand also depends on the measured velocity; the reference on time only
+            name = vars_[i].name
+            deps = [] if name.startswith("ref_") else inputs if name.startswith("tau_") else pose
             ET.SubElement(parent, "Unknown" if fmi2 else tag,
                           {"index" if fmi2 else "valueReference": ref(i), "dependencies": " ".join(ref(j) for j in deps)})
     ET.indent(root)
@@ -131,12 +153,13 @@ def _casadi_dir() -> Path:
     return Path(ca.__file__).parent
 
 
-def generate_c(exp, mpc: TubeMpc, vars_: list[Var], fmi_version: int, identifier: str, token: str, dest: Path) -> None:
+def generate_c(exp, mpc: TubeMpc, loop, vars_: list[Var], fmi_version: int, identifier: str, token: str,
+               dest: Path) -> None:
     """Write the C sources (the FMI wrapper, the controller, the generated functions, the reference table)."""
     sc, pb = exp.scenario, exp.problem
     S = sc.simulation.substeps
     cg = ca.CodeGenerator("usvx_ctrl.c", {"with_header": True})
-    for f in functions(mpc, pb.Lambda, pb.dt, S):
+    for f in functions(mpc, pb.Lambda, pb.dt, S, loop):
         cg.add(f)
     cg.generate(str(dest) + "/")
     table = np.column_stack([exp.ref.eta_bar, exp.ref.nu_bar])
@@ -157,7 +180,9 @@ def generate_c(exp, mpc: TubeMpc, vars_: list[Var], fmi_version: int, identifier
         f"#define UC_ANCILLARY {1.0 if sc.controller.kind == 'tube' else 0.0!r}",
         "#define UC_POSE0 {" + ", ".join(float(p).hex() for p in sc.vessel.initial_pose) + "}",
         f"#define UC_VR_TIME {vr['time']}", f"#define UC_VR_POSE {vr['x']}", f"#define UC_VR_OUT {vr['u']}",
-        f"#define UC_N_OUT {n_out}", f"#define UC_VR_DT {vr['dt']}",
+        f"#define UC_N_OUT {n_out}", f"#define UC_VR_DT {vr['dt']}", f"#define UC_LOOP {int(loop is not None)}",
+        *([f"#define UC_VR_VEL {vr[velocity_inputs(loop)[0]]}", f"#define UC_OUT_TAU {vr['tau_X'] - vr['u']}"]
+          if loop is not None else []),
         *(f"#define UC_OUT_{k} {vr[n] - vr['u']}" for k, n in
           (("NU", "u"), ("EBAR", "ebar_x"), ("REF", "ref_x"), ("STATUS", "status"), ("SOLVE", "solve_time"),
            ("COST", "cost"))),
@@ -168,19 +193,13 @@ def generate_c(exp, mpc: TubeMpc, vars_: list[Var], fmi_version: int, identifier
     copy_fmi_headers(fmi_version, dest)
 
 
-def check_exportable(sc, system: bool = False) -> None:
+def check_exportable(sc, system: bool = False) -> None:  # noqa: ARG001 (system: the same rules today)
     """What the controller FMU (and, with system, export-system) cannot hold, as FieldErrors naming the field;
     checked on the scenario alone, before anything is built."""
     if sc.controller.kind not in KINDS:
         raise FieldError("controller.kind", f"'{sc.controller.kind}' cannot be exported as an FMU yet (allowed: "
                          f"{', '.join(KINDS)}): offset_free needs its disturbance observer inside the FMU, nmpc its "
                          "SQP iterations, feedback has no MPC")
-    if sc.plant.velocity_loop is not None:
-        raise FieldError("plant.velocity_loop", "the exported controller commands body velocities u, v, r; a "
-                         "force-driven plant needs the velocity loop inside the FMU, which is not exported yet")
-    if system and sc.plant.kind not in ("builtin", "fmu"):
-        raise FieldError("plant.kind", f"export-system takes plant.kind builtin or fmu, not {sc.plant.kind!r}: a system "
-                         "plant is already a structure of FMUs; add the controller FMU to it")
 
 
 def export_controller(exp, out: Path, fmi_version: int = 2, model_name: str | None = None) -> Path:
@@ -196,7 +215,8 @@ def export_controller(exp, out: Path, fmi_version: int = 2, model_name: str | No
     if out.is_dir():
         out = out / f"{identifier}.fmu"
     mpc = TubeMpc(exp.problem, "daqp")  # DAQP: the QP plugin whose generated C is linked here
-    vars_ = variables(sc.vessel.initial_pose, exp.problem.dt)
+    loop = velocity_loop_design(sc.plant.velocity_loop) if sc.plant.velocity_loop is not None else None
+    vars_ = variables(sc.vessel.initial_pose, exp.problem.dt, loop)
     step = exp.problem.dt / sc.simulation.substeps
     description = (f"usvx {sc.controller.kind} MPC of scenario '{sc.name}' (N = {exp.problem.horizon}, "
                    f"dt = {exp.problem.dt:g} s, DAQP): pose in, velocity command out")
@@ -209,10 +229,10 @@ def export_controller(exp, out: Path, fmi_version: int = 2, model_name: str | No
         src.mkdir()
         draft = ET.tostring(model_description(vars_, fmi_version, model_name, identifier, "", description,
                                               sc.simulation.duration, step))
-        generate_c(exp, mpc, vars_, fmi_version, identifier, "", src)
+        generate_c(exp, mpc, loop, vars_, fmi_version, identifier, "", src)
         code = b"".join((src / f).read_bytes() for f in SOURCES)
         token = token_of(draft, code, (TEMPLATES / f"fmi{fmi_version}.c").read_bytes())
-        generate_c(exp, mpc, vars_, fmi_version, identifier, token, src)
+        generate_c(exp, mpc, loop, vars_, fmi_version, identifier, token, src)
         md = model_description(vars_, fmi_version, model_name, identifier, token, description,
                                sc.simulation.duration, step)
         ET.ElementTree(md).write(root / "modelDescription.xml", encoding="UTF-8", xml_declaration=True)

@@ -6,7 +6,11 @@ files that connect them, for co-simulation masters that own time.
     DIR/OspSystemStructure.xml libcosim (OSP): both FMUs, the connections, the base step dt / substeps
     DIR/system.ssp             SSP 1.0 (SystemStructure.ssd and the FMUs in resources/): libcosim, ecos
 
-FMI 2.0 Co-Simulation, the version that libcosim, ecos and fmpy all run.
+FMI 2.0 Co-Simulation, the version that libcosim, ecos and fmpy all run. For `plant.kind: system` (a
+structure of FMUs, e.g. the OSP DP-ship demonstrator without its DP controller) the written
+OspSystemStructure.xml is the scenario's, with the controller FMU added in the place usvx took (its
+pose and velocity inputs from the mapped outputs, its forces into the mapped inputs, stepped every
+dt / substeps) and the other FMUs' sources made absolute; those FMUs are not copied and no SSP is written.
 """
 from __future__ import annotations
 
@@ -17,7 +21,7 @@ from xml.etree import ElementTree as ET
 
 from ..errors import FieldError
 from ..io.atomic import atomic_write
-from .controller import check_exportable, export_controller
+from .controller import check_exportable, export_controller, velocity_inputs
 from .export import export_fmu
 
 __all__ = ["export_system", "OSP_NS", "SSD_NS", "SSC_NS"]
@@ -31,7 +35,8 @@ PLANT = "plant"
 
 
 def _plant(sc, out_dir: Path) -> tuple[Path, dict, dict, dict]:
-    """The plant FMU in out_dir, its {x, y, psi} outputs, {u, v, r} inputs and initial values."""
+    """The plant FMU in out_dir, its {x, y, psi} outputs, {u, v, r} inputs and initial values (with a
+    velocity loop: the outputs also map the controller's velocity inputs, the inputs its forces)."""
     kind = sc.plant.kind
     if kind == "builtin":
         path = export_fmu(sc, out_dir / f"{PLANT}.fmu", fmi_version=2)
@@ -47,17 +52,36 @@ def _plant(sc, out_dir: Path) -> tuple[Path, dict, dict, dict]:
                          f"{md.fmiVersion} with {', '.join(interfaces(md)) or 'no'} interface")
     path = out_dir / f"{PLANT}.fmu"
     shutil.copyfile(src, path)
-    values = dict(sc.plant.parameters or {})
+    outputs, inputs = dict(sc.plant.outputs), dict(sc.plant.inputs)
+    vl = sc.plant.velocity_loop
+    if vl is not None:
+        outputs.update(zip(velocity_inputs(vl), (vl.velocity[k] for k in ("u", "v", "r"))))
+        inputs = {f"tau_{k}": vl.forces[k] for k in ("X", "Y", "N")}
+    types = {v.name: v.type for v in md.modelVariables}
+    raw = dict(sc.plant.parameters or {})
     for i, a in enumerate(("x", "y", "psi")):
         if sc.plant.pose_parameters and a in sc.plant.pose_parameters:
-            values[sc.plant.pose_parameters[a]] = float(sc.vessel.initial_pose[i])
-    return path, dict(sc.plant.outputs), dict(sc.plant.inputs), values
+            raw[sc.plant.pose_parameters[a]] = float(sc.vessel.initial_pose[i])
+    values = {k: typed(types.get(k, "Real"), v) for k, v in raw.items()}
+    return path, outputs, inputs, values
+
+
+def typed(fmi_type: str, value) -> tuple[str, str]:
+    """(element name, value text) of an initial value in OspSystemStructure and SSP terms."""
+    if fmi_type == "Boolean":
+        return "Boolean", "true" if value else "false"
+    if fmi_type in ("Integer", "Enumeration"):
+        return "Integer", str(int(value))
+    if fmi_type == "String":
+        return "String", str(value)
+    return "Real", repr(float(value))
 
 
 def _connections(outputs: dict, inputs: dict) -> list[tuple[str, str, str, str]]:
-    """(source instance, variable, sink instance, variable): the pose to the controller, the command back."""
-    return ([(PLANT, outputs[a], CONTROLLER, a) for a in ("x", "y", "psi")]
-            + [(CONTROLLER, n, PLANT, inputs[n]) for n in ("u", "v", "r")])
+    """(source instance, variable, sink instance, variable): the pose (and the velocity) to the controller,
+    the command (or the force) back; outputs, inputs: controller variable -> plant variable."""
+    return ([(PLANT, var, CONTROLLER, name) for name, var in outputs.items()]
+            + [(CONTROLLER, name, PLANT, var) for name, var in inputs.items()])
 
 
 def osp_structure(plant_file: str, conns, values: dict, step: float) -> ET.Element:
@@ -71,8 +95,8 @@ def osp_structure(plant_file: str, conns, values: dict, step: float) -> ET.Eleme
     plant = ET.SubElement(sims, "Simulator", name=PLANT, source=plant_file)
     if values:
         init = ET.SubElement(plant, "InitialValues")
-        for name, v in values.items():
-            ET.SubElement(ET.SubElement(init, "InitialValue", variable=name), "Real", value=repr(float(v)))
+        for name, (kind, text) in values.items():
+            ET.SubElement(ET.SubElement(init, "InitialValue", variable=name), kind, value=text)
     cons = ET.SubElement(root, "Connections")
     for a, av, b, bv in conns:
         c = ET.SubElement(cons, "VariableConnection")
@@ -108,8 +132,8 @@ def ssd(name: str, plant_file: str, conns, values: dict, stop: float, step: floa
             ET.register_namespace("ssv", ns)
             pset = ET.SubElement(pvalues, f"{{{ns}}}ParameterSet", version="1.0", name="initial")
             params = ET.SubElement(pset, f"{{{ns}}}Parameters")
-            for var, v in values.items():
-                ET.SubElement(ET.SubElement(params, f"{{{ns}}}Parameter", name=var), f"{{{ns}}}Real", value=repr(float(v)))
+            for var, (kind, text) in values.items():
+                ET.SubElement(ET.SubElement(params, f"{{{ns}}}Parameter", name=var), f"{{{ns}}}{kind}", value=text)
     connections = ET.SubElement(system, d + "Connections")
     for a, av, b, bv in conns:
         ET.SubElement(connections, d + "Connection", startElement=a, startConnector=av, endElement=b, endConnector=bv)
@@ -126,17 +150,56 @@ def _write_xml(path: Path, root: ET.Element) -> Path:
     return atomic_write(path, lambda tmp: ET.ElementTree(root).write(tmp, encoding="UTF-8", xml_declaration=True))
 
 
-def export_system(exp, out_dir: Path) -> dict[str, Path]:
+def system_structure(sc, controller: Path, step: float) -> ET.Element:
+    """The scenario's system structure with the controller FMU in usvx's place (plant.kind: system)."""
+    from .system import load_structure
+
+    st = load_structure(sc.plant.structure, sc.plant.fmu_dir)
+    root = ET.fromstring(ET.tostring(st.tree.getroot()) if hasattr(st.tree, "getroot") else ET.tostring(st.tree))
+    ns = root.tag.split("}")[0] + "}" if root.tag.startswith("{") else ""
+    ET.register_namespace("", ns.strip("{}"))
+    sims = root.find(f"{ns}Simulators")
+    for sim in sims.findall(f"{ns}Simulator"):
+        sim.set("source", str(Path(st.instances[sim.get("name")]).resolve()))
+    if CONTROLLER in st.instances:
+        raise FieldError("plant.structure", f"{st.path}: it has an instance named {CONTROLLER!r} already")
+    ET.SubElement(sims, f"{ns}Simulator", name=CONTROLLER, source=controller.name, stepSize=repr(step))
+    cons = root.find(f"{ns}Connections")
+    if cons is None:
+        cons = ET.SubElement(root, f"{ns}Connections")
+    vl = sc.plant.velocity_loop
+    outputs = {a: sc.plant.outputs[a] for a in ("x", "y", "psi")}
+    inputs = {n: sc.plant.inputs[n] for n in ("u", "v", "r")} if vl is None else {}
+    if vl is not None:
+        outputs.update(zip(velocity_inputs(vl), (vl.velocity[k] for k in ("u", "v", "r"))))
+        inputs = {f"tau_{k}": vl.forces[k] for k in ("X", "Y", "N")}
+    pairs = ([(*outputs[n].split(".", 1), CONTROLLER, n) for n in outputs]
+             + [(CONTROLLER, n, *inputs[n].split(".", 1)) for n in inputs])
+    for a, av, b, bv in pairs:
+        c = ET.SubElement(cons, f"{ns}VariableConnection")
+        ET.SubElement(c, f"{ns}Variable", simulator=a, name=av)
+        ET.SubElement(c, f"{ns}Variable", simulator=b, name=bv)
+    root.insert(0, ET.Comment(f" written by usvx export-system from {st.path}: the controller FMU (tube MPC and "
+                              "velocity loop) in the place usvx took "))
+    ET.indent(root)
+    return root
+
+
+def export_system(exp, out_dir: Path) -> dict[str, Path | None]:
     """Write the closed loop of a built experiment into out_dir (created if missing); return the paths
-    {'controller', 'plant', 'structure', 'ssp'}."""
+    {'controller', 'plant', 'structure', 'ssp'} (plant and ssp None for a system plant)."""
     sc = exp.scenario
     check_exportable(sc, system=True)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     controller = export_controller(exp, out_dir / f"{CONTROLLER}.fmu", fmi_version=2)
+    step = sc.mpc.dt / sc.simulation.substeps
+    if sc.plant.kind == "system":
+        root = system_structure(sc, controller, step)
+        structure = _write_xml(out_dir / "OspSystemStructure.xml", root)
+        return {"controller": controller, "plant": None, "structure": structure, "ssp": None}
     plant, outputs, inputs, values = _plant(sc, out_dir)
     conns = _connections(outputs, inputs)
-    step = sc.mpc.dt / sc.simulation.substeps
     structure = _write_xml(out_dir / "OspSystemStructure.xml", osp_structure(plant.name, conns, values, step))
     ssd_root = ssd(f"usvx_{sc.name}", plant.name, conns, values, sc.simulation.duration, step)
 

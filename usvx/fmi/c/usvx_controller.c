@@ -190,6 +190,29 @@ static int evaluate(UsvxModel *m, const char **msg) {
         *msg = "a generated function failed (out of memory?)";
         return -1;
     }
+#if UC_LOOP
+    {   /* the force that the velocity loop holds over the coming step: usvx.fmi.session.run_interval's rule */
+        long nh = lround(m->h / HSUB), jn = ((n + nh) % UC_S == 0) ? j + 2 * nh : j + 3 * nh;
+        double nu_c[3], nu_c_dot[3], first = m->loop_started ? 0.0 : 1.0, hh = m->h;
+        if (jn >= UC_N_NODES) jn = UC_N_NODES - 1;
+        for (c = 0; c < 3; c++) {
+            nu_c[c] = usvx_reference[jm][3 + c] + omega[c];
+            nu_c_dot[c] = (usvx_reference[jn][3 + c] - usvx_reference[jm][3 + c]) / hh;
+        }
+        if (finite && finite3(m->vel)) {
+            const double *in[7] = {nu_c, nu_c_dot, m->vel, &m->pose[2], &hh, &first, m->loop_state};
+            double *out[2] = {m->out + UC_OUT_TAU, m->loop_next};
+            if (CALL(usvx_ctrl_loop, 7, 2, in, out)) { *msg = "a generated function failed (out of memory?)"; return -1; }
+        } else {  /* hold the last force, freeze the loop */
+            memcpy(m->loop_next, m->loop_state, sizeof(m->loop_next));
+            memcpy(m->out + UC_OUT_TAU, m->loop_state + 6, 3 * sizeof(double));
+            if (finite) {
+                m->out[UC_OUT_STATUS] = 2.0;
+                say(m, "t = %g s: the velocity input is not finite (%s); holding the last force", m->time, "NaN or inf");
+            }
+        }
+    }
+#endif
     for (c = 0; c < 3; c++) {
         m->out[UC_OUT_NU + c] = usvx_reference[jm][3 + c] + omega[c];
         m->out[UC_OUT_EBAR + c] = m->cur.traj[3 * i + c];
@@ -224,6 +247,10 @@ int usvx_do_step(UsvxModel *m, double t0, double h, const char **msg) {
     }
     m->time = (double)(n0 + nh) * HSUB;
     m->h = h;
+#if UC_LOOP
+    memcpy(m->loop_state, m->loop_next, sizeof(m->loop_state));
+    m->loop_started = 1;
+#endif
     return 0;
 }
 
@@ -237,6 +264,9 @@ int usvx_get(UsvxModel *m, unsigned int vr, double *value, const char **msg) {
         *value = m->out[vr - UC_VR_OUT];
     }
     else if (vr == UC_VR_DT) *value = m->dt;
+#if UC_LOOP
+    else if (vr >= UC_VR_VEL && vr < UC_VR_VEL + 3) *value = m->vel[vr - UC_VR_VEL];
+#endif
     else { *msg = "unknown value reference of a Real variable"; return -1; }
     return 0;
 }
@@ -246,6 +276,12 @@ int usvx_set(UsvxModel *m, unsigned int vr, double value, const char **msg) {
         m->pose[vr - UC_VR_POSE] = value;
         m->dirty = 1;  /* the outputs follow the inputs (direct feedthrough), at a sample the decision too */
     }
+#if UC_LOOP
+    else if (vr >= UC_VR_VEL && vr < UC_VR_VEL + 3) {
+        m->vel[vr - UC_VR_VEL] = value;
+        m->dirty = 1;
+    }
+#endif
     else if (vr == UC_VR_DT) {
         if (value != UC_DT) { *msg = "dt is fixed at export (the QP, the tube and the reference table are built for it): "
                                      "re-export with the scenario's mpc.dt"; return -1; }

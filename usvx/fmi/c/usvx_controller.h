@@ -4,7 +4,9 @@
  * Inputs: the measured pose x (m), y (m), psi (rad), earth frame. Outputs: the velocity command u, v (m/s),
  * r (rad/s), body frame; the nominal error e_bar*(t) (earth frame); the reference pose; the status (0 ok,
  * 1 fallback: the QP failed and the shifted previous plan is applied, 2 failed: a non-finite pose or no plan
- * to fall back on); the last QP's solve time (s) and cost.
+ * to fall back on); the last QP's solve time (s) and cost. With UC_LOOP (a force-driven plant) the velocity
+ * loop of docs/method.md section 6.4 runs here too (usvx_ctrl_loop): inputs the measured velocity, outputs
+ * the force demand tau_X, tau_Y, tau_N, its state committed at each doStep.
  *
  * At a sample t_k = k dt the controller solves the QP from e = eta - eta_bar(t_k) (usvx_ctrl_step, data and
  * DAQP in CasADi-generated C) and propagates e_bar*(t) over the interval (usvx_ctrl_nominal); at every
@@ -35,6 +37,10 @@ typedef struct {
 typedef struct {
     double time;                    /* the current communication point, s */
     double pose[3];                 /* inputs */
+    double vel[3];                  /* with UC_LOOP: the measured velocity (inputs, the loop's velocity frame) */
+    double loop_state[9];           /* with UC_LOOP: integral of e, last e, last force, after the last step */
+    double loop_next[9];            /* ... and after the step from the current point (committed by doStep) */
+    int loop_started;               /* a step has been taken: e_dot exists */
     double out[UC_N_OUT];           /* outputs, in value-reference order */
     double dt;                      /* the sample time parameter, s (fixed at export) */
     double h;                       /* the communication step the hold assumes: the last doStep's, first dt/S */
