@@ -259,6 +259,26 @@ def test_fmi3_controller_reproduces_usvx_run(systems, usvx_runs, fmu3):
     assert np.abs(traj - usvx_runs["paper"]).max() <= 1e-9
 
 
+@pytest.mark.parametrize("kind", ["nominal", "nmpc"])
+def test_the_baseline_controllers_reproduce_usvx_run(kind, tmp_path):
+    """The nominal MPC (no tube, omega_bar held) and the NMPC (SQP warm-started from the shifted plan)."""
+    data = scenario_data("paper")
+    data["controller"] = {"kind": kind}
+    data["simulation"]["duration"] = 5.0
+    path = tmp_path / f"{kind}.yaml"
+    path.write_text(yaml.safe_dump(data))
+    proc = usvx("export-system", path, "--out", tmp_path / "system")
+    assert proc.returncode == 0, proc.stderr
+    data["plant"] = {"kind": "fmu", "fmu": str(tmp_path / "system" / "plant.fmu"), "interface": "cs", "isolation": "none"}
+    sc = Scenario.model_validate(data)
+    res = run(build(sc))
+    assert res.error is None
+    S = sc.simulation.substeps
+    traj, status = fmpy_master(tmp_path / "system", 50 * S, sc.mpc.dt / S, jacobi=False, every=S)
+    assert np.abs(traj - res.timeseries[list(POSE)].to_numpy()).max() <= 1e-9
+    assert set(status) == {0.0}
+
+
 # ------------------------------------------------------------------------------ third-party masters
 def libcosim_run(execution, n: int, overrides=None):
     """Step a libcosimpy execution n times; the plant's pose and the controller's status after each step
@@ -460,20 +480,20 @@ def test_fmu_state_restores_the_controller_exactly(systems):
 def test_what_cannot_be_exported_exits_2_naming_the_field(tmp_path):
     proc = usvx("export-controller", ROOT / "scenarios" / "paper_random_offset_free.yaml", "--out", tmp_path / "c.fmu")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
-    assert "controller.kind" in proc.stderr and "allowed: tube, nominal" in proc.stderr
+    assert "controller.kind" in proc.stderr and "allowed: tube, nominal, nmpc" in proc.stderr
     data = scenario_data("paper")
-    data["controller"] = {"kind": "nmpc"}
-    nmpc = tmp_path / "in" / "nmpc.yaml"
-    nmpc.parent.mkdir()
-    nmpc.write_text(yaml.safe_dump(data))
-    proc = usvx("export-system", nmpc, "--out", tmp_path / "sys")
+    data["controller"] = {"kind": "feedback"}
+    bad = tmp_path / "in" / "feedback.yaml"
+    bad.parent.mkdir()
+    bad.write_text(yaml.safe_dump(data))
+    proc = usvx("export-system", bad, "--out", tmp_path / "sys")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
-    assert re.search(r"nmpc\.yaml:\d+: controller\.kind: 'nmpc' cannot be exported", proc.stderr), proc.stderr
+    assert re.search(r"feedback\.yaml:\d+: controller\.kind: 'feedback' cannot be exported", proc.stderr), proc.stderr
     proc = usvx("export-controller", ROOT / "scenarios" / "paper.yaml", "--out", tmp_path / "c.fmu", "--fmi", "4")
     assert proc.returncode == 2 and "allowed: 2, 3" in proc.stderr
-    proc = usvx("export-system", ROOT / "scenarios" / "paper.yaml", "--out", nmpc)
+    proc = usvx("export-system", ROOT / "scenarios" / "paper.yaml", "--out", bad)
     assert proc.returncode == 2 and "exists and is not a folder" in proc.stderr
-    assert sorted(p.name for p in tmp_path.rglob("*")) == ["in", "nmpc.yaml"]
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["feedback.yaml", "in"]
 
 
 # ------------------------------------------------------------------------------ force-driven plants

@@ -25,6 +25,7 @@ import numpy as np
 from ..control.law import ancillary as ancillary_law
 from ..control.linearization import K_sym
 from ..control.mpc import NX, TubeMpc, window_width
+from ..control.nmpc import DEFECT_TOL, Nmpc
 from ..control.velocity_loop import loop_function
 from ..errors import FieldError
 from ..experiment.build import velocity_loop_design
@@ -36,7 +37,7 @@ from .units import BASE_UNITS
 
 __all__ = ["check_exportable", "export_controller", "variables", "KINDS", "STATUS"]
 
-KINDS = ("tube", "nominal")  # the controller kinds the FMU holds
+KINDS = ("tube", "nominal", "nmpc")  # the controller kinds the FMU holds
 STATUS = {0: "ok", 1: "fallback", 2: "failed"}
 AXES = ("x", "y", "psi")
 
@@ -78,12 +79,19 @@ def variables(pose0, dt: float, loop=None) -> list[Var]:
     ]
 
 
-def functions(mpc: TubeMpc, Lambda, dt: float, substeps: int, loop=None) -> list[ca.Function]:
-    """usvx_ctrl_step(e, ref) -> (x, cost, viol, empty): the QP's data and its solve; usvx_ctrl_nominal
+def functions(mpc: TubeMpc | Nmpc, Lambda, dt: float, substeps: int, loop=None) -> list[ca.Function]:
+    """usvx_ctrl_step(e, ref) -> (x, cost, viol, empty): the QP's data and its solve (for the NMPC
+    usvx_ctrl_sqp(e, ref, x0) -> (x, cost, viol, empty, defect): its SQP iterations); usvx_ctrl_nominal
     (e_bar0, omega_bar, nodes) -> e_bar*(t) at the substeps; usvx_ctrl_law(omega_bar, e, e_bar, on,
     (psi_bar, u_bar, v_bar)) -> omega of eq. 27; with a loop design, usvx_ctrl_loop (loop_function)."""
     e, ref = ca.MX.sym("e", NX), ca.MX.sym("ref", 4, window_width(mpc.problem.horizon))
-    step = ca.Function("usvx_ctrl_step", [e, ref], list(mpc.step(e, ref)), ["e", "ref"], ["x", "cost", "viol", "empty"])
+    if isinstance(mpc, Nmpc):
+        x0 = ca.MX.sym("x0", mpc.nv)
+        step = ca.Function("usvx_ctrl_sqp", [e, ref, x0], list(mpc.sqp(e, ref, x0)), ["e", "ref", "x0"],
+                           ["x", "cost", "viol", "empty", "defect"])
+    else:
+        step = ca.Function("usvx_ctrl_step", [e, ref], list(mpc.step(e, ref)), ["e", "ref"],
+                           ["x", "cost", "viol", "empty"])
     nom = nominal_function(dt, substeps)
     args = [ca.MX.sym(n, nom.size1_in(i), nom.size2_in(i)) for i, n in enumerate(nom.name_in())]
     nominal = ca.Function("usvx_ctrl_nominal", args, [nom(*args)], nom.name_in(), ["e_bar"])
@@ -153,7 +161,7 @@ def _casadi_dir() -> Path:
     return Path(ca.__file__).parent
 
 
-def generate_c(exp, mpc: TubeMpc, loop, vars_: list[Var], fmi_version: int, identifier: str, token: str,
+def generate_c(exp, mpc: TubeMpc | Nmpc, loop, vars_: list[Var], fmi_version: int, identifier: str, token: str,
                dest: Path) -> None:
     """Write the C sources (the FMI wrapper, the controller, the generated functions, the reference table)."""
     sc, pb = exp.scenario, exp.problem
@@ -178,6 +186,7 @@ def generate_c(exp, mpc: TubeMpc, loop, vars_: list[Var], fmi_version: int, iden
         f"#define UC_N_SAMPLES {exp.n_steps}L", f"#define UC_N_NODES {len(table)}",
         f"#define UC_DT {float(pb.dt).hex()}", f"#define UC_TUBE {int(pb.tube is not None)}",
         f"#define UC_ANCILLARY {1.0 if sc.controller.kind == 'tube' else 0.0!r}",
+        f"#define UC_NMPC {int(isinstance(mpc, Nmpc))}", f"#define UC_DEFECT_TOL {DEFECT_TOL!r}",
         "#define UC_POSE0 {" + ", ".join(float(p).hex() for p in sc.vessel.initial_pose) + "}",
         f"#define UC_VR_TIME {vr['time']}", f"#define UC_VR_POSE {vr['x']}", f"#define UC_VR_OUT {vr['u']}",
         f"#define UC_N_OUT {n_out}", f"#define UC_VR_DT {vr['dt']}", f"#define UC_LOOP {int(loop is not None)}",
@@ -198,8 +207,8 @@ def check_exportable(sc, system: bool = False) -> None:  # noqa: ARG001 (system:
     checked on the scenario alone, before anything is built."""
     if sc.controller.kind not in KINDS:
         raise FieldError("controller.kind", f"'{sc.controller.kind}' cannot be exported as an FMU yet (allowed: "
-                         f"{', '.join(KINDS)}): offset_free needs its disturbance observer inside the FMU, nmpc its "
-                         "SQP iterations, feedback has no MPC")
+                         f"{', '.join(KINDS)}): offset_free needs its disturbance observer inside the FMU, "
+                         "feedback has no MPC")
 
 
 def export_controller(exp, out: Path, fmi_version: int = 2, model_name: str | None = None) -> Path:
@@ -214,7 +223,9 @@ def export_controller(exp, out: Path, fmi_version: int = 2, model_name: str | No
     out = Path(out)
     if out.is_dir():
         out = out / f"{identifier}.fmu"
-    mpc = TubeMpc(exp.problem, "daqp")  # DAQP: the QP plugin whose generated C is linked here
+    # DAQP: the QP plugin whose generated C is linked here
+    mpc = (Nmpc(exp.problem, "daqp", sc.mpc.nmpc_iterations) if sc.controller.kind == "nmpc"
+           else TubeMpc(exp.problem, "daqp"))
     loop = velocity_loop_design(sc.plant.velocity_loop) if sc.plant.velocity_loop is not None else None
     vars_ = variables(sc.vessel.initial_pose, exp.problem.dt, loop)
     step = exp.problem.dt / sc.simulation.substeps

@@ -104,6 +104,23 @@ static int decide(UsvxModel *m, long k) {
     if (finite) {
         for (c = 0; c <= 2 * UC_N; c++)
             for (j = 0; j < 4; j++) window[4 * c + j] = usvx_reference[j0 + c * UC_S][2 + j];
+#if UC_NMPC
+        {   /* usvx.control.nmpc.Nmpc.solve: SQP from the shifted last plan (3 rounds from a cold start) */
+            double x0[UC_NV], defect = NAN;
+            int round, rounds = (p->valid && p->has_guess) ? 1 : 3;
+            if (rounds == 1) memcpy(x0, p->guess, sizeof(x0)); else memset(x0, 0, sizeof(x0));
+            memcpy(x0, e, 3 * sizeof(double));
+            clock_gettime(CLOCK_MONOTONIC, &t0);
+            for (round = 0, flag = 0; round < rounds && flag == 0; round++) {
+                const double *in[3] = {e, window, x0};
+                double *out[5] = {x, &cost, &viol, &empty, &defect};
+                flag = CALL(usvx_ctrl_sqp, 3, 5, in, out);
+                memcpy(x0, x, sizeof(x0));
+            }
+            clock_gettime(CLOCK_MONOTONIC, &t1);
+            if (!(defect <= UC_DEFECT_TOL)) viol = NAN;  /* a plan with a large shooting defect is not accepted */
+        }
+#else
         {
             const double *in[2] = {e, window};
             double *out[4] = {x, &cost, &viol, &empty};
@@ -111,10 +128,18 @@ static int decide(UsvxModel *m, long k) {
             flag = CALL(usvx_ctrl_step, 2, 4, in, out);
             clock_gettime(CLOCK_MONOTONIC, &t1);
         }
+#endif
         m->out[UC_OUT_SOLVE] = (double)(t1.tv_sec - t0.tv_sec) + 1e-9 * (double)(t1.tv_nsec - t0.tv_nsec);
         ok = flag == 0 && !(empty > 1e-12) && viol <= 1e-6;  /* the check of usvx.control.mpc.plan_status */
         for (c = 0; ok && c < UC_NV; c++) ok = isfinite(x[c]);
     }
+#if UC_NMPC
+    d->has_guess = ok;
+    if (ok) {  /* one interval on, the last one repeated */
+        memcpy(d->guess, x + 6, (UC_NV - 6) * sizeof(double));
+        memcpy(d->guess + UC_NV - 6, x + UC_NV - 6, 6 * sizeof(double));
+    }
+#endif
     if (ok) {
         for (c = 0; c < UC_N; c++) memcpy(d->plan + 3 * c, x + 6 * c + 3, 3 * sizeof(double));
         memcpy(d->e_bar0, x, 3 * sizeof(double));

@@ -31,6 +31,10 @@ typedef struct {
     double e_bar0[3], omega_bar[3];
     double traj[3 * (UC_S + 1)];    /* e_bar*(t) at the S + 1 substep instants of the interval */
     int valid;                      /* 0 before the first decision */
+#if UC_NMPC
+    int has_guess;                  /* the NMPC's warm start: the last accepted plan shifted by one interval */
+    double guess[UC_NV];
+#endif
 } UcDecision;
 
 /* Everything that defines the state of an instance: an FMU state is a copy of this struct. */
