@@ -31,6 +31,7 @@ def load_yaml(path):
 
     return load(path)
 
+
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Tube MPC experiments for unmanned surface vessels.")
 
@@ -185,8 +186,7 @@ def bench(
 ):
     """Print the controller time per step (linearization, tightening and QP) by horizon and solver.
 
-    With --build, --whole and/or --sweep N: those figures instead, for FILE as written (its own
-    horizon and solver)."""
+    With --build, --whole and/or --sweep N: those figures instead, for FILE as written (its own horizon and solver)."""
     import os
 
     from .control.qp import SOLVERS
@@ -614,8 +614,10 @@ def export_system_cmd(
     finally:
         exp.close()
     for key in ("controller", "plant", "structure", "ssp"):
-        typer.echo(f"{paths[key]}")
+        if paths[key] is not None:
+            typer.echo(f"{paths[key]}")
     step = exp.scenario.mpc.dt / exp.scenario.simulation.substeps
-    typer.echo(f"run it with ecos: ecos simulate --path {paths['ssp']} --stepSize {step:g} --stopTime "
-               f"{exp.scenario.simulation.duration:g}; with libcosimpy: CosimExecution.from_osp_config_file"
-               f"('{paths['structure']}')")
+    if paths["ssp"] is not None:
+        typer.echo(f"run it with ecos: ecos simulate --path {paths['ssp']} --stepSize {step:g} --stopTime "
+                   f"{exp.scenario.simulation.duration:g}")
+    typer.echo(f"run it with libcosimpy: CosimExecution.from_osp_config_file('{paths['structure']}')")
