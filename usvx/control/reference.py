@@ -3,15 +3,13 @@
 Each channel obeys eta_bar_ddot = wn^2 (eta_com - eta_bar) - 2 zeta wn eta_bar_dot.
 The filter is linear and time-invariant, so it is solved exactly on the grid
 (matrix exponential, the command linearly interpolated between grid points:
-exact for constant and ramp commands). nu_bar = R(psi_bar)^T eta_bar_dot.
+exact for constant and ramp commands; scipy.signal.lsim's algorithm, without its 0.6 s import). nu_bar = R(psi_bar)^T eta_bar_dot.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
-
 from ..model.vessel import rotation
 
 
@@ -26,19 +24,48 @@ class Reference:
     nu_bar: np.ndarray  # nominal body velocity [u, v, r]
 
 
+def _lsim(A: np.ndarray, B: np.ndarray, U: np.ndarray, dt: float, x0: np.ndarray) -> np.ndarray:
+    """x_dot = A x + B u from x(0) = x0 on a uniform grid of step dt, u linearly interpolated between the
+    rows of U: the exact solution through the matrix exponential of the augmented system
+        [x; u; u1 - u0]' = [[A dt, B dt, 0], [0, 0, I], [0, 0, 0]] [x; u; u1 - u0]
+    (the algorithm of scipy.signal.lsim with interp=True, its zero-input case included, without
+    importing scipy.signal). Row-vector states, as there: returns (len(U), n)."""
+    from scipy.linalg import expm
+
+    n, m = A.shape[0], B.shape[1]
+    x = np.empty((len(U), n))
+    x[0] = x0
+    if len(U) == 1:
+        return x
+    if not np.any(U):
+        step = expm(A.T * dt)
+        for i in range(1, len(U)):
+            x[i] = x[i - 1] @ step
+        return x
+    M = np.vstack([np.hstack([A * dt, B * dt, np.zeros((n, m))]),
+                   np.hstack([np.zeros((m, n + m)), np.identity(m)]),
+                   np.zeros((m, n + 2 * m))])
+    E = expm(M.T)
+    Ad, Bd1 = E[:n, :n], E[n + m:, :n]
+    Bd0 = E[n:n + m, :n] - Bd1
+    for i in range(1, len(U)):
+        x[i] = x[i - 1] @ Ad + U[i - 1] @ Bd0 + U[i] @ Bd1
+    return x
+
+
 def filter_command(t: np.ndarray, eta_com: np.ndarray, zeta: float, wn: float, eta0: np.ndarray) -> Reference:
-    """Filter eta_com(t) from eta_bar(0) = eta0, eta_bar_dot(0) = 0."""
+    """Filter eta_com(t) from eta_bar(0) = eta0, eta_bar_dot(0) = 0 (t uniform)."""
     a = np.array([[0.0, 1.0], [-wn**2, -2 * zeta * wn]])
     b = np.array([[0.0], [wn**2]])
     A = np.kron(np.eye(3), a)
     B = np.kron(np.eye(3), b)
-    system = signal.StateSpace(A, B, np.eye(6), np.zeros((6, 3)))
     x0 = np.zeros(6)
     x0[0::2] = eta0
-    # lsim takes X0 at time 0: integrate on t - t[0] so that eta_bar(t[0]) = eta0
-    _, states, _ = signal.lsim(system, eta_com, t - t[0], X0=x0, interp=True)
-    states = np.atleast_2d(states)
+    t = np.asarray(t, float)
+    dt = t[1] - t[0] if len(t) > 1 else 0.0
+    if len(t) > 1 and not np.allclose(np.diff(t), dt):
+        raise ValueError("Time steps are not equally spaced.")
+    states = _lsim(A, B, np.atleast_2d(np.asarray(eta_com, float)), dt, x0)
     eta_bar, eta_bar_dot = states[:, 0::2], states[:, 1::2]
     nu_bar = np.einsum("nji,nj->ni", rotation(eta_bar[:, 2]), eta_bar_dot)
     return Reference(t, eta_com, eta_bar, eta_bar_dot, nu_bar)
-
