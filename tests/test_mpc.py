@@ -196,3 +196,33 @@ def test_infeasible_first_step_is_a_design_error(paper):
     with pytest.raises(FieldError) as err:
         experiment.first_step(exp)
     assert err.value.field == "vessel.initial_pose"
+
+
+@pytest.mark.parametrize("name", ["paper", "offset_start", "circle_current"])
+def test_the_zero_solution_shortcut_agrees_with_daqp(name):
+    """Where the bounds admit x = 0, TubeMpc.solve returns x = 0 without a solver: at every sample of the
+    run DAQP (an active-set solver, exact here; offset_start itself runs HPIPM, whose interior-point
+    answer is within 2e-8 of it) then returns 0 to 1e-12, and where they do not, the shortcut is not taken."""
+    sc = load_model(Path(__file__).parents[1] / "scenarios" / f"{name}.yaml", Scenario)
+    exp = experiment.build(sc)
+    mpc, taken, solved = exp.controller.mpc, 0, 0
+    daqp = TubeMpc(exp.problem, "daqp")
+    original = mpc.solve
+
+    def solve(e, window):
+        plan = original(e, window)
+        x = np.asarray(daqp.step(e, window.T)[0]).ravel()
+        if float(mpc.zero_feasible(e, window.T)):
+            nonlocal taken
+            taken += 1
+            assert np.abs(x).max() <= 1e-12 and np.all(plan.e_bar == 0) and np.all(plan.omega_bar == 0)
+        else:
+            nonlocal solved
+            solved += 1
+            A, lb, ub, _ = (np.asarray(v).ravel() for v in mpc.data(e, window.T))
+            assert np.any(lb > 0) or np.any(ub < 0)  # x = 0 is infeasible: the solver ran
+        return plan
+
+    mpc.solve = solve
+    assert experiment.run(exp).error is None
+    assert taken > 0 and (solved > 0 or name == "circle_current")

@@ -135,8 +135,9 @@ def run(
     from .io import outputs
     from .io.runner import run_and_write
 
-    if solver is not None and solver not in ("daqp", "hpipm", "osqp", "qpoases"):
-        _fail(f"--solver: {solver!r} is not one of daqp, hpipm, osqp, qpoases")
+    allowed = ("auto", "daqp", "hpipm", "osqp", "proxqp", "qpoases")  # usvx.control.qp.SOLVERS and 'auto'
+    if solver is not None and solver not in allowed:
+        _fail(f"--solver: {solver!r} is not one of {', '.join(allowed)}")
     exp = _build(file, solver)
     sc = exp.scenario
     for w in ([] if quiet else _warnings(exp)):
@@ -213,7 +214,7 @@ def bench(
         _fail(f"--horizons: expected integers separated by commas, got {horizons!r}")
     if any(not 1 <= h <= 400 for h in hs):
         _fail(f"--horizons: each horizon must be between 1 and 400, got {horizons!r}")
-    bad = [s_ for s_ in solvers.split(",") if s_.strip() not in SOLVERS]
+    bad = [s_ for s_ in solvers.split(",") if s_.strip() not in SOLVERS + ("auto",)]
     if bad:
         _fail(f"--solvers: {', '.join(bad)} not among {', '.join(SOLVERS)}")
     if modes:
@@ -231,14 +232,17 @@ def bench(
         typer.echo(f"ratio {b['median_s'] / a['median_s']:.2f}; overhead per sample "
                    f"{1e6 * (b['median_s'] - a['median_s']) / a['steps']:.1f} us")
         return
-    typer.echo(f"{'solver':<8} {'N':>4} {'median us':>10} {'p95 us':>10} {'steps':>6} {'ok':>5}")
+    typer.echo(f"{'solver':<8} {'N':>4} {'median us':>10} {'p95 us':>10} {'steps':>6} {'ok':>5} "
+               f"{'solved':>6} {'solved median us':>17}")
     for s in solvers.split(","):
         for h in hs:
             try:
                 r = bench_controller(sc, h, s.strip())
             except FieldError as err:
                 _fail(f"{file}: horizon {h}: {err.field}: {err}")
-            typer.echo(f"{s:<8} {h:>4} {r['median_us']:>10.1f} {r['p95_us']:>10.1f} {r['steps']:>6} {r['ok']:>5}")
+            typer.echo(f"{s:<8} {h:>4} {r['median_us']:>10.1f} {r['p95_us']:>10.1f} {r['steps']:>6} {r['ok']:>5} "
+                       f"{r['solved']:>6} {r['solved_median_us']:>17.1f}")
+    typer.echo("solved: the steps that ran the QP solver; the others found x = 0 feasible (then the solution)")
 
 
 def _bench_modes(file, sc, lines, build_time, whole, n_sweep, workers, vary):

@@ -11,6 +11,11 @@ x = [e_bar_0, omega_bar_0, e_bar_1, ..., omega_bar_{N-1}, e_bar_N]:
 The stage cost uses the rectangle rule at the samples. The linearization (Ad, Bd) and the
 input tightening are computed inside one CasADi Function of the reference window, so a
 solve is two calls into C++: data(p) and the QP.
+
+The cost has no linear term and the dynamics are homogeneous, so x = 0 minimizes it over the
+equality constraints: whenever the bounds admit x = 0 (lbx <= 0 <= ubx), x = 0 is the QP's solution
+and no solver is called (docs/method.md section 5.1). For the tube MPC that is every sample at which
+the error is inside the initial polytope and 0 inside the tightened input set.
 """
 from __future__ import annotations
 
@@ -62,6 +67,7 @@ class Plan:
     cost: float
     status: str  # 'ok', or the solver's failure
     solve_time_us: float = 0.0
+    solver_called: bool = True  # False: x = 0 was feasible, hence the solution, and no solver ran
 
 
 def window_width(horizon: int) -> int:
@@ -168,6 +174,10 @@ class TubeMpc:
         empty = ca.mmax(lb - ub)  # > 0: some bound pair is crossed, the QP is infeasible as posed
         f = ca.Function("tube_mpc_data", [e, ref], [A, lb, ca.fmax(lb, ub), empty],
                         ["e", "ref"], ["A", "lbx", "ubx", "empty"])
+        # 1 when x = 0 meets every bound (then it is the solution), else 0
+        zero = ca.logic_and(ca.mmax(lb) <= 0, ca.mmin(ca.fmax(lb, ub)) >= 0)
+        self.zero_feasible = ca.Function("tube_mpc_zero_feasible", [e, ref], [ca.logic_and(zero, empty <= 1e-12)],
+                                         ["e", "ref"], ["zero"])
         return f, A.sparsity()
 
     def _build_step_function(self) -> ca.Function:
@@ -187,6 +197,9 @@ class TubeMpc:
         (checked here, whatever the solver says); else 'infeasible' (crossed bounds) or 'failed'.
         """
         t0 = time.perf_counter()
+        N = self.problem.horizon
+        if float(self.zero_feasible(e, window.T)):  # x = 0 is feasible, hence optimal
+            return Plan(np.zeros((N + 1, NX)), np.zeros((N, NU)), 0.0, "ok", (time.perf_counter() - t0) * 1e6, False)
         if self.step is not None:
             x, cost, viol, empty = self.step(e, window.T)
         else:  # HPIPM crashes when nested in a CasADi Function: call it directly
@@ -197,7 +210,6 @@ class TubeMpc:
         x = np.asarray(x).ravel()
         status = plan_status(x, viol, empty)
         dt_us = (time.perf_counter() - t0) * 1e6
-        N = self.problem.horizon
         if status != "ok":
             return Plan(np.full((N + 1, NX), np.nan), np.full((N, NU), np.nan), np.nan, status, dt_us)
         return Plan(x[self.ie], x[self.iw], float(cost), "ok", dt_us)

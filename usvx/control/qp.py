@@ -8,7 +8,19 @@ from __future__ import annotations
 
 import casadi as ca
 
-SOLVERS = ("daqp", "hpipm", "osqp", "qpoases")
+SOLVERS = ("daqp", "hpipm", "osqp", "proxqp", "qpoases")
+# `qp_solver: auto`: DAQP (dense active set, exact) up to this horizon, PROXQP (proximal interior point,
+# 1e-9) above it. Measured by `usvx bench scenarios/paper.yaml --horizons 10,20,30,40,60,80 --solvers
+# daqp,osqp,proxqp,hpipm` (median us of the steps that ran the solver): N = 20 DAQP 253, PROXQP 345;
+# N = 30 DAQP 564, PROXQP 475; N = 80 DAQP 10033, PROXQP 1176 (README, Benchmarks).
+AUTO_DAQP_MAX_HORIZON = 25
+
+
+def resolve(name: str, horizon: int) -> str:
+    """The solver to build for `name` ('auto' picks by horizon, see AUTO_DAQP_MAX_HORIZON)."""
+    if name != "auto":
+        return name
+    return "daqp" if horizon <= AUTO_DAQP_MAX_HORIZON else "proxqp"
 
 
 def make(name: str, H: ca.Sparsity, A: ca.Sparsity, horizon: int, nx: int = 3, nu: int = 3) -> ca.Function:
@@ -26,4 +38,6 @@ def make(name: str, H: ca.Sparsity, A: ca.Sparsity, horizon: int, nx: int = 3, n
         opts.update(printLevel="none", sparse=True)
     elif name == "daqp":
         opts.update(daqp={"iter_limit": 2000})
+    elif name == "proxqp":
+        opts.update(proxqp={"eps_abs": 1e-9, "max_iter": 20000})
     return ca.conic("tube_mpc_qp", name, {"h": H, "a": A}, opts)

@@ -24,20 +24,37 @@ SPREAD = 0.1  # a varied number v takes values v * (1 - SPREAD * i / n), i = 0 .
 
 
 def bench_controller(sc, horizon: int, solver: str, repeats: int = 3) -> dict:
-    """Run the closed loop `repeats` times at the given horizon; time every controller call (us)."""
+    """Run the closed loop `repeats` times at the given horizon; time every controller call (us), and
+    separately the calls that ran the solver (the others found x = 0 feasible: TubeMpc.solve)."""
     sc = sc.model_copy(deep=True)
     sc.mpc.horizon = horizon
     sc.mpc.qp_solver = solver
-    times, ok = [], 0
+    times, solved, ok = [], [], 0
     for _ in range(repeats):
         exp = build(sc)
+        flags = []
+        mpc = exp.controller.mpc
+        if mpc is not None:
+            inner = mpc.solve
+
+            def solve(e, window, inner=inner):
+                plan = inner(e, window)
+                flags.append(getattr(plan, "solver_called", True))
+                return plan
+
+            mpc.solve = solve
         res = run(exp)
         ts = res.timeseries
         sel = ts["qp_status"] != "end"
-        times.append(ts.loc[sel, "solve_time_us"].to_numpy())
+        t = ts.loc[sel, "solve_time_us"].to_numpy()
+        times.append(t)
+        if len(flags) == len(t):
+            solved.append(t[np.asarray(flags, bool)])
         ok += int((ts.loc[sel, "qp_status"] == "ok").sum())
     t = np.concatenate(times)
-    return {"median_us": float(np.median(t)), "p95_us": float(np.percentile(t, 95)), "steps": int(len(t)), "ok": ok}
+    s = np.concatenate(solved) if solved else np.zeros(0)
+    return {"median_us": float(np.median(t)), "p95_us": float(np.percentile(t, 95)), "steps": int(len(t)), "ok": ok,
+            "solved": int(len(s)), "solved_median_us": float(np.median(s)) if len(s) else float("nan")}
 
 
 def bench_run(sc, repeats: int = 7) -> dict:

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..control import reference, terminal, tube as tube_stage
+from ..control import qp as qp_solvers, reference, terminal, tube as tube_stage
 from ..control.controller import Controller
 from ..control.mpc import MpcProblem, TubeMpc
 from ..control.nmpc import Nmpc
@@ -164,15 +164,16 @@ def build(sc: Scenario, solver: str | None = None) -> Experiment:
     found = numeric("gains.P", "checking the terminal conditions 20-22 (gains.P, gains.Q, gains.R, gains.Lambda)",
                     terminal.check, P, Q, R, Lambda, sc.gains.terminal_level, ref3, m.dt, m.discretization,
                     problem.state_bound, lo, hi)
+    solver = qp_solvers.resolve(solver or m.qp_solver, m.horizon)
     if kind == "feedback":
         mpc = None
     elif kind == "nmpc":
-        mpc = Nmpc(problem, solver or m.qp_solver, m.nmpc_iterations)
+        mpc = Nmpc(problem, solver, m.nmpc_iterations)
     else:
-        mpc = TubeMpc(problem, solver or m.qp_solver)
+        mpc = TubeMpc(problem, solver)
     controller = Controller(kind, mpc, Lambda)
     return Experiment(sc, t, ref, d, tube, problem, P, controller, make_plant(sc, Lambda, observer), n_steps, found,
-                      observer, w_tilde, solver or m.qp_solver)
+                      observer, w_tilde, solver)
 
 
 def _observer(sc: Scenario, disturbance) -> tuple[Observer, np.ndarray, np.ndarray]:

@@ -81,7 +81,8 @@ def variables(pose0, dt: float, loop=None) -> list[Var]:
 
 def functions(mpc: TubeMpc | Nmpc, Lambda, dt: float, substeps: int, loop=None) -> list[ca.Function]:
     """usvx_ctrl_step(e, ref) -> (x, cost, viol, empty): the QP's data and its solve (for the NMPC
-    usvx_ctrl_sqp(e, ref, x0) -> (x, cost, viol, empty, defect): its SQP iterations); usvx_ctrl_nominal
+    usvx_ctrl_sqp(e, ref, x0) -> (x, cost, viol, empty, defect): its SQP iterations); usvx_ctrl_zero(e, ref):
+    1 when x = 0 is feasible, hence the QP's solution (TubeMpc.zero_feasible); usvx_ctrl_nominal
     (e_bar0, omega_bar, nodes) -> e_bar*(t) at the substeps; usvx_ctrl_law(omega_bar, e, e_bar, on,
     (psi_bar, u_bar, v_bar)) -> omega of eq. 27; with a loop design, usvx_ctrl_loop (loop_function)."""
     e, ref = ca.MX.sym("e", NX), ca.MX.sym("ref", 4, window_width(mpc.problem.horizon))
@@ -92,6 +93,7 @@ def functions(mpc: TubeMpc | Nmpc, Lambda, dt: float, substeps: int, loop=None) 
     else:
         step = ca.Function("usvx_ctrl_step", [e, ref], list(mpc.step(e, ref)), ["e", "ref"],
                            ["x", "cost", "viol", "empty"])
+        zero = ca.Function("usvx_ctrl_zero", [e, ref], [mpc.zero_feasible(e, ref)], ["e", "ref"], ["zero"])
     nom = nominal_function(dt, substeps)
     args = [ca.MX.sym(n, nom.size1_in(i), nom.size2_in(i)) for i, n in enumerate(nom.name_in())]
     nominal = ca.Function("usvx_ctrl_nominal", args, [nom(*args)], nom.name_in(), ["e_bar"])
@@ -100,7 +102,8 @@ def functions(mpc: TubeMpc | Nmpc, Lambda, dt: float, substeps: int, loop=None) 
     omega = ancillary_law(wbar, K_sym(np.asarray(Lambda, float), ref3[0], ref3[1], ref3[2]), ev, ebar, on)
     law = ca.Function("usvx_ctrl_law", [wbar, ev, ebar, on, ref3], [omega], ["omega_bar", "e", "e_bar", "on", "ref3"],
                       ["omega"])
-    return [step, nominal, law] + ([loop_function(loop, "usvx_ctrl_loop")] if loop is not None else [])
+    return ([step, nominal, law] + ([] if isinstance(mpc, Nmpc) else [zero])
+            + ([loop_function(loop, "usvx_ctrl_loop")] if loop is not None else []))
 
 
 # ------------------------------------------------------------------------------ XML

@@ -389,8 +389,9 @@ class Mpc(Strict):
     horizon: Int = Field(default=20, ge=1, le=400, description="Number of intervals N; T_p = N * dt.")
     dt: Float = Field(default=0.1, gt=0, description="Sampling time delta, s (the run's time grid: at most 2e7 "
                       "points of dt / (2 substeps)).")
-    qp_solver: Literal["daqp", "hpipm", "osqp", "qpoases"] = Field(
-        default="daqp", description="CasADi conic plugin solving the QP."
+    qp_solver: Literal["auto", "daqp", "hpipm", "osqp", "proxqp", "qpoases"] = Field(
+        default="auto", description="CasADi conic plugin solving the QP; 'auto': DAQP up to horizon 25, PROXQP "
+        "above (the measured crossover, README 'Benchmarks')."
     )
     discretization: Literal["exact", "euler"] = Field(
         default="exact",

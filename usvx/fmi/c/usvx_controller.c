@@ -121,11 +121,17 @@ static int decide(UsvxModel *m, long k) {
             if (!(defect <= UC_DEFECT_TOL)) viol = NAN;  /* a plan with a large shooting defect is not accepted */
         }
 #else
-        {
+        {   /* x = 0 when the bounds admit it (it is then the solution), else the QP */
             const double *in[2] = {e, window};
-            double *out[4] = {x, &cost, &viol, &empty};
+            double *out[4] = {x, &cost, &viol, &empty}, zero = 0.0, *zout[1] = {&zero};
             clock_gettime(CLOCK_MONOTONIC, &t0);
-            flag = CALL(usvx_ctrl_step, 2, 4, in, out);
+            flag = CALL(usvx_ctrl_zero, 2, 1, in, zout);
+            if (flag == 0 && zero == 1.0) {
+                memset(x, 0, sizeof(x));
+                cost = viol = empty = 0.0;
+            } else if (flag == 0) {
+                flag = CALL(usvx_ctrl_step, 2, 4, in, out);
+            }
             clock_gettime(CLOCK_MONOTONIC, &t1);
         }
 #endif
