@@ -44,8 +44,10 @@ def A_sym(psi, u, v):
     return A
 
 
-def K_sym(Lambda: np.ndarray, psi, u, v):
-    return rotation_sym(psi).T @ (ca.DM(np.diag(Lambda)) - A_sym(psi, u, v))
+def K_sym(Lambda, psi, u, v):
+    """K(t) as a CasADi expression; Lambda (3) numbers or a CasADi symbol."""
+    L = ca.diag(Lambda) if isinstance(Lambda, (ca.SX, ca.MX)) else ca.DM(np.diag(np.asarray(Lambda, float)))
+    return rotation_sym(psi).T @ (L - A_sym(psi, u, v))
 
 
 def discretize_sym(nodes, dt: float, method: str):

@@ -27,7 +27,7 @@ import numpy as np
 
 from . import qp as qp_factory
 from .linearization import K_sym, discretize_sym
-from .tube import TubeDesign
+from .tube import TubeDesign, support_sym
 
 NX = NU = 3
 BIG = 1e9  # stands in for an absent bound
@@ -89,19 +89,58 @@ def hessian(pb: MpcProblem) -> ca.DM:
     return ca.sparsify(H)
 
 
-def input_bounds_sym(pb: MpcProblem, ref, k: int):
+@dataclass(frozen=True)
+class Numbers:
+    """The numbers of an MpcProblem that the QP's data depend on (docs/method.md sections 4.3, 5.1):
+    CasADi DMs, or the symbols of the data Functions' parameter vector p, so that one built Function
+    serves every problem of the same structure. shape: the tube's ('ball', 'box') or None."""
+
+    dt: object
+    Lambda: object
+    state_bound: object  # E (-) Omega
+    initial_box: object  # the polytope for e - e_bar_0 (tube only)
+    halfwidth: object  # Omega's half-widths (tube only)
+    velocity_min: object
+    velocity_max: object
+    compensation: object  # offset-free: the bound on |d_hat_i| (zeros without)
+    terminal: object  # the terminal box inside the tightened state set
+    shape: str | None
+    bounds_on: str
+    compensated: bool
+
+    @staticmethod
+    def values(pb: MpcProblem) -> np.ndarray:
+        """The parameter vector p of a problem (SIZE numbers, in the order of `symbols`)."""
+        tube = pb.tube
+        z = np.zeros(3)
+        return np.concatenate([[pb.dt], pb.Lambda, pb.state_bound, tube.initial_box if tube else z,
+                               tube.halfwidth if tube else z, pb.velocity_min, pb.velocity_max,
+                               z if pb.compensation is None else pb.compensation,
+                               np.minimum(pb.state_bound, pb.terminal_box)]).astype(float)
+
+    @classmethod
+    def of(cls, pb: MpcProblem, p=None) -> "Numbers":
+        """The numbers of pb as DMs, or (p given: an SX or MX vector of SIZE) as those symbols."""
+        p = ca.DM(cls.values(pb)) if p is None else p
+        parts = [p[0]] + [p[i:i + 3] for i in range(1, SIZE, 3)]
+        return cls(*parts, pb.tube.shape if pb.tube else None, pb.bounds_on, pb.compensation is not None)
+
+
+SIZE = 25  # numbers in Numbers.values
+
+
+def input_bounds_sym(nb: Numbers, ref, k: int):
     """Bounds on omega_bar_k: V (-) K(t) Omega (-) the compensation's support, the tightest over the
     interval's three nodes (docs/method.md sections 4.3 and 5.6). ref: 4 x (2N+1) CasADi window."""
-    vmin, vmax = ca.DM(pb.velocity_min), ca.DM(pb.velocity_max)
-    tube = pb.tube
     lo, hi = -BIG * ca.DM.ones(NU), BIG * ca.DM.ones(NU)
     for j in (2 * k, 2 * k + 1, 2 * k + 2):
-        s = tube.support_K_sym(K_sym(pb.Lambda, ref[0, j], ref[1, j], ref[2, j])) if tube else ca.DM.zeros(NU)
-        if pb.compensation is not None:
-            s = s + compensation_support_sym(pb.compensation, ref[0, j])
-        nu_bar = ref[1:4, j] if pb.bounds_on == "absolute" else ca.DM.zeros(NU)
-        lo = ca.fmax(lo, vmin - nu_bar + s)
-        hi = ca.fmin(hi, vmax - nu_bar - s)
+        K = K_sym(nb.Lambda, ref[0, j], ref[1, j], ref[2, j])
+        s = support_sym(nb.shape, nb.halfwidth, K) if nb.shape else ca.DM.zeros(NU)
+        if nb.compensated:
+            s = s + compensation_support_sym(nb.compensation, ref[0, j])
+        nu_bar = ref[1:4, j] if nb.bounds_on == "absolute" else ca.DM.zeros(NU)
+        lo = ca.fmax(lo, nb.velocity_min - nu_bar + s)
+        hi = ca.fmin(hi, nb.velocity_max - nu_bar - s)
     return lo, hi
 
 
@@ -111,10 +150,9 @@ def compensation_support_sym(bound, psi):
     return ca.vertcat(c * bound[0] + s * bound[1], s * bound[0] + c * bound[1], bound[2])
 
 
-def terminal_bounds(pb: MpcProblem, lbx: list, ubx: list):
+def terminal_bounds(nb: Numbers, lbx: list, ubx: list):
     """Append the terminal box (inside the tightened state set) to the bounds; return them stacked."""
-    term = np.minimum(pb.state_bound, pb.terminal_box)
-    lbx.append(ca.DM(-term)), ubx.append(ca.DM(term))
+    lbx.append(-nb.terminal), ubx.append(nb.terminal)
     return ca.vertcat(*lbx), ca.vertcat(*ubx)
 
 
@@ -126,68 +164,36 @@ def plan_status(x: np.ndarray, viol: float, empty: float) -> str:
 
 
 class TubeMpc:
-    """The QP of an MpcProblem, built once. `solve(e, window)` per sample.
+    """The QP of an MpcProblem. `solve(e, window)` per sample.
 
     window: reference at the nodes t_k + j dt/2, j = 0..2N, columns (psi_bar, u_bar, v_bar, r_bar).
+    The CasADi Functions are built once per structure (structure_key) and process, with the
+    problem's numbers as their parameter p (Numbers) and the Hessian as an input: problems that
+    differ only in numbers share them.
     """
 
     def __init__(self, problem: MpcProblem, solver: str = "daqp"):
         self.problem = problem
         N = problem.horizon
         self.nv = NX * (N + 1) + NU * N
-        self.data, A_sparsity = self._build_data_function()
         self.H = hessian(problem)
-        self.qp = qp_factory.make(solver, self.H.sparsity(), A_sparsity, N, NX, NU)
+        self.p = ca.DM(Numbers.values(problem))
+        self.functions = _functions(structure_key(problem, solver, self.H), problem, solver, self.H.sparsity())
+        self.qp = self.functions.qp
         self.ie = np.array([[k * (NX + NU) + i for i in range(NX)] for k in range(N + 1)])
         self.iw = np.array([[k * (NX + NU) + NX + i for i in range(NU)] for k in range(N)])
-        self.step = None if solver == "hpipm" else self._build_step_function()
 
-    # ------------------------------------------------------------------ build
-    def _build_data_function(self):
-        pb, N = self.problem, self.problem.horizon
-        e = ca.SX.sym("e", NX)
-        ref = ca.SX.sym("ref", 4, window_width(N))  # rows psi_bar, u_bar, v_bar, r_bar
-        A = ca.SX(NX * N, self.nv)
-        lbx, ubx = [], []
-        xb = pb.state_bound
-        tube = pb.tube
-        for k in range(N):
-            nodes = [(ref[0, j], ref[1, j], ref[2, j]) for j in (2 * k, 2 * k + 1, 2 * k + 2)]
-            Ad, Bd = discretize_sym(nodes, pb.dt, pb.discretization)
-            r, c = k * NX, k * (NX + NU)
-            A[r:r + NX, c:c + NX] = Ad
-            A[r:r + NX, c + NX:c + NX + NU] = Bd
-            A[r:r + NX, c + NX + NU:c + 2 * NX + NU] = -ca.SX.eye(NX)
-            # state bounds on e_bar_k
-            if k == 0:
-                if tube is None:
-                    lo, hi = e, e
-                else:
-                    lo = ca.fmax(-xb, e - tube.initial_box)
-                    hi = ca.fmin(xb, e + tube.initial_box)
-                lbx.append(lo), ubx.append(hi)
-            else:
-                lbx.append(ca.DM(-xb)), ubx.append(ca.DM(xb))
-            lo, hi = input_bounds_sym(pb, ref, k)
-            lbx.append(lo), ubx.append(hi)
-        lb, ub = terminal_bounds(pb, lbx, ubx)
-        empty = ca.mmax(lb - ub)  # > 0: some bound pair is crossed, the QP is infeasible as posed
-        f = ca.Function("tube_mpc_data", [e, ref], [A, lb, ca.fmax(lb, ub), empty],
-                        ["e", "ref"], ["A", "lbx", "ubx", "empty"])
-        # 1 when x = 0 meets every bound (then it is the solution), else 0
-        zero = ca.logic_and(ca.mmax(lb) <= 0, ca.mmin(ca.fmax(lb, ub)) >= 0)
-        self.zero_feasible = ca.Function("tube_mpc_zero_feasible", [e, ref], [ca.logic_and(zero, empty <= 1e-12)],
-                                         ["e", "ref"], ["zero"])
-        return f, A.sparsity()
+    def data(self, e, ref):
+        """(A, lbx, ubx, crossed bounds) of the QP at e (3) with the window ref (4 x 2N+1)."""
+        return self.functions.data(e, ref, self.p)
 
-    def _build_step_function(self) -> ca.Function:
-        """data + QP in one Function: (e, ref) -> (x, cost, constraint violation, crossed bounds)."""
-        e, ref = ca.MX.sym("e", NX), ca.MX.sym("ref", 4, window_width(self.problem.horizon))
-        A, lb, ub, empty = self.data(e, ref)
-        sol = self.qp(h=self.H, a=A, lba=0, uba=0, lbx=lb, ubx=ub)
-        x = sol["x"]
-        viol = ca.mmax(ca.vertcat(lb - x, x - ub, ca.fabs(A @ x)))
-        return ca.Function("tube_mpc_step", [e, ref], [x, sol["cost"], viol, empty])
+    def zero_feasible(self, e, ref):
+        """1 when x = 0 meets every bound (then it is the QP's solution), else 0."""
+        return self.functions.zero(e, ref, self.p)
+
+    def step(self, e, ref):
+        """data and QP in one call: (x, cost, constraint violation, crossed bounds); not for HPIPM."""
+        return self.functions.step(e, ref, self.p, self.H)
 
     # ------------------------------------------------------------------ solve
     def solve(self, e: np.ndarray, window: np.ndarray) -> Plan:
@@ -198,12 +204,13 @@ class TubeMpc:
         """
         t0 = time.perf_counter()
         N = self.problem.horizon
-        if float(self.zero_feasible(e, window.T)):  # x = 0 is feasible, hence optimal
+        ref = window.T
+        if float(self.zero_feasible(e, ref)):  # x = 0 is feasible, hence optimal
             return Plan(np.zeros((N + 1, NX)), np.zeros((N, NU)), 0.0, "ok", (time.perf_counter() - t0) * 1e6, False)
-        if self.step is not None:
-            x, cost, viol, empty = self.step(e, window.T)
+        if self.functions.step is not None:
+            x, cost, viol, empty = self.step(e, ref)
         else:  # HPIPM crashes when nested in a CasADi Function: call it directly
-            A, lb, ub, empty = self.data(e, window.T)
+            A, lb, ub, empty = self.data(e, ref)
             sol = self.qp(h=self.H, a=A, lba=0, uba=0, lbx=lb, ubx=ub)
             x, cost = sol["x"], sol["cost"]
             viol = max(float(ca.mmax(lb - x)), float(ca.mmax(x - ub)), float(ca.mmax(ca.fabs(A @ x))))
@@ -213,3 +220,82 @@ class TubeMpc:
         if status != "ok":
             return Plan(np.full((N + 1, NX), np.nan), np.full((N, NU), np.nan), np.nan, status, dt_us)
         return Plan(x[self.ie], x[self.iw], float(cost), "ok", dt_us)
+
+
+@dataclass(frozen=True)
+class Functions:
+    """The built Functions of one structure: data(e, ref, p), zero(e, ref, p), step(e, ref, p, H) (None for
+    HPIPM) and the QP plugin."""
+
+    data: ca.Function
+    zero: ca.Function
+    step: ca.Function | None
+    qp: ca.Function
+
+
+def structure_key(pb: MpcProblem, solver: str, H: ca.DM) -> tuple:
+    """Everything that changes the Functions' graph: the horizon, the discretization, the bounds' kind,
+    the tube's shape (or none), whether an offset-free compensation tightens V, the solver, and the
+    Hessian's sparsity (diagonal or full weights). The numbers are not in it: they are p and H."""
+    sp = H.sparsity()
+    return (pb.horizon, pb.discretization, pb.bounds_on, pb.tube.shape if pb.tube else None,
+            pb.compensation is not None, solver, sp.size1(), tuple(sp.get_triplet()[0]), tuple(sp.get_triplet()[1]))
+
+
+_CACHE: dict[tuple, Functions] = {}
+CACHE_SIZE = 32
+
+
+def _functions(key: tuple, pb: MpcProblem, solver: str, H_sparsity: ca.Sparsity) -> Functions:
+    """The Functions of key's structure, built on first use (pb supplies the structure, not the numbers)."""
+    if key in _CACHE:
+        return _CACHE[key]
+    N = pb.horizon
+    nv = NX * (N + 1) + NU * N
+    e = ca.SX.sym("e", NX)
+    ref = ca.SX.sym("ref", 4, window_width(N))  # rows psi_bar, u_bar, v_bar, r_bar
+    p = ca.SX.sym("p", SIZE)
+    nb = Numbers.of(pb, p)
+    A = ca.SX(NX * N, nv)
+    lbx, ubx = [], []
+    xb = nb.state_bound
+    for k in range(N):
+        nodes = [(ref[0, j], ref[1, j], ref[2, j]) for j in (2 * k, 2 * k + 1, 2 * k + 2)]
+        Ad, Bd = discretize_sym(nodes, nb.dt, pb.discretization)
+        r, c = k * NX, k * (NX + NU)
+        A[r:r + NX, c:c + NX] = Ad
+        A[r:r + NX, c + NX:c + NX + NU] = Bd
+        A[r:r + NX, c + NX + NU:c + 2 * NX + NU] = -ca.SX.eye(NX)
+        # state bounds on e_bar_k
+        if k == 0:
+            if nb.shape is None:
+                lo, hi = e, e
+            else:
+                lo = ca.fmax(-xb, e - nb.initial_box)
+                hi = ca.fmin(xb, e + nb.initial_box)
+            lbx.append(lo), ubx.append(hi)
+        else:
+            lbx.append(-xb), ubx.append(xb)
+        lo, hi = input_bounds_sym(nb, ref, k)
+        lbx.append(lo), ubx.append(hi)
+    lb, ub = terminal_bounds(nb, lbx, ubx)
+    empty = ca.mmax(lb - ub)  # > 0: some bound pair is crossed, the QP is infeasible as posed
+    data = ca.Function("tube_mpc_data", [e, ref, p], [A, lb, ca.fmax(lb, ub), empty],
+                       ["e", "ref", "p"], ["A", "lbx", "ubx", "empty"])
+    zero = ca.logic_and(ca.mmax(lb) <= 0, ca.mmin(ca.fmax(lb, ub)) >= 0)
+    zero = ca.Function("tube_mpc_zero_feasible", [e, ref, p], [ca.logic_and(zero, empty <= 1e-12)],
+                       ["e", "ref", "p"], ["zero"])
+    qp = qp_factory.make(solver, H_sparsity, A.sparsity(), N, NX, NU)
+    step = None
+    if solver != "hpipm":  # data + QP in one Function: (e, ref, p, H) -> (x, cost, violation, crossed bounds)
+        em, rm, pm = ca.MX.sym("e", NX), ca.MX.sym("ref", 4, window_width(N)), ca.MX.sym("p", SIZE)
+        Hm = ca.MX.sym("H", H_sparsity)
+        Am, lbm, ubm, emptym = data(em, rm, pm)
+        sol = qp(h=Hm, a=Am, lba=0, uba=0, lbx=lbm, ubx=ubm)
+        x = sol["x"]
+        viol = ca.mmax(ca.vertcat(lbm - x, x - ubm, ca.fabs(Am @ x)))
+        step = ca.Function("tube_mpc_step", [em, rm, pm, Hm], [x, sol["cost"], viol, emptym])
+    if len(_CACHE) >= CACHE_SIZE:
+        _CACHE.pop(next(iter(_CACHE)))
+    _CACHE[key] = Functions(data, zero, step, qp)
+    return _CACHE[key]

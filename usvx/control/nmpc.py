@@ -24,7 +24,7 @@ import numpy as np
 from ..model.integrate import rk4_step
 from ..model.vessel import rotation_sym
 from . import qp as qp_factory
-from .mpc import NU, NX, MpcProblem, Plan, hessian, input_bounds_sym, plan_status, terminal_bounds, window_width
+from .mpc import NU, NX, MpcProblem, Numbers, Plan, hessian, input_bounds_sym, plan_status, terminal_bounds, window_width
 
 DEFECT_TOL = 1e-6  # m, m, rad: the largest shooting defect of an accepted plan
 
@@ -66,6 +66,7 @@ class Nmpc:
         A, b, defect = ca.SX(NX * N, self.nv), [], []
         lbx, ubx = [], []
         xb = pb.state_bound
+        nb = Numbers.of(pb)
         for k in range(N):
             c = k * (NX + NU)
             ek, wk, e_next = xg[c:c + NX], xg[c + NX:c + NX + NU], xg[c + NX + NU:c + 2 * NX + NU]
@@ -79,9 +80,9 @@ class Nmpc:
             defect.append(Fk - e_next)
             lo, hi = (e, e) if k == 0 else (ca.DM(-xb), ca.DM(xb))
             lbx.append(lo), ubx.append(hi)
-            lo, hi = input_bounds_sym(pb, ref, k)
+            lo, hi = input_bounds_sym(nb, ref, k)
             lbx.append(lo), ubx.append(hi)
-        lb, ub = terminal_bounds(pb, lbx, ubx)
+        lb, ub = terminal_bounds(nb, lbx, ubx)
         f = ca.Function("nmpc_data", [e, ref, xg], [A, ca.vertcat(*b), lb, ca.fmax(lb, ub), ca.mmax(lb - ub),
                                                     ca.mmax(ca.fabs(ca.vertcat(*defect)))],
                         ["e", "ref", "x"], ["A", "b", "lbx", "ubx", "empty", "defect"])

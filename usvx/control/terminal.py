@@ -40,16 +40,22 @@ def discrete_terminal_gain(Lambda, ref: np.ndarray, dt: float, method: str) -> n
     exactly as e_bar_dot = Lambda e_bar does at the samples. ref: (2n+1, 3) reference
     (psi, u, v) at half-sample nodes; returns (n, 3, 3).
     """
-    sym = ca.SX.sym("n", 3, 3)
-    Ad, Bd = discretize_sym([tuple(sym[i, j] for j in range(3)) for i in range(3)], dt, method)
-    f = ca.Function("ab", [sym], [Ad, Bd])
     M = np.diag(np.exp(np.asarray(Lambda, float) * dt))
     n = (len(ref) - 1) // 2
-    out = np.empty((n, 3, 3))
-    for k in range(n):
-        Ad_k, Bd_k = (np.asarray(m) for m in f(ref[2 * k:2 * k + 3]))
-        out[k] = np.linalg.solve(Bd_k, M - Ad_k)
-    return out
+    if n == 0:
+        return np.empty((0, 3, 3))
+    # the three nodes of interval k side by side: a 3 x 3n input of one mapped call
+    nodes = np.stack([ref[0:2 * n:2], ref[1:2 * n + 1:2], ref[2:2 * n + 2:2]], axis=1)  # (n, 3 nodes, 3)
+    Ad, Bd = (np.asarray(m).reshape(3, n, 3).transpose(1, 0, 2)
+              for m in _interval_map(float(dt), method, n)(np.hstack(list(nodes))))
+    return np.linalg.solve(Bd, M - Ad)
+
+
+def _interval_map(dt: float, method: str, n: int) -> ca.Function:
+    """(Ad, Bd) of n intervals in one call: input 3 x 3n (each interval's three nodes as rows)."""
+    sym = ca.SX.sym("n", 3, 3)
+    Ad, Bd = discretize_sym([tuple(sym[i, j] for j in range(3)) for i in range(3)], dt, method)
+    return ca.Function("ab", [sym], [Ad, Bd]).map(n)
 
 
 def _KtRK(K: np.ndarray, R: np.ndarray) -> np.ndarray:
@@ -86,13 +92,13 @@ def check(P, Q, R, Lambda, level, ref: np.ndarray, dt: float, method: str,
     m = float(np.linalg.eigvalsh(Lam.T @ P + P @ Lam).max())
     checks.append(Check("21", "21: E_f invariant under e_dot = Lambda e", m <= 1e-12, m, "max eig(Lambda'P + P Lambda)"))
     KRK = _KtRK(K, R)
-    m = float(max(np.linalg.eigvalsh(P @ Lam + Lam.T @ P + Q + M).max() for M in KRK))
+    m = float(np.linalg.eigvalsh(P @ Lam + Lam.T @ P + Q + KRK).max()) if len(KRK) else -np.inf
     checks.append(Check("22", "22: G decreases by at least the stage cost in E_f", m <= 1e-12, m,
                         "max over the reference of eig(P Lambda + Lambda'P + Q + K'RK)"))
     Kd = discrete_terminal_gain(Lambda, ref, dt, method)
     M = np.diag(np.exp(np.asarray(Lambda, float) * dt))
     KRKd = _KtRK(Kd, R)
-    m = float(max(np.linalg.eigvalsh(M.T @ P @ M - P + dt * (Q + X)).max() for X in KRKd))
+    m = float(np.linalg.eigvalsh(M.T @ P @ M - P + dt * (Q + KRKd)).max()) if len(KRKd) else -np.inf
     checks.append(Check("22-sampled", "22 (sampled, as in the QP): G(M e) - G(e) + dt l(e, K_d e) <= 0", m <= 1e-12, m,
                         "max over the samples of eig(M'PM - P + dt (Q + K_d'R K_d)), M = expm(Lambda dt)"))
     sup = np.sqrt(level * np.einsum("nji,ik,njk->nj", Kd, Pinv, Kd))

@@ -61,9 +61,14 @@ class TubeDesign:
 
     def support_K_sym(self, K):
         """Same as support_K for a CasADi 3x3 K: a 3x1 expression."""
-        if self.shape == "ball":
-            return self.halfwidth[0] * ca.sqrt(ca.sum2(K * K))
-        return ca.fabs(K) @ ca.DM(self.halfwidth)
+        return support_sym(self.shape, ca.DM(self.halfwidth), K)
+
+
+def support_sym(shape: str, halfwidth, K):
+    """Support of K Omega in each input row for a CasADi 3x3 K, the half-widths numbers or symbols (3)."""
+    if shape == "ball":
+        return halfwidth[0] * ca.sqrt(ca.sum2(K * K))
+    return ca.fabs(K) @ halfwidth
 
 
 def design(shape: str, Lambda, w_axes, w_norm: float, epsilon: float | None = None, source: str = "given") -> TubeDesign:

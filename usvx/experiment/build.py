@@ -101,12 +101,9 @@ def build(sc: Scenario, solver: str | None = None) -> Experiment:
     if G > MAX_GRID_POINTS:  # the schema refuses it too; checked again before allocating
         raise FieldError("mpc.dt", f"the run's time grid would have {G:.3g} points, more than the limit "
                          f"{MAX_GRID_POINTS:.0e}: raise mpc.dt, or shorten simulation.duration")
-    t = numeric("mpc.dt", "the time grid", lambda: np.arange(G) * (m.dt / (2 * S)))
     eta0 = np.asarray(sc.vessel.initial_pose, float)
-    eta_com = numeric("command", "the command on the time grid", command_model(sc.command).evaluate, t)
-    start = eta0 if sc.filter.start == "vessel" else eta_com[0]
-    ref = numeric("filter.wn", "the command filter (the reference)", reference.filter_command, t, eta_com,
-                  sc.filter.zeta, sc.filter.wn, start)
+    t, ref = _reference(sc, G)
+    eta_com = ref.eta_com
     disturbance = disturbance_model(sc.disturbance)
     d = numeric("disturbance", "the disturbance on the time grid", disturbance.evaluate, t)
     Lambda = np.asarray(sc.gains.Lambda, float)
@@ -174,6 +171,29 @@ def build(sc: Scenario, solver: str | None = None) -> Experiment:
     controller = Controller(kind, mpc, Lambda)
     return Experiment(sc, t, ref, d, tube, problem, P, controller, make_plant(sc, Lambda, observer), n_steps, found,
                       observer, w_tilde, solver)
+
+
+_REFERENCES: dict = {}  # (command, filter, start pose, grid) -> (t, Reference), arrays read-only
+_REFERENCES_SIZE = 16
+
+
+def _reference(sc: Scenario, G: int):
+    """The time grid of G points and the filtered reference, computed once per command, filter, start and
+    grid in this process (a sweep over other numbers reuses them)."""
+    m, S = sc.mpc, sc.simulation.substeps
+    key = (sc.command.model_dump_json(), sc.filter.model_dump_json(), tuple(sc.vessel.initial_pose), m.dt, S, G)
+    if key not in _REFERENCES:
+        t = numeric("mpc.dt", "the time grid", lambda: np.arange(G) * (m.dt / (2 * S)))
+        eta_com = numeric("command", "the command on the time grid", command_model(sc.command).evaluate, t)
+        start = np.asarray(sc.vessel.initial_pose, float) if sc.filter.start == "vessel" else eta_com[0]
+        ref = numeric("filter.wn", "the command filter (the reference)", reference.filter_command, t, eta_com,
+                      sc.filter.zeta, sc.filter.wn, start)
+        for a in (t, ref.t, ref.eta_com, ref.eta_bar, ref.eta_bar_dot, ref.nu_bar):
+            a.flags.writeable = False
+        if len(_REFERENCES) >= _REFERENCES_SIZE:
+            _REFERENCES.pop(next(iter(_REFERENCES)))
+        _REFERENCES[key] = (t, ref)
+    return _REFERENCES[key]
 
 
 def _observer(sc: Scenario, disturbance) -> tuple[Observer, np.ndarray, np.ndarray]:
