@@ -18,6 +18,9 @@ import pytest
 import yaml
 
 from conftest import ROOT, console_script
+from usvx import experiment
+from usvx.spec.loader import load_model
+from usvx.spec.scenario import Scenario
 
 PAPER = ROOT / "scenarios" / "paper.yaml"
 
@@ -109,7 +112,7 @@ def test_an_output_path_that_is_a_file_names_its_source(tmp_path):
 
 def _start_and_wait_for_the_run(tmp_path: Path, out: Path) -> subprocess.Popen:
     """Start a long run; return once its hidden folder holds the resolved scenario (the loop runs)."""
-    sc = _scenario(tmp_path, "long.yaml", duration=600.0)
+    sc = _scenario(tmp_path, "long.yaml", duration=2000.0)
     proc = subprocess.Popen(_usvx("run", str(sc), "--out", str(out), "--no-plots", "-q", cwd=tmp_path),
                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
@@ -117,7 +120,7 @@ def _start_and_wait_for_the_run(tmp_path: Path, out: Path) -> subprocess.Popen:
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() < deadline, "the run did not start"
         time.sleep(0.05)
-    time.sleep(1.0)  # well inside the 6000-step loop (several seconds)
+    time.sleep(1.0)  # well inside the 20000-step loop (several seconds)
     return proc
 
 
@@ -131,8 +134,14 @@ def test_ctrl_c_writes_the_partial_run_and_exits_130(tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert m["completed"] is False and m["error"].startswith("interrupted")
     ts = pd.read_parquet(out / "timeseries.parquet")
-    assert 1 < len(ts) < 6001 and ts.qp_status.iloc[-1] == "end"
-    assert m["steps"] == len(ts) - 1 and m["infeasible_steps"] == 0  # the signal never reached a solve
+    assert 1 < len(ts) < 20001 and ts.qp_status.iloc[-1] == "end"
+    assert m["steps"] == len(ts) - 1
+    # the signal never reached a solve: every status is the one of the same steps run without it (DAQP
+    # itself fails at two samples of this run, t = 329.3 s and 552.8 s, and falls back)
+    sc = load_model(tmp_path / "long.yaml", Scenario)
+    sc.simulation.duration = (len(ts) - 1) * sc.mpc.dt
+    quiet = experiment.run(experiment.build(sc)).timeseries
+    assert ts.qp_status.tolist() == quiet.qp_status.tolist()
     assert np.isfinite(ts[["x", "y", "psi"]].to_numpy()).all()
     assert _hidden(tmp_path) == []
 
