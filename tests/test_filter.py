@@ -182,3 +182,25 @@ def test_nu_bar_is_body_frame_rate_and_r_is_heading_rate():
     np.testing.assert_allclose(ref.eta_bar[0], eta0, atol=1e-15)
     np.testing.assert_allclose(ref.eta_bar_dot[0], 0.0, atol=1e-15)
     np.testing.assert_allclose(ref.nu_bar[0], 0.0, atol=1e-15)
+
+
+@pytest.mark.parametrize("zeta, wn", [(0.5, 4.0), (1.0, 0.05), (2.0, 1.0)])
+@pytest.mark.parametrize("points", [2, 3, 4401, 70001])
+def test_the_doubling_scan_equals_scipy_lsim(zeta, wn, points):
+    """The filter's recursion runs as a chunked doubling scan; scipy.signal.lsim (interp=True) runs the same
+    exact discretization as a loop: they agree to 1e-12 relative, across chunk boundaries too (70001 points)."""
+    from scipy import signal
+
+    t = np.arange(points) * 0.005
+    com = np.column_stack([2.0 + np.sin(t), np.cos(2 * t), np.minimum(t, 22.0)])
+    eta0 = np.array([0.3, -0.5, 0.1])
+    ref = filter_command(t, com, zeta, wn, eta0)
+    a = np.array([[0.0, 1.0], [-wn**2, -2 * zeta * wn]])
+    system = signal.StateSpace(np.kron(np.eye(3), a), np.kron(np.eye(3), [[0.0], [wn**2]]), np.eye(6), np.zeros((6, 3)))
+    x0 = np.zeros(6)
+    x0[0::2] = eta0
+    _, _, x = signal.lsim(system, com, t, X0=x0, interp=True)
+    x = np.atleast_2d(x)
+    scale = max(1.0, np.abs(x).max())
+    assert np.abs(ref.eta_bar - x[:, 0::2]).max() <= 1e-12 * scale
+    assert np.abs(ref.eta_bar_dot - x[:, 1::2]).max() <= 1e-12 * scale

@@ -2,7 +2,7 @@
 
 The references in tests/golden/ were recorded by tests/golden/record.py on main at commit 28117a7
 (before issue 7 moved any code). Every recorded column of the timeseries and every recorded metric
-must agree to 1e-12 (absolute; offset_start 1e-6, see TOLERANCE), except the timings (solve_time_us, wall_time_s); columns and
+must agree to 1e-10 (absolute, see ATOL; offset_start 1e-6, see TOLERANCE), except the timings (solve_time_us, wall_time_s); columns and
 metrics added later are not compared. The FMU scenarios build their
 FMUs first (usvx's exporter, pythonfmu for CyberShip II).
 """
@@ -20,7 +20,10 @@ sys.path.insert(0, str(Path(__file__).parent / "golden"))
 import record  # noqa: E402
 
 GOLDEN = Path(__file__).parent / "golden"
-ATOL = 1e-12
+# 1e-12 until the reference was computed by a doubling scan (usvx.control.reference._lsim) instead of
+# scipy.signal.lsim's loop: the same exact discretization, its sums in another order, 2.5e-13 apart on a
+# 22 m ramp (tests/test_filter.py); through the integral metrics and tube ratios that reaches 3.3e-11.
+ATOL = 1e-10
 # TubeMpc.solve returns the exact solution x = 0 without calling DAQP whenever the bounds admit it
 # (docs/method.md section 5.1). At one sample of offset_start its solver, HPIPM, had returned a residue
 # of up to 2e-9 there (cost 1.4e-28 instead of 0 at t = 1.7 s); later active-set changes amplify that to 1.4e-8 rad in psi and

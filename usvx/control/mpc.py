@@ -26,6 +26,7 @@ import casadi as ca
 import numpy as np
 
 from . import qp as qp_factory
+from .evaluate import Evaluator
 from .linearization import K_sym, discretize_sym
 from .tube import TubeDesign, support_sym
 
@@ -182,6 +183,8 @@ class TubeMpc:
         self.qp = self.functions.qp
         self.ie = np.array([[k * (NX + NU) + i for i in range(NX)] for k in range(N + 1)])
         self.iw = np.array([[k * (NX + NU) + NX + i for i in range(NU)] for k in range(N)])
+        self._zero = Evaluator(self.functions.zero)  # called at every sample: through its buffers
+        self._p = np.asarray(self.p).ravel()
 
     def data(self, e, ref):
         """(A, lbx, ubx, crossed bounds) of the QP at e (3) with the window ref (4 x 2N+1)."""
@@ -205,7 +208,7 @@ class TubeMpc:
         t0 = time.perf_counter()
         N = self.problem.horizon
         ref = window.T
-        if float(self.zero_feasible(e, ref)):  # x = 0 is feasible, hence optimal
+        if self._zero(e, ref, self._p)[0][0, 0]:  # x = 0 is feasible, hence optimal
             return Plan(np.zeros((N + 1, NX)), np.zeros((N, NU)), 0.0, "ok", (time.perf_counter() - t0) * 1e6, False)
         if self.functions.step is not None:
             x, cost, viol, empty = self.step(e, ref)

@@ -28,29 +28,39 @@ def _lsim(A: np.ndarray, B: np.ndarray, U: np.ndarray, dt: float, x0: np.ndarray
     """x_dot = A x + B u from x(0) = x0 on a uniform grid of step dt, u linearly interpolated between the
     rows of U: the exact solution through the matrix exponential of the augmented system
         [x; u; u1 - u0]' = [[A dt, B dt, 0], [0, 0, I], [0, 0, 0]] [x; u; u1 - u0]
-    (the algorithm of scipy.signal.lsim with interp=True, its zero-input case included, without
-    importing scipy.signal). Row-vector states, as there: returns (len(U), n)."""
+    (scipy.signal.lsim's discretization with interp=True, without importing scipy.signal). The
+    recursion x_i = x_{i-1} Ad + u_{i-1} Bd0 + u_i Bd1 runs as a doubling scan: log2(len(U)) array
+    products instead of one Python step per point. Row-vector states, as there: returns (len(U), n)."""
     from scipy.linalg import expm
 
     n, m = A.shape[0], B.shape[1]
-    x = np.empty((len(U), n))
-    x[0] = x0
-    if len(U) == 1:
-        return x
-    if not np.any(U):
-        step = expm(A.T * dt)
-        for i in range(1, len(U)):
-            x[i] = x[i - 1] @ step
-        return x
     M = np.vstack([np.hstack([A * dt, B * dt, np.zeros((n, m))]),
                    np.hstack([np.zeros((m, n + m)), np.identity(m)]),
                    np.zeros((m, n + 2 * m))])
     E = expm(M.T)
     Ad, Bd1 = E[:n, :n], E[n + m:, :n]
     Bd0 = E[n:n + m, :n] - Bd1
-    for i in range(1, len(U)):
-        x[i] = x[i - 1] @ Ad + U[i - 1] @ Bd0 + U[i] @ Bd1
+    x = np.empty((len(U), n))
+    x[0] = x0
+    powers = [Ad]  # Ad^(2^r)
+    while 2 ** len(powers) < min(len(U), CHUNK):
+        powers.append(powers[-1] @ powers[-1])
+    for s in range(1, len(U), CHUNK):  # chunks bound the temporaries on long grids
+        e = min(s + CHUNK, len(U))
+        # x_i = sum_j c_j Ad^(i-j) over the chunk, c_j = u_{j-1} Bd0 + u_j Bd1 (+ the carried x_{s-1} Ad)
+        c = U[s - 1:e - 1] @ Bd0 + U[s:e] @ Bd1
+        c[0] += x[s - 1] @ Ad
+        off = 1
+        for power in powers:
+            if off >= len(c):
+                break
+            c[off:] = c[off:] + c[:-off] @ power
+            off *= 2
+        x[s:e] = c
     return x
+
+
+CHUNK = 1 << 15  # rows per chunk of the scan
 
 
 def filter_command(t: np.ndarray, eta_com: np.ndarray, zeta: float, wn: float, eta0: np.ndarray) -> Reference:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from functools import lru_cache
 
 import casadi as ca
 import numpy as np
@@ -51,6 +52,7 @@ def discrete_terminal_gain(Lambda, ref: np.ndarray, dt: float, method: str) -> n
     return np.linalg.solve(Bd, M - Ad)
 
 
+@lru_cache(maxsize=32)
 def _interval_map(dt: float, method: str, n: int) -> ca.Function:
     """(Ad, Bd) of n intervals in one call: input 3 x 3n (each interval's three nodes as rows)."""
     sym = ca.SX.sym("n", 3, 3)

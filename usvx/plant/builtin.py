@@ -12,6 +12,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from ..control.evaluate import Evaluator
 from ..control.law import ancillary as ancillary_law, compensate, nominal_rate
 from ..control.observer import rates as observer_rates
 from ..control.linearization import A_sym, K_sym
@@ -32,14 +33,18 @@ class BuiltinPlant:
 
     def __init__(self, Lambda, dt: float, substeps: int, observer=None, eta0=None):
         self.function = interval_function(Lambda, dt, substeps, observer)
+        self._stacked = Evaluator(_stacked(self.function))
         self._obs = None if observer is None else np.concatenate([np.asarray(eta0, float), observer.d_hat0])
 
     def step(self, eta0, e_bar0, omega_bar, ancillary, nodes) -> Interval:
+        """One interval through interval_function, its outputs stacked into one matrix (one conversion)."""
+        args = [eta0, e_bar0, omega_bar, ancillary, nodes] + ([] if self._obs is None else [self._obs])
+        (out,) = self._stacked(*args)
+        rows = [out[3 * i:3 * i + 3] for i in range(5)]
         if self._obs is None:
-            return Interval(*(np.asarray(o) for o in self.function(eta0, e_bar0, omega_bar, ancillary, nodes)))
-        out = [np.asarray(o) for o in self.function(eta0, e_bar0, omega_bar, ancillary, nodes, self._obs)]
-        self._obs = out[5][:, -1].copy()
-        return Interval(*out[:5], d_hat=out[5][3:])
+            return Interval(*rows)
+        self._obs = out[15:21, -1].copy()
+        return Interval(*rows, d_hat=out[18:21])
 
     def extra_columns(self, n: int) -> dict:
         return {}
@@ -57,6 +62,13 @@ def interval_function(Lambda, dt: float, substeps: int, observer=None) -> ca.Fun
     """
     gains = None if observer is None else (tuple(map(float, observer.L1)), tuple(map(float, observer.L2)))
     return _interval_function(tuple(float(x) for x in np.asarray(Lambda, float)), float(dt), int(substeps), gains)
+
+
+@lru_cache(maxsize=32)
+def _stacked(f: ca.Function) -> ca.Function:
+    """f with its outputs stacked as the rows of one matrix (3 rows each; the observer's 6)."""
+    args = [ca.MX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+    return ca.Function(f.name() + "_stacked", args, [ca.vertcat(*f(*args))])
 
 
 def _node(tau: float, h: float) -> int:
