@@ -33,6 +33,9 @@ class Evaluator:
         if self._buffer is None:
             return [np.asarray(o) for o in self.f.call([ca.DM(a) if not isinstance(a, ca.DM) else a for a in args])]
         for dst, a in zip(self._ins, args):
-            dst[:] = np.ravel(np.asarray(a, float), order="F")
+            if isinstance(a, np.ndarray) and a.ndim == 1:
+                dst[:] = a
+            else:
+                dst[:] = np.ravel(a, order="F")
         self._trigger()
         return [o.reshape(s, order="F").copy() for o, s in zip(self._outs, self._shapes)]

@@ -80,14 +80,14 @@ def hessian(pb: MpcProblem) -> ca.DM:
     """Cost Hessian over x = [e_bar_0, omega_bar_0, ..., e_bar_N]: blocks dt Q, dt R, ..., P."""
     N = pb.horizon
     nv = NX * (N + 1) + NU * N
-    H = ca.DM(nv, nv)
+    H = np.zeros((nv, nv))
     for k in range(N):
         o = k * (NX + NU)
         H[o:o + NX, o:o + NX] = pb.dt * pb.Q
         H[o + NX:o + NX + NU, o + NX:o + NX + NU] = pb.dt * pb.R
     o = N * (NX + NU)
     H[o:o + NX, o:o + NX] = pb.P
-    return ca.sparsify(H)
+    return ca.sparsify(ca.DM(H))
 
 
 @dataclass(frozen=True)

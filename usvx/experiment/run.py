@@ -63,7 +63,7 @@ def run(exp: Experiment) -> RunResult:
         rows["d_hat"] = np.full((n_steps + 1, 3), np.nan)
         w_tilde = np.full((n_steps, S + 1, 3), np.nan)
     status, solve_us, cost = [""] * (n_steps + 1), np.full(n_steps + 1, np.nan), np.full(n_steps + 1, np.nan)
-    z_ratio, w_sub = np.full((n_steps, S + 1), np.nan), np.full((n_steps, S + 1, 3), np.nan)
+    z_sub, w_sub = np.full((n_steps, S + 1, 3), np.nan), np.full((n_steps, S + 1, 3), np.nan)  # z = e - e_bar*
     plans, error, done, interrupted = [], None, 0, False
     t0 = time.perf_counter()
     stop = _Interrupt()
@@ -81,8 +81,7 @@ def run(exp: Experiment) -> RunResult:
             rows["nu"][k], rows["omega"][k] = out.nu[:, 0], out.omega[:, 0]
             rows["omega_bar"][k], rows["w"][k] = dec.omega_bar, out.w[:, 0]
             status[k], solve_us[k], cost[k] = dec.status, dec.solve_time_us, dec.cost
-            e_sub = out.eta - exp.ref.eta_bar[i:i + 2 * S + 1:2].T
-            z_ratio[k] = exp.tube.ratio((e_sub - out.e_bar).T)
+            z_sub[k] = (out.eta - exp.ref.eta_bar[i:i + 2 * S + 1:2].T - out.e_bar).T
             w_sub[k] = out.w.T
             if observed:
                 rows["d_hat"][k] = out.d_hat[:, 0]
@@ -117,7 +116,7 @@ def run(exp: Experiment) -> RunResult:
     finally:
         exp.close()
     df = timeseries(exp.grid_t[idx], signals, scalars, extra)
-    subs = {"z_ratio": z_ratio[:done], "w": w_sub[:done]}
+    subs = {"z_ratio": exp.tube.ratio(z_sub[:done]), "w": w_sub[:done]}
     if observed:
         subs["w_tilde"] = w_tilde[:done]
     return RunResult(df, subs, plans, time.perf_counter() - t0, error, interrupted)
