@@ -43,7 +43,7 @@ def main() -> None:
         md = fmpy.read_model_description(str(path))
         vr = {v.name: v.valueReference for v in md.modelVariables}
         pose_refs, out_refs = [vr[a] for a in ("x", "y", "psi")], [vr[a] for a in ("u", "v", "r", "status")]
-        at_sample, between, solve = [], [], []
+        at_sample, between, solve, solved = [], [], [], []
         for _ in range(args.repeats):
             s = FMU2Slave(guid=md.guid, unzipDirectory=fmpy.extract(str(path)),
                           modelIdentifier=md.coSimulation.modelIdentifier, instanceName="c")
@@ -59,18 +59,24 @@ def main() -> None:
                 s.getReal(out_refs)
                 (at_sample if i % S == 0 else between).append(dt)
                 if i % S == 0:
-                    solve.append(s.getReal([vr["solve_time"]])[0])
+                    t_solve, cost = s.getReal([vr["solve_time"], vr["cost"]])
+                    solve.append(t_solve)
+                    solved.append(cost != 0.0)  # x = 0 (found feasible, no solver) has cost 0 exactly
             s.terminate()
             s.freeInstance()
     ours = bench_controller(sc, N, "daqp")
     us = 1e6
     print(f"{sc.name}: N = {N}, dt = {sc.mpc.dt:g} s, {S} communication steps per sample, {args.repeats} runs")
     print(f"{'':44} {'median us':>10} {'p95 us':>10}")
+    mask = np.asarray(solved, bool)
     rows = [("FMU doStep at a sample (fmpy, ctypes incl.)", at_sample), ("FMU solve_time output (in C)", solve),
+            ("  the samples that ran DAQP: doStep", np.asarray(at_sample)[mask]),
+            ("  the samples that ran DAQP: solve_time", np.asarray(solve)[mask]),
             ("FMU doStep between samples", between)]
     for label, v in rows:
         print(f"{label:44} {us * np.median(v):>10.1f} {us * np.percentile(v, 95):>10.1f}")
     print(f"{'usvx step in process (usvx bench, DAQP)':44} {ours['median_us']:>10.1f} {ours['p95_us']:>10.1f}")
+    print(f"{'  the steps that ran DAQP':44} {ours['solved_median_us']:>10.1f}")
     print(f"ratio usvx / FMU doStep at a sample: {ours['median_us'] / (us * np.median(at_sample)):.2f}")
 
 

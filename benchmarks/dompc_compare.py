@@ -185,6 +185,10 @@ def main(argv=None) -> int:
     print(f"{'usvx ' + sc.controller.kind + ' MPC':<26} {u['median_us']:>10.1f} {u['p95_us']:>10.1f} {u['steps']:>6}  "
           f"{', '.join(f'{v:.4f}' for v in um['rms_error'])}")
     print(f"ratio (do-mpc / usvx, per-step medians): {d['median_us'] / u['median_us']:.1f}x")
+    # usvx returns x = 0 without a solver where the bounds admit it (docs/method.md 5.1): the steps that
+    # ran the QP solver, apart
+    print(f"usvx steps that ran the QP solver: {u['solved']} of {u['steps']}, median {u['solved_median_us']:.1f} us; "
+          f"ratio on those: {d['median_us'] / u['solved_median_us']:.1f}x")
     return 0
 
 
