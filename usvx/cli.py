@@ -532,6 +532,11 @@ def inspect(fmu: Path = typer.Argument(..., help="FMU file.")):
         typer.echo("  ".join(c[:40].ljust(w) for c, w in zip(r, widths)).rstrip())
 
 
+def _check_fmi(fmi: int) -> None:
+    if fmi not in (2, 3):
+        _fail(f"--fmi: {fmi} is not an FMI version usvx exports (allowed: 2, 3)")
+
+
 @app.command("export-fmu")
 def export_fmu_cmd(
     file: Path = typer.Argument(..., help="Scenario YAML file (its vessel and disturbance model are exported)."),
@@ -539,8 +544,7 @@ def export_fmu_cmd(
     fmi: int = typer.Option(2, "--fmi", help="FMI version: 2 or 3."),
 ):
     """Export the plant (eq. 1 with the scenario's disturbance model as parameters) as a native FMU."""
-    if fmi not in (2, 3):
-        _fail(f"--fmi: {fmi} is not an FMI version usvx exports (allowed: 2, 3)")
+    _check_fmi(fmi)
     from .fmi.export import ExportError, export_fmu
 
     try:
@@ -578,8 +582,7 @@ def export_controller_cmd(
     fmi: int = typer.Option(2, "--fmi", help="FMI version: 2 or 3."),
 ):
     """Export the scenario's tube MPC as a native Co-Simulation FMU: pose in, velocity command out."""
-    if fmi not in (2, 3):
-        _fail(f"--fmi: {fmi} is not an FMI version usvx exports (allowed: 2, 3)")
+    _check_fmi(fmi)
     from .fmi.controller import export_controller
     from .fmi.export import ExportError
 

@@ -31,9 +31,8 @@ from ..errors import FieldError
 from ..experiment.build import velocity_loop_design
 from ..model.vessel import UNITS
 from ..plant.builtin import nominal_function
-from .export import (GCC_FLAGS, PLATFORM, TEMPLATES, ExportError, Var, compile_c, copy_fmi_headers, identifier_of,
-                     token_of, zip_fmu)
-from .units import BASE_UNITS
+from .export import (PLATFORM, TEMPLATES, ExportError, Var, compile_c, copy_fmi_headers, identifier_of, token_of,
+                     unit_definitions, zip_fmu)
 
 __all__ = ["check_exportable", "export_controller", "variables", "KINDS", "STATUS"]
 
@@ -120,10 +119,7 @@ def model_description(vars_: list[Var], fmi_version: int, model_name: str, ident
     state = "FMUstate" if fmi2 else "FMUState"
     ET.SubElement(root, "CoSimulation", {"modelIdentifier": identifier, f"canGetAndSet{state}": "true",
                                          f"canSerialize{state}": "true", "canHandleVariableCommunicationStepSize": "true"})
-    units = ET.SubElement(root, "UnitDefinitions")
-    used = {v.unit for v in vars_}
-    for name, base in ((n, b) for n, b in BASE_UNITS.items() if n in used):
-        ET.SubElement(ET.SubElement(units, "Unit", name=name), "BaseUnit", {k: str(v) for k, v in base.items()})
+    unit_definitions(root, vars_)
     cats = ET.SubElement(root, "LogCategories")
     ET.SubElement(cats, "Category", name="logStatusError", description="Errors")
     ET.SubElement(cats, "Category", name="logStatusWarning", description="Bad inputs and QP fallbacks")

@@ -142,10 +142,7 @@ def model_description(scenario: Scenario, vars_: list[Var], fmi_version: int, mo
             files = ET.SubElement(element, "SourceFiles")
             for f in c_sources(fmi_version):
                 ET.SubElement(files, "File", name=f)
-    units = ET.SubElement(root, "UnitDefinitions")
-    used = {v.unit for v in vars_}
-    for name, base in ((n, b) for n, b in BASE_UNITS.items() if n in used):
-        ET.SubElement(ET.SubElement(units, "Unit", name=name), "BaseUnit", {k: str(v) for k, v in base.items()})
+    unit_definitions(root, vars_)
     cats = ET.SubElement(root, "LogCategories")
     ET.SubElement(cats, "Category", name="logStatusError", description="Errors")
     ET.SubElement(root, "DefaultExperiment", startTime="0", stopTime=repr(scenario.simulation.duration),
@@ -181,6 +178,14 @@ def model_description(scenario: Scenario, vars_: list[Var], fmi_version: int, mo
                           {key: ref(names.index(n)), "dependencies": " ".join(ref(i) for i in sorted(deps[n][phase]))})
     ET.indent(root)
     return root
+
+
+def unit_definitions(root: ET.Element, vars_: list[Var]) -> None:
+    """<UnitDefinitions> with the units the variables use, in SI base units."""
+    units = ET.SubElement(root, "UnitDefinitions")
+    used = {v.unit for v in vars_}
+    for name, base in ((n, b) for n, b in BASE_UNITS.items() if n in used):
+        ET.SubElement(ET.SubElement(units, "Unit", name=name), "BaseUnit", {k: str(v) for k, v in base.items()})
 
 
 def build_description(identifier: str) -> ET.Element:
