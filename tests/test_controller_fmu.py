@@ -12,6 +12,7 @@ References the FMU is checked against:
 """
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import os
 import re
@@ -21,6 +22,7 @@ import subprocess
 import sys
 import zipfile
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -280,26 +282,45 @@ def test_the_baseline_controllers_reproduce_usvx_run(kind, tmp_path):
 
 
 # ------------------------------------------------------------------------------ third-party masters
-def libcosim_run(execution, n: int, overrides=None):
-    """Step a libcosimpy execution n times; the plant's pose and the controller's status after each step
-    (the observer has no values before the first)."""
+@contextlib.contextmanager
+def libcosim(path: Path):
+    """A libcosimpy execution of an OspSystemStructure.xml (or .ssp) with a last-value observer and an
+    override manipulator: yields a namespace (execution, observer, manipulator, index {instance: index},
+    refs {instance: {variable: reference}}). On exit the observer and the manipulator are destroyed before
+    the execution (the other order corrupts the heap, found at interpreter exit): use them through the
+    namespace only, so that no other reference outlives the block."""
+    need_module("libcosimpy", "pip install -e .")
+    from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimManipulator import CosimManipulator
     from libcosimpy.CosimObserver import CosimObserver
 
-    observer = CosimObserver.create_last_value()
-    execution.add_observer(observer)
-    manipulator = CosimManipulator.create_override()
-    execution.add_manipulator(manipulator)
-    index = {s.name.decode(): s.index for s in execution.slave_infos()}
-    refs = {k: {v.name.decode(): v.reference for v in execution.slave_variables(i)} for k, i in index.items()}
+    path = str(path)
+    execution = (CosimExecution.from_ssp_file(path) if path.endswith(".ssp")
+                 else CosimExecution.from_osp_config_file(path))
+    sim = SimpleNamespace(observer=CosimObserver.create_last_value(), manipulator=CosimManipulator.create_override(),
+                          execution=execution)
+    del execution
+    try:
+        sim.execution.add_observer(sim.observer)
+        sim.execution.add_manipulator(sim.manipulator)
+        sim.index = {s.name.decode(): s.index for s in sim.execution.slave_infos()}
+        sim.refs = {k: {v.name.decode(): v.reference for v in sim.execution.slave_variables(i)}
+                    for k, i in sim.index.items()}
+        yield sim
+    finally:
+        sim.observer = sim.manipulator = None
+        sim.execution = None
+
+
+def libcosim_run(path: Path, n: int):
+    """Step the system of `path` n times in libcosim; the plant's pose and the controller's status after
+    each step (the observer has no values before the first)."""
     traj, status = [], []
-    for i in range(n + 1):
-        if overrides and i in overrides:
-            manipulator.slave_real_values(index["controller"], [refs["controller"]["x"]], [overrides[i]])
-        if i:
-            assert execution.step()
-            traj.append(observer.last_real_values(index["plant"], [refs["plant"][a] for a in POSE]))
-            status.append(observer.last_real_values(index["controller"], [refs["controller"]["status"]])[0])
+    with libcosim(path) as sim:
+        for _ in range(n):
+            assert sim.execution.step()
+            traj.append(sim.observer.last_real_values(sim.index["plant"], [sim.refs["plant"][a] for a in POSE]))
+            status.append(sim.observer.last_real_values(sim.index["controller"], [sim.refs["controller"]["status"]])[0])
     return np.array(traj), np.array(status)
 
 
@@ -324,14 +345,11 @@ def ecos_program(tmp_path: Path) -> Path:
 
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_jacobi_masters_agree_and_differ_from_usvx_by_the_step_delay(systems, usvx_runs, name, tmp_path):
-    need_module("libcosimpy", "pip install -e .")
-    from libcosimpy.CosimExecution import CosimExecution
-
     S, n, h = scenario_steps(name)
     folder = systems[name]
     ours, _ = fmpy_master(folder, n, h, jacobi=True)
-    osp, osp_status = libcosim_run(CosimExecution.from_osp_config_file(str(folder / "OspSystemStructure.xml")), n)
-    ssp, _ = libcosim_run(CosimExecution.from_ssp_file(str(folder / "system.ssp")), n)
+    osp, osp_status = libcosim_run(folder / "OspSystemStructure.xml", n)
+    ssp, _ = libcosim_run(folder / "system.ssp", n)
     ours = ours[1:]
     assert np.abs(osp - ours).max() <= 1e-9
     assert np.abs(ssp - osp).max() <= 1e-12
@@ -374,29 +392,20 @@ def test_nan_and_far_off_poses_in_libcosim_keep_the_run_going(systems):
     (status 0: the QP is feasible again), then a pose 50 m off (status 1: infeasible, the shifted plan)."""
     need_module("libcosimpy", "pip install -e .")
     from libcosimpy.CosimEnums import CosimVariableType
-    from libcosimpy.CosimExecution import CosimExecution
-    from libcosimpy.CosimManipulator import CosimManipulator
-    from libcosimpy.CosimObserver import CosimObserver
 
-    execution = CosimExecution.from_osp_config_file(str(systems["paper"] / "OspSystemStructure.xml"))
-    observer = CosimObserver.create_last_value()
-    execution.add_observer(observer)
-    manipulator = CosimManipulator.create_override()
-    execution.add_manipulator(manipulator)
-    index = {s.name.decode(): s.index for s in execution.slave_infos()}
-    ctrl = index["controller"]
-    cref = {v.name.decode(): v.reference for v in execution.slave_variables(ctrl)}
     status, commands = [], []
-    for i in range(200):
-        if i == 45:
-            manipulator.slave_real_values(ctrl, [cref["x"]], [float("nan")])
-        if i == 75:  # the connection drives the input again
-            assert manipulator.reset_variables(ctrl, CosimVariableType.REAL, [cref["x"]])
-        if i == 150:
-            manipulator.slave_real_values(ctrl, [cref["x"]], [50.0])
-        assert execution.step()
-        status.append(observer.last_real_values(ctrl, [cref["status"]])[0])
-        commands.append(observer.last_real_values(ctrl, [cref[c] for c in COMMAND]))
+    with libcosim(systems["paper"] / "OspSystemStructure.xml") as sim:
+        ctrl, cref = sim.index["controller"], sim.refs["controller"]
+        for i in range(200):
+            if i == 45:
+                sim.manipulator.slave_real_values(ctrl, [cref["x"]], [float("nan")])
+            if i == 75:  # the connection drives the input again
+                assert sim.manipulator.reset_variables(ctrl, CosimVariableType.REAL, [cref["x"]])
+            if i == 150:
+                sim.manipulator.slave_real_values(ctrl, [cref["x"]], [50.0])
+            assert sim.execution.step()
+            status.append(sim.observer.last_real_values(ctrl, [cref["status"]])[0])
+            commands.append(sim.observer.last_real_values(ctrl, [cref[c] for c in COMMAND]))
     status = np.array(status)
     assert np.all(np.isfinite(commands))
     assert set(status[:45]) == {0.0}
@@ -535,10 +544,6 @@ def test_dp_ship_drop_in_runs_in_libcosim_and_holds_like_usvx(tmp_path):
     controller, run by libcosim alone, against `usvx run scenarios/dp_ship_hold.yaml` for 60 s."""
     if not os.environ.get("USVX_DP_SHIP"):
         pytest.skip("USVX_DP_SHIP is not set: export USVX_DP_SHIP=/path/to/osp-dp-ship (the OSP DP-ship FMUs)")
-    need_module("libcosimpy", "pip install -e .")
-    from libcosimpy.CosimExecution import CosimExecution
-    from libcosimpy.CosimObserver import CosimObserver
-
     from usvx.spec.scenario import load_scenario
 
     proc = usvx("export-system", ROOT / "scenarios" / "dp_ship_hold.yaml", "--out", tmp_path)
@@ -549,19 +554,16 @@ def test_dp_ship_drop_in_runs_in_libcosim_and_holds_like_usvx(tmp_path):
     sc.plant.isolation = "none"
     ref = run(build(sc)).timeseries[list(POSE)].to_numpy()  # NLPobserver.y_hat at the samples
 
-    execution = CosimExecution.from_osp_config_file(str(tmp_path / "OspSystemStructure.xml"))
-    observer = CosimObserver.create_last_value()
-    execution.add_observer(observer)
-    index = {s.name.decode(): s.index for s in execution.slave_infos()}
-    obs_refs = {v.name.decode(): v.reference for v in execution.slave_variables(index["NLPobserver"])}
-    ctrl_refs = {v.name.decode(): v.reference for v in execution.slave_variables(index["controller"])}
     base, per_sample = 0.04, int(round(sc.mpc.dt / 0.04))
     traj, status = [], []
-    for i in range(1, int(round(60.0 / base)) + 1):
-        assert execution.step()
-        if i % per_sample == 0:
-            traj.append(observer.last_real_values(index["NLPobserver"], [obs_refs[f"y_hat[{k}]"] for k in (1, 2, 3)]))
-            status.append(observer.last_real_values(index["controller"], [ctrl_refs["status"]])[0])
+    with libcosim(tmp_path / "OspSystemStructure.xml") as sim:
+        obs_refs, ctrl_refs = sim.refs["NLPobserver"], sim.refs["controller"]
+        for i in range(1, int(round(60.0 / base)) + 1):
+            assert sim.execution.step()
+            if i % per_sample == 0:
+                traj.append(sim.observer.last_real_values(sim.index["NLPobserver"],
+                                                          [obs_refs[f"y_hat[{k}]"] for k in (1, 2, 3)]))
+                status.append(sim.observer.last_real_values(sim.index["controller"], [ctrl_refs["status"]])[0])
     traj = np.array(traj)
     assert set(status) == {0.0}
     gap = np.abs(traj - ref[1:len(traj) + 1]).max(axis=0)

@@ -516,6 +516,7 @@ def test_osom_through_usvx_matches_libcosim():
         theirs.append(obs.last_real_values(idx, outs))
     theirs = np.array(theirs)
     assert ex.status().current_time == round(n * h * 1e9)
+    del obs, man, ex  # observer and manipulator before the execution (the other order corrupts the heap)
     moved = np.abs(theirs[-1] - theirs[0])
     assert moved[0] > 0.1 and moved[1] > 0.1  # the thrust (and the sea) moved the ship
     assert np.abs(ours - theirs).max() < 1e-9

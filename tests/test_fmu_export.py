@@ -371,6 +371,7 @@ def test_libcosimpy(fmus, ref):
             assert ex.step()
         traj.append(observer.last_real_values(index, [vr[n] for n in NAMES]))
         override.slave_real_values(index, [vr[n] for n in "uvr"], list(nu_at(step)))
+    del observer, override, ex  # observer and manipulator before the execution (the other order corrupts the heap)
     assert_matches(traj, ref["ivp"])
     assert_matches(traj, ref["rk4"], 1e-12)
 
