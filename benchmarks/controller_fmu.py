@@ -45,7 +45,7 @@ def main() -> None:
         pose_refs, out_refs = [vr[a] for a in ("x", "y", "psi")], [vr[a] for a in ("u", "v", "r", "status")]
         at_sample, between, solve, solved = [], [], [], []
         for _ in range(args.repeats):
-            s = FMU2Slave(guid=md.guid, unzipDirectory=fmpy.extract(str(path)),
+            s = FMU2Slave(guid=md.guid, unzipDirectory=fmpy.extract(str(path), unzipdir=str(Path(tmp) / "unzipped")),
                           modelIdentifier=md.coSimulation.modelIdentifier, instanceName="c")
             s.instantiate()
             s.setupExperiment(startTime=0.0)

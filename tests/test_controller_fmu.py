@@ -99,7 +99,7 @@ class Slave:
         md = fmpy.read_model_description(str(path))
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
         self.fmi3 = md.fmiVersion.startswith("3")
-        unzipped = fmpy.extract(str(path))
+        self.unzipped = unzipped = fmpy.extract(str(path))  # a temporary folder, removed by close()
         kw = dict(unzipDirectory=unzipped, modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
         if self.fmi3:
             from fmpy.fmi3 import FMU3Slave
@@ -147,6 +147,7 @@ class Slave:
     def close(self) -> None:
         self.s.terminate()
         self.s.freeInstance()
+        shutil.rmtree(self.unzipped, ignore_errors=True)
 
 
 def structure(folder: Path) -> tuple[list, list, dict]:
@@ -344,7 +345,7 @@ def ecos_program(tmp_path: Path) -> Path:
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
-def test_jacobi_masters_agree_and_differ_from_usvx_by_the_step_delay(systems, usvx_runs, name, tmp_path):
+def test_jacobi_masters_agree_and_differ_from_usvx_by_the_step_delay(systems, usvx_runs, name, tmp_path, monkeypatch):
     S, n, h = scenario_steps(name)
     folder = systems[name]
     ours, _ = fmpy_master(folder, n, h, jacobi=True)
@@ -359,6 +360,7 @@ def test_jacobi_masters_agree_and_differ_from_usvx_by_the_step_delay(systems, us
     from ecospy.lib import EcosLib
 
     EcosLib.set_log_level("err")
+    monkeypatch.setenv("TMPDIR", str(tmp_path))  # ecos unpacks an SSP into TMPDIR and leaves it there
     with ecospy.EcosSimulation(step_size=h, ssp_path=str(folder / "system.ssp")) as sim:
         sim.init()
         traj = []
