@@ -135,9 +135,10 @@ def run(
     from .io import outputs
     from .io.runner import run_and_write
 
-    allowed = ("auto", "daqp", "hpipm", "osqp", "proxqp", "qpoases")  # usvx.control.qp.SOLVERS and 'auto'
-    if solver is not None and solver not in allowed:
-        _fail(f"--solver: {solver!r} is not one of {', '.join(allowed)}")
+    from .control.qp import CHOICES
+
+    if solver is not None and solver not in CHOICES:
+        _fail(f"--solver: {solver!r} is not one of {', '.join(CHOICES)}")
     exp = _build(file, solver)
     sc = exp.scenario
     for w in ([] if quiet else _warnings(exp)):
@@ -190,7 +191,7 @@ def bench(
     With --build, --whole and/or --sweep N: those figures instead, for FILE as written (its own horizon and solver)."""
     import os
 
-    from .control.qp import SOLVERS
+    from .control.qp import CHOICES
     from .experiment.bench import bench_controller, bench_run
 
     modes = [m for m, on in (("--build", build_time), ("--whole", whole), ("--sweep", sweep_points is not None)) if on]
@@ -214,9 +215,9 @@ def bench(
         _fail(f"--horizons: expected integers separated by commas, got {horizons!r}")
     if any(not 1 <= h <= 400 for h in hs):
         _fail(f"--horizons: each horizon must be between 1 and 400, got {horizons!r}")
-    bad = [s_ for s_ in solvers.split(",") if s_.strip() not in SOLVERS + ("auto",)]
+    bad = [s_ for s_ in solvers.split(",") if s_.strip() not in CHOICES]
     if bad:
-        _fail(f"--solvers: {', '.join(bad)} not among {', '.join(SOLVERS)}")
+        _fail(f"--solvers: {', '.join(bad)} not among {', '.join(CHOICES)}")
     if modes:
         _bench_modes(file, sc, lines, build_time, whole, sweep_points, workers or os.cpu_count() or 1, vary)
         return
@@ -559,7 +560,7 @@ def export_fmu_cmd(
     typer.echo(f"{path}: FMI {fmi}.0 FMU of {sc.name}'s plant")
 
 
-def _export_build(file: Path, system: bool = False):
+def _export_build(file: Path):
     """Load, check and build a scenario for an export (no first-step check: the controller exports whatever
     it plans); exit 2 on bad input."""
     from . import experiment
@@ -567,7 +568,7 @@ def _export_build(file: Path, system: bool = False):
 
     try:
         sc, lines = load_scenario(file)
-        check_exportable(sc, system)
+        check_exportable(sc)
         return experiment.build(sc), lines
     except InputError as err:
         _fail(str(err))
@@ -611,7 +612,7 @@ def export_system_cmd(
 
     if out.exists() and not out.is_dir():
         _fail(f"--out: {out} exists and is not a folder")
-    exp, lines = _export_build(file, system=True)
+    exp, lines = _export_build(file)
     try:
         paths = export_system(exp, out)
     except FieldError as err:

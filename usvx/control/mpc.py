@@ -111,7 +111,7 @@ class Numbers:
 
     @staticmethod
     def values(pb: MpcProblem) -> np.ndarray:
-        """The parameter vector p of a problem (SIZE numbers, in the order of `symbols`)."""
+        """The parameter vector p of a problem (SIZE numbers, in the order `of` reads them)."""
         tube = pb.tube
         z = np.zeros(3)
         return np.concatenate([[pb.dt], pb.Lambda, pb.state_bound, tube.initial_box if tube else z,
@@ -178,13 +178,13 @@ class TubeMpc:
         N = problem.horizon
         self.nv = NX * (N + 1) + NU * N
         self.H = hessian(problem)
-        self.p = ca.DM(Numbers.values(problem))
+        self._p = Numbers.values(problem)  # numpy, for the buffered zero check
+        self.p = ca.DM(self._p)
         self.functions = _functions(structure_key(problem, solver, self.H), problem, solver, self.H.sparsity())
         self.qp = self.functions.qp
         self.ie = np.array([[k * (NX + NU) + i for i in range(NX)] for k in range(N + 1)])
         self.iw = np.array([[k * (NX + NU) + NX + i for i in range(NU)] for k in range(N)])
         self._zero = Evaluator(self.functions.zero)  # called at every sample: through its buffers
-        self._p = np.asarray(self.p).ravel()
 
     def data(self, e, ref):
         """(A, lbx, ubx, crossed bounds) of the QP at e (3) with the window ref (4 x 2N+1)."""

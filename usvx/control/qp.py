@@ -14,6 +14,7 @@ SOLVERS = ("daqp", "hpipm", "osqp", "proxqp", "qpoases")
 # daqp,osqp,proxqp,hpipm` (median us of the steps that ran the solver): N = 20 DAQP 253, PROXQP 345;
 # N = 30 DAQP 564, PROXQP 475; N = 80 DAQP 10033, PROXQP 1176 (README, Benchmarks).
 AUTO_DAQP_MAX_HORIZON = 25
+CHOICES = ("auto",) + SOLVERS  # what mpc.qp_solver and the CLI's --solver accept
 
 
 def resolve(name: str, horizon: int) -> str:

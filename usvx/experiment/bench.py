@@ -14,6 +14,7 @@ import time
 import numpy as np
 
 from ..errors import InputError
+from ..sweep.grid import get_path, seed_paths
 from .build import build
 from .checks import first_step
 from .run import run
@@ -69,38 +70,8 @@ def bench_run(sc, repeats: int = 7) -> dict:
 # ------------------------------------------------------------------ varied scenarios
 
 
-def _get(data, path: str):
-    """The value at a dotted path (dict keys and list indices) of plain data; KeyError if absent."""
-    node = data
-    for i, key in enumerate(path.split(".")):
-        where = ".".join(path.split(".")[:i + 1])
-        if isinstance(node, dict):
-            if key not in node:
-                raise KeyError(f"{where}: no such field" + (f" (allowed: {', '.join(node)})" if node else ""))
-            node = node[key]
-        elif isinstance(node, list):
-            if not key.isdigit() or int(key) >= len(node):
-                raise KeyError(f"{where}: expected a list index below {len(node)}")
-            node = node[int(key)]
-        else:
-            raise KeyError(f"{where}: not a section")
-    return node
-
-
 def _is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
-def _seed_fields(data, prefix: str = "") -> list[str]:
-    """Dotted paths of the integer fields named 'seed' (as usvx.sweep.grid finds them)."""
-    out = []
-    items = data.items() if isinstance(data, dict) else enumerate(data) if isinstance(data, list) else ()
-    for k, v in items:
-        p = f"{prefix}{k}"
-        if k == "seed" and isinstance(v, int) and not isinstance(v, bool):
-            out.append(p)
-        out += _seed_fields(v, p + ".")
-    return out
 
 
 def vary_field(sc, field: str | None = None) -> str:
@@ -109,7 +80,7 @@ def vary_field(sc, field: str | None = None) -> str:
     Raises InputError naming the field (`--vary`) otherwise."""
     data = sc.model_dump(mode="json")
     if field is None:
-        seeds = _seed_fields(data)
+        seeds = seed_paths(data)
         if seeds:
             return seeds[0]
         w = data["tube"]["w_max"]
@@ -118,7 +89,7 @@ def vary_field(sc, field: str | None = None) -> str:
         raise InputError(f"--vary: {sc.name} has no seed field and tube.w_max is {w!r}, not a number: name a "
                          "numeric field to vary, e.g. --vary gains.terminal_level")
     try:
-        value = _get(data, field)
+        value = get_path(data, field)
     except KeyError as err:
         raise InputError(f"--vary: {err.args[0]}") from None
     if not (_is_number(value) or (isinstance(value, list) and value and all(_is_number(x) for x in value))):
@@ -130,7 +101,7 @@ def varied_values(sc, field: str, n: int) -> list:
     """n distinct values of `field`: seed, seed + 1, ... for an integer field named 'seed' (or any
     integer), else v * (1 - SPREAD * i / n) for a float (each element of a list), the first one
     the scenario's own."""
-    v = _get(sc.model_dump(mode="json"), field)
+    v = get_path(sc.model_dump(mode="json"), field)
 
     def one(x, i):
         if isinstance(x, int):

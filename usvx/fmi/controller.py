@@ -34,10 +34,9 @@ from ..plant.builtin import nominal_function
 from .export import (PLATFORM, TEMPLATES, ExportError, Var, compile_c, copy_fmi_headers, identifier_of, token_of,
                      unit_definitions, zip_fmu)
 
-__all__ = ["check_exportable", "export_controller", "variables", "KINDS", "STATUS"]
+__all__ = ["check_exportable", "export_controller", "variables", "KINDS"]
 
 KINDS = ("tube", "nominal", "nmpc")  # the controller kinds the FMU holds
-STATUS = {0: "ok", 1: "fallback", 2: "failed"}
 AXES = ("x", "y", "psi")
 
 
@@ -78,7 +77,7 @@ def variables(pose0, dt: float, loop=None) -> list[Var]:
     ]
 
 
-def functions(mpc: TubeMpc | Nmpc, Lambda, dt: float, substeps: int, loop=None) -> list[ca.Function]:
+def functions(mpc: TubeMpc | Nmpc, substeps: int, loop=None) -> list[ca.Function]:
     """usvx_ctrl_step(e, ref) -> (x, cost, viol, empty): the QP's data and its solve (for the NMPC
     usvx_ctrl_sqp(e, ref, x0) -> (x, cost, viol, empty, defect): its SQP iterations); usvx_ctrl_zero(e, ref):
     1 when x = 0 is feasible, hence the QP's solution (TubeMpc.zero_feasible); usvx_ctrl_nominal
@@ -93,12 +92,12 @@ def functions(mpc: TubeMpc | Nmpc, Lambda, dt: float, substeps: int, loop=None) 
         step = ca.Function("usvx_ctrl_step", [e, ref], list(mpc.step(e, ref)), ["e", "ref"],
                            ["x", "cost", "viol", "empty"])
         zero = ca.Function("usvx_ctrl_zero", [e, ref], [mpc.zero_feasible(e, ref)], ["e", "ref"], ["zero"])
-    nom = nominal_function(dt, substeps)
+    nom = nominal_function(mpc.problem.dt, substeps)
     args = [ca.MX.sym(n, nom.size1_in(i), nom.size2_in(i)) for i, n in enumerate(nom.name_in())]
     nominal = ca.Function("usvx_ctrl_nominal", args, [nom(*args)], nom.name_in(), ["e_bar"])
     wbar, ev, ebar, ref3 = (ca.SX.sym(n, 3) for n in ("omega_bar", "e", "e_bar", "ref3"))
     on = ca.SX.sym("on")
-    omega = ancillary_law(wbar, K_sym(np.asarray(Lambda, float), ref3[0], ref3[1], ref3[2]), ev, ebar, on)
+    omega = ancillary_law(wbar, K_sym(mpc.problem.Lambda, ref3[0], ref3[1], ref3[2]), ev, ebar, on)
     law = ca.Function("usvx_ctrl_law", [wbar, ev, ebar, on, ref3], [omega], ["omega_bar", "e", "e_bar", "on", "ref3"],
                       ["omega"])
     return ([step, nominal, law] + ([] if isinstance(mpc, Nmpc) else [zero])
@@ -160,13 +159,11 @@ def _casadi_dir() -> Path:
     return Path(ca.__file__).parent
 
 
-def generate_c(exp, mpc: TubeMpc | Nmpc, loop, vars_: list[Var], fmi_version: int, identifier: str, token: str,
-               dest: Path) -> None:
-    """Write the C sources (the FMI wrapper, the controller, the generated functions, the reference table)."""
-    sc, pb = exp.scenario, exp.problem
-    S = sc.simulation.substeps
+def generate_c(exp, mpc: TubeMpc | Nmpc, loop, fmi_version: int, dest: Path) -> None:
+    """Write the C sources into dest: the FMI wrapper, the controller, the generated functions and the
+    reference table (the identity and value references follow in usvx_config.h: write_config)."""
     cg = ca.CodeGenerator("usvx_ctrl.c", {"with_header": True})
-    for f in functions(mpc, pb.Lambda, pb.dt, S, loop):
+    for f in functions(mpc, exp.scenario.simulation.substeps, loop):
         cg.add(f)
     cg.generate(str(dest) + "/")
     table = np.column_stack([exp.ref.eta_bar, exp.ref.nu_bar])
@@ -174,6 +171,15 @@ def generate_c(exp, mpc: TubeMpc | Nmpc, loop, vars_: list[Var], fmi_version: in
     (dest / "usvx_reference.c").write_text(
         "/* The scenario's reference on usvx's grid of dt / (2 substeps): eta_bar (x, y, psi), nu_bar (u, v, r). */\n"
         f'#include "usvx_config.h"\nconst double usvx_reference[UC_N_NODES][6] = {{\n{rows}\n}};\n')
+    for f in (f"fmi{fmi_version}.c", "usvx_controller.c", "usvx_controller.h"):
+        shutil.copy(TEMPLATES / f, dest / f)
+    copy_fmi_headers(fmi_version, dest)
+
+
+def write_config(exp, mpc: TubeMpc | Nmpc, loop, vars_: list[Var], identifier: str, token: str, dest: Path) -> None:
+    """dest/usvx_config.h: the FMU's identity, sizes, value references and constants."""
+    sc, pb = exp.scenario, exp.problem
+    S = sc.simulation.substeps
     vr = {v.name: i for i, v in enumerate(vars_)}
     n_out = sum(v.causality == "output" for v in vars_)
     config = [
@@ -182,7 +188,7 @@ def generate_c(exp, mpc: TubeMpc | Nmpc, loop, vars_: list[Var], fmi_version: in
         f'#define USVX_MODEL_IDENTIFIER "{identifier}"', f'#define USVX_TOKEN "{token}"',
         '#define USVX_CORE_HEADER "usvx_controller.h"', "#define USVX_CS_ONLY 1", "#define USVX_HAS_LOG 1",
         f"#define UC_N {pb.horizon}", f"#define UC_S {S}", f"#define UC_NV {mpc.nv}",
-        f"#define UC_N_SAMPLES {exp.n_steps}L", f"#define UC_N_NODES {len(table)}",
+        f"#define UC_N_SAMPLES {exp.n_steps}L", f"#define UC_N_NODES {len(exp.ref.eta_bar)}",
         f"#define UC_DT {float(pb.dt).hex()}", f"#define UC_TUBE {int(pb.tube is not None)}",
         f"#define UC_ANCILLARY {1.0 if sc.controller.kind == 'tube' else 0.0!r}",
         f"#define UC_NMPC {int(isinstance(mpc, Nmpc))}", f"#define UC_DEFECT_TOL {DEFECT_TOL!r}",
@@ -196,14 +202,11 @@ def generate_c(exp, mpc: TubeMpc | Nmpc, loop, vars_: list[Var], fmi_version: in
            ("COST", "cost"))),
         "#endif", ""]
     (dest / "usvx_config.h").write_text("\n".join(config))
-    for f in (f"fmi{fmi_version}.c", "usvx_controller.c", "usvx_controller.h"):
-        shutil.copy(TEMPLATES / f, dest / f)
-    copy_fmi_headers(fmi_version, dest)
 
 
-def check_exportable(sc, system: bool = False) -> None:  # noqa: ARG001 (system: the same rules today)
-    """What the controller FMU (and, with system, export-system) cannot hold, as FieldErrors naming the field;
-    checked on the scenario alone, before anything is built."""
+def check_exportable(sc) -> None:
+    """What the controller FMU cannot hold, as FieldErrors naming the field; checked on the scenario alone,
+    before anything is built."""
     if sc.controller.kind not in KINDS:
         raise FieldError("controller.kind", f"'{sc.controller.kind}' cannot be exported as an FMU yet (allowed: "
                          f"{', '.join(KINDS)}): offset_free needs its disturbance observer inside the FMU, "
@@ -229,7 +232,8 @@ def export_controller(exp, out: Path, fmi_version: int = 2, model_name: str | No
     vars_ = variables(sc.vessel.initial_pose, exp.problem.dt, loop)
     step = exp.problem.dt / sc.simulation.substeps
     description = (f"usvx {sc.controller.kind} MPC of scenario '{sc.name}' (N = {exp.problem.horizon}, "
-                   f"dt = {exp.problem.dt:g} s, DAQP): pose in, velocity command out")
+                   f"dt = {exp.problem.dt:g} s, DAQP): pose in, "
+                   + ("velocity in, force demand out" if loop else "velocity command out"))
     lib = _casadi_dir() / "libdaqpstat.a"
     if not lib.exists():
         raise ExportError(f"the DAQP library {lib} is missing from the casadi package: reinstall casadi")
@@ -239,10 +243,10 @@ def export_controller(exp, out: Path, fmi_version: int = 2, model_name: str | No
         src.mkdir()
         draft = ET.tostring(model_description(vars_, fmi_version, model_name, identifier, "", description,
                                               sc.simulation.duration, step))
-        generate_c(exp, mpc, loop, vars_, fmi_version, identifier, "", src)
+        generate_c(exp, mpc, loop, fmi_version, src)
         code = b"".join((src / f).read_bytes() for f in SOURCES)
         token = token_of(draft, code, (TEMPLATES / f"fmi{fmi_version}.c").read_bytes())
-        generate_c(exp, mpc, loop, vars_, fmi_version, identifier, token, src)
+        write_config(exp, mpc, loop, vars_, identifier, token, src)
         md = model_description(vars_, fmi_version, model_name, identifier, token, description,
                                sc.simulation.duration, step)
         ET.ElementTree(md).write(root / "modelDescription.xml", encoding="UTF-8", xml_declaration=True)

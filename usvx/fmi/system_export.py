@@ -34,11 +34,21 @@ CONTROLLER = "controller"
 PLANT = "plant"
 
 
+def _mapping(sc) -> tuple[dict, dict]:
+    """The scenario's plant mapping as (outputs, inputs): controller input -> plant output (the pose, and with
+    a velocity loop the measured velocity) and controller output -> plant input (the velocity command, or
+    the loop's forces)."""
+    outputs = {a: sc.plant.outputs[a] for a in ("x", "y", "psi")}
+    vl = sc.plant.velocity_loop
+    if vl is None:
+        return outputs, {n: sc.plant.inputs[n] for n in ("u", "v", "r")}
+    outputs.update(zip(velocity_inputs(vl), (vl.velocity[k] for k in ("u", "v", "r"))))
+    return outputs, {f"tau_{k}": vl.forces[k] for k in ("X", "Y", "N")}
+
+
 def _plant(sc, out_dir: Path) -> tuple[Path, dict, dict, dict]:
-    """The plant FMU in out_dir, its {x, y, psi} outputs, {u, v, r} inputs and initial values (with a
-    velocity loop: the outputs also map the controller's velocity inputs, the inputs its forces)."""
-    kind = sc.plant.kind
-    if kind == "builtin":
+    """The plant FMU in out_dir, the mapping (_mapping) and the plant's initial values."""
+    if sc.plant.kind == "builtin":
         path = export_fmu(sc, out_dir / f"{PLANT}.fmu", fmi_version=2)
         axes = {a: a for a in ("x", "y", "psi")}
         return path, axes, {n: n for n in ("u", "v", "r")}, {}
@@ -52,11 +62,7 @@ def _plant(sc, out_dir: Path) -> tuple[Path, dict, dict, dict]:
                          f"{md.fmiVersion} with {', '.join(interfaces(md)) or 'no'} interface")
     path = out_dir / f"{PLANT}.fmu"
     shutil.copyfile(src, path)
-    outputs, inputs = dict(sc.plant.outputs), dict(sc.plant.inputs)
-    vl = sc.plant.velocity_loop
-    if vl is not None:
-        outputs.update(zip(velocity_inputs(vl), (vl.velocity[k] for k in ("u", "v", "r"))))
-        inputs = {f"tau_{k}": vl.forces[k] for k in ("X", "Y", "N")}
+    outputs, inputs = _mapping(sc)
     types = {v.name: v.type for v in md.modelVariables}
     raw = dict(sc.plant.parameters or {})
     for i, a in enumerate(("x", "y", "psi")):
@@ -77,11 +83,23 @@ def typed(fmi_type: str, value) -> tuple[str, str]:
     return "Real", repr(float(value))
 
 
-def _connections(outputs: dict, inputs: dict) -> list[tuple[str, str, str, str]]:
+def _connections(outputs: dict, inputs: dict, plant: str | None = PLANT) -> list[tuple[str, str, str, str]]:
     """(source instance, variable, sink instance, variable): the pose (and the velocity) to the controller,
-    the command (or the force) back; outputs, inputs: controller variable -> plant variable."""
-    return ([(PLANT, var, CONTROLLER, name) for name, var in outputs.items()]
-            + [(CONTROLLER, name, PLANT, var) for name, var in inputs.items()])
+    the command (or the force) back; outputs, inputs as _mapping gives them. plant None: the plant's
+    variables are 'instance.variable' names of a system."""
+    def at(var):
+        return (plant, var) if plant else tuple(var.split(".", 1))
+
+    return ([(*at(var), CONTROLLER, name) for name, var in outputs.items()]
+            + [(CONTROLLER, name, *at(var)) for name, var in inputs.items()])
+
+
+def _add_connections(parent: ET.Element, conns, ns: str = "") -> None:
+    """<VariableConnection> elements of an OspSystemStructure (ns: its namespace in braces, or '')."""
+    for a, av, b, bv in conns:
+        c = ET.SubElement(parent, f"{ns}VariableConnection")
+        ET.SubElement(c, f"{ns}Variable", simulator=a, name=av)
+        ET.SubElement(c, f"{ns}Variable", simulator=b, name=bv)
 
 
 def osp_structure(plant_file: str, conns, values: dict, step: float) -> ET.Element:
@@ -97,11 +115,7 @@ def osp_structure(plant_file: str, conns, values: dict, step: float) -> ET.Eleme
         init = ET.SubElement(plant, "InitialValues")
         for name, (kind, text) in values.items():
             ET.SubElement(ET.SubElement(init, "InitialValue", variable=name), kind, value=text)
-    cons = ET.SubElement(root, "Connections")
-    for a, av, b, bv in conns:
-        c = ET.SubElement(cons, "VariableConnection")
-        ET.SubElement(c, "Variable", simulator=a, name=av)
-        ET.SubElement(c, "Variable", simulator=b, name=bv)
+    _add_connections(ET.SubElement(root, "Connections"), conns)
     ET.indent(root)
     return root
 
@@ -155,7 +169,7 @@ def system_structure(sc, controller: Path, step: float) -> ET.Element:
     from .system import load_structure
 
     st = load_structure(sc.plant.structure, sc.plant.fmu_dir)
-    root = ET.fromstring(ET.tostring(st.tree.getroot()) if hasattr(st.tree, "getroot") else ET.tostring(st.tree))
+    root = ET.fromstring(ET.tostring(st.tree.getroot()))
     ns = root.tag.split("}")[0] + "}" if root.tag.startswith("{") else ""
     ET.register_namespace("", ns.strip("{}"))
     sims = root.find(f"{ns}Simulators")
@@ -167,18 +181,7 @@ def system_structure(sc, controller: Path, step: float) -> ET.Element:
     cons = root.find(f"{ns}Connections")
     if cons is None:
         cons = ET.SubElement(root, f"{ns}Connections")
-    vl = sc.plant.velocity_loop
-    outputs = {a: sc.plant.outputs[a] for a in ("x", "y", "psi")}
-    inputs = {n: sc.plant.inputs[n] for n in ("u", "v", "r")} if vl is None else {}
-    if vl is not None:
-        outputs.update(zip(velocity_inputs(vl), (vl.velocity[k] for k in ("u", "v", "r"))))
-        inputs = {f"tau_{k}": vl.forces[k] for k in ("X", "Y", "N")}
-    pairs = ([(*outputs[n].split(".", 1), CONTROLLER, n) for n in outputs]
-             + [(CONTROLLER, n, *inputs[n].split(".", 1)) for n in inputs])
-    for a, av, b, bv in pairs:
-        c = ET.SubElement(cons, f"{ns}VariableConnection")
-        ET.SubElement(c, f"{ns}Variable", simulator=a, name=av)
-        ET.SubElement(c, f"{ns}Variable", simulator=b, name=bv)
+    _add_connections(cons, _connections(*_mapping(sc), plant=None), ns)
     root.insert(0, ET.Comment(f" written by usvx export-system from {st.path}: the controller FMU (tube MPC and "
                               "velocity loop) in the place usvx took "))
     ET.indent(root)
@@ -189,7 +192,7 @@ def export_system(exp, out_dir: Path) -> dict[str, Path | None]:
     """Write the closed loop of a built experiment into out_dir (created if missing); return the paths
     {'controller', 'plant', 'structure', 'ssp'} (plant and ssp None for a system plant)."""
     sc = exp.scenario
-    check_exportable(sc, system=True)
+    check_exportable(sc)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     controller = export_controller(exp, out_dir / f"{CONTROLLER}.fmu", fmi_version=2)

@@ -112,6 +112,15 @@ def set_path(data: dict, path: str, value) -> None:
         raise KeyError(f"{path}: {'.'.join(keys[:-1])} is a value, not a section")
 
 
+def get_path(data, path: str):
+    """The value at a dotted path (dict keys and list indices) of plain data; raise KeyError if absent."""
+    node = data
+    keys = path.split(".")
+    for i, key in enumerate(keys):
+        node = _child(node, key, ".".join(keys[:i + 1]))
+    return node
+
+
 def _child(node, key, where):
     if isinstance(node, dict):
         if key not in node:
@@ -128,17 +137,18 @@ def _index(node: list, key: str, where: str) -> int:
     return int(key)
 
 
-def _seed_paths(data, prefix="") -> list[str]:
+def seed_paths(data, prefix="") -> list[str]:
+    """Dotted paths of the integer fields named 'seed' in plain data."""
     out = []
     if isinstance(data, dict):
         for k, v in data.items():
             p = f"{prefix}{k}"
             if k == "seed" and isinstance(v, int):
                 out.append(p)
-            out += _seed_paths(v, p + ".")
+            out += seed_paths(v, p + ".")
     elif isinstance(data, list):
         for i, v in enumerate(data):
-            out += _seed_paths(v, f"{prefix}{i}.")
+            out += seed_paths(v, f"{prefix}{i}.")
     return out
 
 
@@ -190,7 +200,7 @@ def expand(sw: SweepFile, base: dict | list[tuple[str, dict]], path: str | Path 
     points, errors = [], []
     index = 0
     for name, data0 in bases:
-        seed_fields = sw.seed_fields if sw.seed_fields is not None else _seed_paths(data0)
+        seed_fields = sw.seed_fields if sw.seed_fields is not None else seed_paths(data0)
         if sw.repeat > 1 and not seed_fields and not sw.random:
             raise InputError(f"{path}: repeat: {sw.repeat} would run identical copies: the base scenario "
                              f"{name + ' ' if name else ''}has no 'seed' field (e.g. a random disturbance) and the sweep draws no "

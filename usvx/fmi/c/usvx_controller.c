@@ -61,7 +61,6 @@ int usvx_take_log(UsvxModel *m, const char **text) {
 void usvx_reset(UsvxModel *m) {
     memset(m, 0, sizeof(*m));
     memcpy(m->pose, POSE0, sizeof(m->pose));
-    m->dt = UC_DT;
     m->h = HSUB;
     m->evaluated_at = NAN;
     m->dirty = 1;
@@ -123,10 +122,10 @@ static int decide(UsvxModel *m, long k) {
 #else
         {   /* x = 0 when the bounds admit it (it is then the solution), else the QP */
             const double *in[2] = {e, window};
-            double *out[4] = {x, &cost, &viol, &empty}, zero = 0.0, *zout[1] = {&zero};
+            double *out[4] = {x, &cost, &viol, &empty}, admits_zero = 0.0, *zout[1] = {&admits_zero};
             clock_gettime(CLOCK_MONOTONIC, &t0);
             flag = CALL(usvx_ctrl_zero, 2, 1, in, zout);
-            if (flag == 0 && zero == 1.0) {
+            if (flag == 0 && admits_zero == 1.0) {
                 memset(x, 0, sizeof(x));
                 cost = viol = empty = 0.0;
             } else if (flag == 0) {
@@ -289,12 +288,12 @@ int usvx_get(UsvxModel *m, unsigned int vr, double *value, const char **msg) {
     if (vr == UC_VR_TIME) *value = m->time;
     else if (vr >= UC_VR_POSE && vr < UC_VR_POSE + 3) *value = m->pose[vr - UC_VR_POSE];
     else if (vr >= UC_VR_OUT && vr < UC_VR_OUT + UC_N_OUT) {
-        if (m->dirty || !(m->evaluated_at == m->evaluated_at)) {
+        if (m->dirty || isnan(m->evaluated_at)) {
             if (evaluate(m, msg)) return -1;
         }
         *value = m->out[vr - UC_VR_OUT];
     }
-    else if (vr == UC_VR_DT) *value = m->dt;
+    else if (vr == UC_VR_DT) *value = UC_DT;
 #if UC_LOOP
     else if (vr >= UC_VR_VEL && vr < UC_VR_VEL + 3) *value = m->vel[vr - UC_VR_VEL];
 #endif

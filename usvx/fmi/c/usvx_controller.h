@@ -46,7 +46,6 @@ typedef struct {
     double loop_next[9];            /* ... and after the step from the current point (committed by doStep) */
     int loop_started;               /* a step has been taken: e_dot exists */
     double out[UC_N_OUT];           /* outputs, in value-reference order */
-    double dt;                      /* the sample time parameter, s (fixed at export) */
     double h;                       /* the communication step the hold assumes: the last doStep's, first dt/S */
     double evaluated_at;            /* time of the outputs in out[], NAN before any */
     int dirty;                      /* inputs set since out[] was computed */
