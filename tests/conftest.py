@@ -61,6 +61,26 @@ def variant(sc: Scenario, **sections) -> Scenario:
     return Scenario.model_validate(data)
 
 
+def import_ecospy():
+    """ecospy, else a skip (a failure under CI, whose .ci/run installs it and libtbb12)."""
+    try:
+        import ecospy
+    except OSError as e:  # its native library needs libtbb.so.12
+        unavailable(f"ecospy's native library cannot be loaded ({e}); apt-get install libtbb12")
+    except ImportError as e:
+        unavailable(f"ecospy cannot be imported ({e}); pip install -e '.[test]'")
+    return ecospy
+
+
+def ecos_program(tmp_path: pathlib.Path) -> pathlib.Path:
+    """ecospy's `ecos` program (copied into tmp_path with the executable bit, which the wheel omits)."""
+    exe = pathlib.Path(import_ecospy().__file__).parent / "binaries" / "ecos"
+    if not os.access(exe, os.X_OK):
+        exe = pathlib.Path(shutil.copy(exe, tmp_path / "ecos"))
+        exe.chmod(exe.stat().st_mode | 0o100)
+    return exe
+
+
 def console_script(name: str, fallback: list[str]) -> list[str]:
     """A console script of this interpreter's environment (else one on PATH, else `fallback`)."""
     exe = pathlib.Path(sys.executable).with_name(name)

@@ -17,7 +17,6 @@ import ctypes
 import os
 import re
 import shutil
-import stat
 import subprocess
 import sys
 import zipfile
@@ -28,7 +27,7 @@ import numpy as np
 import pytest
 import yaml
 
-from conftest import ROOT, console_script, need_module, unavailable
+from conftest import ROOT, console_script, ecos_program, import_ecospy, need_module, unavailable
 
 fmpy = need_module("fmpy", "pip install -e '.[test]'")
 
@@ -323,25 +322,6 @@ def libcosim_run(path: Path, n: int):
             traj.append(sim.observer.last_real_values(sim.index["plant"], [sim.refs["plant"][a] for a in POSE]))
             status.append(sim.observer.last_real_values(sim.index["controller"], [sim.refs["controller"]["status"]])[0])
     return np.array(traj), np.array(status)
-
-
-def import_ecospy():
-    try:
-        import ecospy
-    except OSError as e:  # its native library needs libtbb.so.12
-        unavailable(f"ecospy's native library cannot be loaded ({e}); apt-get install libtbb12")
-    except ImportError as e:
-        unavailable(f"ecospy cannot be imported ({e}); pip install -e '.[test]'")
-    return ecospy
-
-
-def ecos_program(tmp_path: Path) -> Path:
-    ecospy = import_ecospy()
-    exe = Path(ecospy.__file__).parent / "binaries" / "ecos"
-    if not os.access(exe, os.X_OK):  # the wheel ships it without the executable bit
-        exe = Path(shutil.copy(exe, tmp_path / "ecos"))
-        exe.chmod(exe.stat().st_mode | stat.S_IXUSR)
-    return exe
 
 
 @pytest.mark.parametrize("name", SCENARIOS)

@@ -8,12 +8,9 @@ usvx's own model code, so a wrong rotation or disturbance in usvx cannot hide in
 """
 from __future__ import annotations
 
-import importlib
 import math
-import os
 import re
 import shutil
-import stat
 import subprocess
 import sys
 import zipfile
@@ -23,7 +20,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from conftest import need_module, unavailable, variant
+from conftest import ecos_program, import_ecospy, need_module, unavailable, variant
 from usvx.errors import FieldError
 from usvx.fmi.export import GCC_FLAGS, ExportError, export_fmu
 
@@ -377,16 +374,6 @@ def test_libcosimpy(fmus, ref):
 
 
 # ----------------------------------------------------------------------------- ecospy
-def import_ecospy():
-    """ecospy, else a skip (a failure under CI, whose .ci/run installs it and libtbb12)."""
-    try:
-        return importlib.import_module("ecospy")
-    except OSError as e:  # its native library needs libtbb.so.12
-        unavailable(f"ecospy's native library cannot be loaded ({e}); apt-get install libtbb12")
-    except ImportError as e:
-        unavailable(f"ecospy cannot be imported ({e}); pip install -e '.[test]'")
-
-
 @pytest.mark.parametrize("version", [2, 3])
 def test_ecospy(fmus, ref, version):
     ecospy = import_ecospy()
@@ -412,11 +399,7 @@ def test_ecospy(fmus, ref, version):
 @pytest.mark.parametrize("version", [2, 3])
 def test_ecos_command_line(fmus, ref, version, tmp_path):
     """The `ecos simulate` program with a scenario file that switches the inputs."""
-    ecospy = import_ecospy()
-    exe = Path(ecospy.__file__).parent / "binaries" / "ecos"
-    if not os.access(exe, os.X_OK):  # the wheel ships it without the executable bit
-        exe = Path(shutil.copy(exe, tmp_path / "ecos"))
-        exe.chmod(exe.stat().st_mode | stat.S_IXUSR)
+    exe = ecos_program(tmp_path)
     actions = "\n".join(
         f'  <ecos:action t="{seg * HOLD * DT!r}">'
         + "".join(f'<ecos:variable id="instance::{n}"><ecos:real value="{v!r}"/></ecos:variable>' for n, v in zip("uvr", nu))
