@@ -537,7 +537,8 @@ def dask_scheduler(tmp_path_factory):
         log = open(work / f"{name}.log", "w")
         logs.append(log)
         procs.append(subprocess.Popen(_dask() + args, cwd=work, stdout=log, stderr=subprocess.STDOUT,
-                                      start_new_session=True))
+                                      start_new_session=True,  # dask's scratch space under work, not TMPDIR
+                                      env={**os.environ, "DASK_TEMPORARY_DIRECTORY": str(work)}))
 
     try:
         start(["scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"], "scheduler")
