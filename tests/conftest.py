@@ -105,3 +105,12 @@ def vessel_fmu(tmp_path_factory) -> pathlib.Path:
     res = subprocess.run([sys.executable, str(root / "fmu" / "build.py"), str(out)], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     return out / "Vessel3DOF.fmu"
+
+
+@pytest.fixture(autouse=True, scope="session")
+def compiled_cache(tmp_path_factory):
+    """Compiled CasADi Functions (usvx.control.compiled) are kept in this session's folder, not in the
+    user's cache; the usvx processes the tests start inherit it. A USVX_CACHE_DIR already set is kept."""
+    if not os.environ.get("USVX_CACHE_DIR"):
+        os.environ["USVX_CACHE_DIR"] = str(tmp_path_factory.mktemp("compiled"))
+    yield

@@ -26,6 +26,7 @@ import casadi as ca
 import numpy as np
 
 from . import qp as qp_factory
+from .compiled import compiled
 from .evaluate import Evaluator
 from .linearization import K_sym, discretize_sym
 from .tube import TubeDesign, support_sym
@@ -184,8 +185,11 @@ class TubeMpc:
         self.qp = self.functions.qp
         self.ie = np.array([[k * (NX + NU) + i for i in range(NX)] for k in range(N + 1)])
         self.iw = np.array([[k * (NX + NU) + NX + i for i in range(NU)] for k in range(N)])
-        self._zero = Evaluator(self.functions.zero)  # called at every sample: through its buffers
+        self._h = np.asarray(self.H.nonzeros(), float)
+        self._zero = Evaluator(self.functions.run_zero)  # called at every sample: through its buffers
+        self._step = None if self.functions.run_step is None else Evaluator(self.functions.run_step)
 
+    # symbolic or numeric calls of the graphs (solve uses their compiled twins)
     def data(self, e, ref):
         """(A, lbx, ubx, crossed bounds) of the QP at e (3) with the window ref (4 x 2N+1)."""
         return self.functions.data(e, ref, self.p)
@@ -196,7 +200,7 @@ class TubeMpc:
 
     def step(self, e, ref):
         """data and QP in one call: (x, cost, constraint violation, crossed bounds); not for HPIPM."""
-        return self.functions.step(e, ref, self.p, self.H)
+        return self.functions.step(e, ref, self.p, self._h)
 
     # ------------------------------------------------------------------ solve
     def solve(self, e: np.ndarray, window: np.ndarray) -> Plan:
@@ -210,10 +214,12 @@ class TubeMpc:
         ref = window.T
         if self._zero(e, ref, self._p)[0][0, 0]:  # x = 0 is feasible, hence optimal
             return Plan(np.zeros((N + 1, NX)), np.zeros((N, NU)), 0.0, "ok", (time.perf_counter() - t0) * 1e6, False)
-        if self.functions.step is not None:
-            x, cost, viol, empty = self.step(e, ref)
+        fn = self.functions
+        if self._step is not None:
+            x, cost, viol, empty = self._step(e, ref, self._p, self._h)
+            cost, viol, empty = cost.item(), viol.item(), empty.item()
         else:  # HPIPM crashes when nested in a CasADi Function: call it directly
-            A, lb, ub, empty = self.data(e, ref)
+            A, lb, ub, empty = fn.run_data(e, ref, self.p)
             sol = self.qp(h=self.H, a=A, lba=0, uba=0, lbx=lb, ubx=ub)
             x, cost = sol["x"], sol["cost"]
             viol = max(float(ca.mmax(lb - x)), float(ca.mmax(x - ub)), float(ca.mmax(ca.fabs(A @ x))))
@@ -227,13 +233,18 @@ class TubeMpc:
 
 @dataclass(frozen=True)
 class Functions:
-    """The built Functions of one structure: data(e, ref, p), zero(e, ref, p), step(e, ref, p, H) (None for
-    HPIPM) and the QP plugin."""
+    """The built Functions of one structure: data(e, ref, p), zero(e, ref, p), step(e, ref, p, h) (h: H's
+    nonzeros; None for
+    HPIPM) and the QP plugin, as CasADi graphs (for symbolic calls and code generation); and the same
+    three for numeric calls, compiled to C where a compiler is available (usvx.control.compiled)."""
 
     data: ca.Function
     zero: ca.Function
     step: ca.Function | None
     qp: ca.Function
+    run_data: ca.Function
+    run_zero: ca.Function
+    run_step: ca.Function | None
 
 
 def structure_key(pb: MpcProblem, solver: str, H: ca.DM) -> tuple:
@@ -289,16 +300,22 @@ def _functions(key: tuple, pb: MpcProblem, solver: str, H_sparsity: ca.Sparsity)
     zero = ca.Function("tube_mpc_zero_feasible", [e, ref, p], [ca.logic_and(zero, empty <= 1e-12)],
                        ["e", "ref", "p"], ["zero"])
     qp = qp_factory.make(solver, H_sparsity, A.sparsity(), N, NX, NU)
-    step = None
-    if solver != "hpipm":  # data + QP in one Function: (e, ref, p, H) -> (x, cost, violation, crossed bounds)
-        em, rm, pm = ca.MX.sym("e", NX), ca.MX.sym("ref", 4, window_width(N)), ca.MX.sym("p", SIZE)
-        Hm = ca.MX.sym("H", H_sparsity)
-        Am, lbm, ubm, emptym = data(em, rm, pm)
-        sol = qp(h=Hm, a=Am, lba=0, uba=0, lbx=lbm, ubx=ubm)
-        x = sol["x"]
-        viol = ca.mmax(ca.vertcat(lbm - x, x - ubm, ca.fabs(Am @ x)))
-        step = ca.Function("tube_mpc_step", [em, rm, pm, Hm], [x, sol["cost"], viol, emptym])
+    fast_data = compiled(data)
+    step = run_step = None
+    if solver != "hpipm":  # HPIPM crashes when nested in a CasADi Function: TubeMpc.solve calls it directly
+        step, run_step = _step(data, qp, N, H_sparsity), _step(fast_data, qp, N, H_sparsity)
     if len(_CACHE) >= CACHE_SIZE:
         _CACHE.pop(next(iter(_CACHE)))
-    _CACHE[key] = Functions(data, zero, step, qp)
+    _CACHE[key] = Functions(data, zero, step, qp, fast_data, compiled(zero), run_step)
     return _CACHE[key]
+
+
+def _step(data: ca.Function, qp: ca.Function, N: int, H_sparsity: ca.Sparsity) -> ca.Function:
+    """data + QP in one Function: (e, ref, p, H's nonzeros) -> (x, cost, constraint violation, crossed bounds)."""
+    em, rm, pm = ca.MX.sym("e", NX), ca.MX.sym("ref", 4, window_width(N)), ca.MX.sym("p", SIZE)
+    hm = ca.MX.sym("h", H_sparsity.nnz())  # H's nonzeros: every input dense, for Evaluator's buffers
+    Am, lbm, ubm, emptym = data(em, rm, pm)
+    sol = qp(h=ca.MX(H_sparsity, hm), a=Am, lba=0, uba=0, lbx=lbm, ubx=ubm)
+    x = sol["x"]
+    viol = ca.mmax(ca.vertcat(lbm - x, x - ubm, ca.fabs(Am @ x)))
+    return ca.Function("tube_mpc_step", [em, rm, pm, hm], [x, sol["cost"], viol, emptym])

@@ -3,7 +3,8 @@
 Over each sampling interval the state (eta, e_bar) is integrated with classical RK4 at `substeps`
 steps; the reference and d(t) are sampled on a grid of half a substep, so every RK4 stage uses
 exact reference values. The lumped disturbance w = e_dot - A e - B omega is evaluated at every
-substep. Built once per (Lambda, dt, substeps) and process as a CasADi Function.
+substep. Built once per (Lambda, dt, substeps) and process as a CasADi Function, and called compiled
+to C where a compiler is available (usvx.control.compiled).
 """
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from ..control.compiled import compiled
 from ..control.evaluate import Evaluator
 from ..control.law import ancillary as ancillary_law, compensate, nominal_rate
 from ..control.observer import rates as observer_rates
@@ -33,7 +35,7 @@ class BuiltinPlant:
 
     def __init__(self, Lambda, dt: float, substeps: int, observer=None, eta0=None):
         self.function = interval_function(Lambda, dt, substeps, observer)
-        self._stacked = Evaluator(_stacked(self.function))
+        self._stacked = Evaluator(compiled(_stacked(self.function)))
         self._obs = None if observer is None else np.concatenate([np.asarray(eta0, float), observer.d_hat0])
 
     def step(self, eta0, e_bar0, omega_bar, ancillary, nodes) -> Interval:

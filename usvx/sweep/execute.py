@@ -84,7 +84,10 @@ def run_local(tasks: list[tuple[Point, dict]], workers: int, on_result: Callable
     """Run in `workers` processes; on_result is called in this process as each point finishes."""
     if not tasks:
         return
+    from ..control import compiled
     from ..io import runner  # noqa: F401  (imported before the fork: workers start warm)
+
+    compiled.available()  # a missing compiler is said here, once: forked workers inherit that it was said
 
     ctx = multiprocessing.get_context()
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=die_with_parent,

@@ -1,0 +1,219 @@
+"""Compiled CasADi Functions (usvx.control.compiled) against CasADi's own interpreter of the same graph,
+and the disk cache: hits, misses, damaged files, and the fallbacks (no compiler, a failing compiler, an
+unwritable cache, USVX_COMPILE=0), each said once.
+
+The compiled C and the interpreter evaluate the same IEEE operations in the same order (-O2 without
+fast-math, -ffp-contract=off): here they agree bit for bit, and the tests ask for 1e-13.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import stat
+import subprocess
+import sys
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pandas as pd
+import pytest
+
+from usvx import experiment
+from usvx.control import compiled as comp
+from usvx.control import mpc as mpc_mod
+from usvx.plant.builtin import _stacked
+
+from conftest import ROOT, console_script, unavailable, variant
+
+TOL = 1e-13
+USVX = console_script("usvx", [sys.executable, "-c", "from usvx.cli import app; app()"])
+
+
+def need_compiler():
+    if shutil.which(os.environ.get("CC") or "cc") is None:
+        unavailable("no C compiler (cc) on this machine: usvx runs its Functions interpreted here")
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch) -> Path:
+    """An empty cache folder of this test, and a process that has compiled and said nothing yet."""
+    folder = tmp_path / "cache"
+    monkeypatch.setenv("USVX_CACHE_DIR", str(folder))
+    monkeypatch.delenv("USVX_COMPILE", raising=False)
+    monkeypatch.setattr(comp, "_LOADED", {})
+    monkeypatch.setattr(comp, "_SAID", set())
+    monkeypatch.setattr(mpc_mod, "_CACHE", {})
+    return folder
+
+
+def fake_cc(tmp_path: Path, body: str) -> Path:
+    """An executable shell script standing in for the C compiler."""
+    path = tmp_path / "fake-cc"
+    path.write_text("#!/bin/sh\n" + body + "\n")
+    path.chmod(path.stat().st_mode | stat.S_IXUSR)
+    return path
+
+
+def counting_cc(tmp_path: Path) -> tuple[Path, Path]:
+    """A compiler that appends a line to a log at each run, then runs the real one."""
+    need_compiler()
+    log = tmp_path / "cc.log"
+    real = shutil.which(os.environ.get("CC") or "cc")
+    return fake_cc(tmp_path, f'echo run >> "{log}"\nexec "{real}" "$@"'), log
+
+
+def runs(log: Path) -> int:
+    return len(log.read_text().splitlines()) if log.exists() else 0
+
+
+def small(c: float = 2.0) -> ca.Function:
+    x = ca.SX.sym("x", 3)
+    return ca.Function("usvx_test_small", [x], [ca.sin(x) * c + x[0] ** 2])
+
+
+def assert_same(f: ca.Function, g: ca.Function, rng, n: int = 20):
+    for _ in range(n):
+        args = [rng.normal(size=f.size_in(i)) for i in range(f.n_in())]
+        for a, b in zip(f.call(args), g.call(args)):
+            np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=TOL, atol=TOL)
+
+
+def test_the_pipelines_functions_compile_to_the_interpreters_numbers(cache, paper):
+    need_compiler()
+    exp = experiment.build(variant(paper, simulation={"duration": 5.0}))
+    fn = exp.controller.mpc.functions
+    plant = _stacked(exp.plant.function)
+    rng = np.random.default_rng(0)
+    for f, g in ((fn.data, fn.run_data), (fn.zero, fn.run_zero), (plant, comp.compiled(plant))):
+        assert g is not f and g.is_a("External"), f.name()
+        assert_same(f, g, rng)
+    assert len(list(cache.glob("*.so"))) == 3
+
+
+def closed_loop(sc) -> pd.DataFrame:
+    exp = experiment.build(sc)
+    experiment.first_step(exp)
+    return experiment.run(exp).timeseries.drop(columns=["solve_time_us"])
+
+
+@pytest.mark.parametrize("name", ["paper.yaml", "circle_current.yaml", "paper_random_offset_free.yaml"])
+def test_a_compiled_closed_loop_is_the_interpreted_one(cache, monkeypatch, name):
+    need_compiler()
+    from usvx.spec.loader import load_model
+    from usvx.spec.scenario import Scenario
+
+    sc = variant(load_model(ROOT / "scenarios" / name, Scenario), simulation={"duration": 40.0})
+    fast = closed_loop(sc)
+    assert any(f.is_a("External") for f in comp._LOADED.values())
+    monkeypatch.setenv("USVX_COMPILE", "0")
+    monkeypatch.setattr(mpc_mod, "_CACHE", {})
+    slow = closed_loop(sc)
+    assert list(fast.columns) == list(slow.columns)
+    assert fast["qp_status"].tolist() == slow["qp_status"].tolist()
+    num = [c for c in fast.columns if pd.api.types.is_float_dtype(fast[c])]
+    np.testing.assert_allclose(fast[num].to_numpy(), slow[num].to_numpy(), rtol=0, atol=1e-12)
+
+
+def test_a_cached_library_is_loaded_without_compiling(cache, tmp_path, monkeypatch):
+    cc, log = counting_cc(tmp_path)
+    monkeypatch.setenv("CC", str(cc))
+    f = small()
+    g = comp.compiled(f)
+    assert runs(log) == 1 and g.is_a("External")
+    assert comp.compiled(f) is g and runs(log) == 1  # this process remembers it
+    monkeypatch.setattr(comp, "_LOADED", {})  # a new process: the file is loaded, not compiled again
+    h = comp.compiled(small())
+    assert runs(log) == 1 and h.is_a("External")
+    assert_same(f, h, np.random.default_rng(1))
+
+
+def test_another_graph_or_number_is_another_library(cache, tmp_path, monkeypatch):
+    cc, log = counting_cc(tmp_path)
+    monkeypatch.setenv("CC", str(cc))
+    a, b = comp.compiled(small(2.0)), comp.compiled(small(3.0))  # same name and shape, one constant apart
+    assert runs(log) == 2 and len(list(cache.glob("usvx_test_small-*.so"))) == 2
+    x = [0.1, 0.2, 0.3]
+    assert float(a(x)[1]) != pytest.approx(float(b(x)[1]))
+    np.testing.assert_allclose(np.asarray(b(x)), np.asarray(small(3.0)(x)), rtol=TOL)
+
+
+def test_a_damaged_library_is_built_again(cache, tmp_path, monkeypatch):
+    cc, log = counting_cc(tmp_path)
+    monkeypatch.setenv("CC", str(cc))
+    comp.compiled(small())
+    (lib,) = cache.glob("*.so")
+    damaged = cache / "damaged"
+    damaged.write_bytes(b"not a shared library")
+    os.replace(damaged, lib)  # a new file: this process keeps its mapping of the old one
+    # a new process (this one would get its loaded library back from dlopen, by name)
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); import numpy as np, test_compiled as t; "
+            "from usvx.control.compiled import compiled; g = compiled(t.small()); assert g.is_a('External'); "
+            "t.assert_same(t.small(), g, np.random.default_rng(2)); print('ok')")
+    proc = subprocess.run([sys.executable, "-c", code, str(Path(__file__).parent)], capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
+    assert runs(log) == 2 and lib.stat().st_size > 1000  # built again, in place of the damaged file
+
+
+def test_no_compiler_runs_interpreted_and_says_so_once(cache, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    f, g = small(), small(5.0)
+    assert comp.compiled(f) is f and comp.compiled(g) is g
+    err = capsys.readouterr().err
+    assert err.count("usvx: no C compiler") == 1 and "no-such-cc" in err, err
+    assert not cache.exists()
+
+
+def test_a_failing_compiler_runs_interpreted_and_leaves_nothing(cache, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("CC", str(fake_cc(tmp_path, 'echo "cc1: fatal error: out of memory" >&2\nexit 1')))
+    f = small()
+    assert comp.compiled(f) is f
+    assert comp.compiled(small(4.0)).is_a("SXFunction")
+    err = capsys.readouterr().err
+    assert err.count("usvx: the C compiler") == 1 and "out of memory" in err, err
+    assert list(cache.iterdir()) == []  # no library, no half-built folder
+
+
+def test_an_unwritable_cache_runs_interpreted_and_says_so_once(cache, tmp_path, monkeypatch, capsys):
+    need_compiler()
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    monkeypatch.setenv("USVX_CACHE_DIR", str(blocker / "cache"))
+    f = small()
+    assert comp.compiled(f) is f and comp.compiled(small(6.0)).is_a("SXFunction")
+    err = capsys.readouterr().err
+    assert err.count("cannot be kept in") == 1 and "USVX_CACHE_DIR" in err, err
+
+
+@pytest.mark.parametrize("value", ["0", "off", "false", "no"])
+def test_usvx_compile_off_is_silent_and_writes_nothing(cache, monkeypatch, capsys, value):
+    monkeypatch.setenv("USVX_COMPILE", value)
+    monkeypatch.setenv("CC", "/no/such/cc")
+    f = small()
+    assert comp.compiled(f) is f
+    assert capsys.readouterr().err == "" and not cache.exists()
+
+
+def test_the_cli_without_a_compiler_says_so_once_and_gives_the_same_run(cache, tmp_path):
+    env = {**os.environ, "USVX_CACHE_DIR": str(cache)}
+    out = {}
+    for label, extra in (("compiled", {}), ("interpreted", {"CC": str(tmp_path / "no-such-cc")})):
+        proc = subprocess.run([*USVX, "run", str(ROOT / "scenarios" / "paper.yaml"),
+                               "--no-plots", "-q", "--out", str(tmp_path / label)],
+                              capture_output=True, text=True, env={**env, **extra})
+        assert proc.returncode == 0, proc.stderr
+        said = proc.stderr.count("usvx: no C compiler")
+        assert said == (1 if extra else 0), proc.stderr
+        out[label] = pd.read_parquet(tmp_path / label / "timeseries.parquet").drop(columns=["solve_time_us"])
+    pd.testing.assert_frame_equal(out["compiled"], out["interpreted"], rtol=0, atol=1e-12)
+
+
+def test_a_sweep_without_a_compiler_says_so_once(cache, tmp_path):
+    sweep = tmp_path / "sweep.yaml"
+    sweep.write_text(f"name: cc\nbase: {ROOT / 'scenarios' / 'paper.yaml'}\n"
+                     "axes:\n  tube.w_max: [0.001, 0.002, 0.003, 0.004]\n  simulation.duration: [5.0]\n")
+    env = {**os.environ, "USVX_CACHE_DIR": str(cache), "CC": str(tmp_path / "no-such-cc")}
+    proc = subprocess.run([*USVX, "sweep", str(sweep), "--workers", "2", "-q",
+                           "--out", str(tmp_path / "out")], capture_output=True, text=True, env=env)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.stderr.count("usvx: no C compiler") == 1, proc.stderr
