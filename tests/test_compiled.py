@@ -174,6 +174,17 @@ def test_a_failing_compiler_runs_interpreted_and_leaves_nothing(cache, tmp_path,
     assert list(cache.iterdir()) == []  # no library, no half-built folder
 
 
+def test_a_library_that_cannot_be_loaded_runs_interpreted(cache, tmp_path, monkeypatch, capsys):
+    # a "compiler" that succeeds but writes no shared library
+    monkeypatch.setenv("CC", str(fake_cc(tmp_path, 'while [ $# -gt 0 ]; do [ "$1" = "-o" ] && out="$2"; shift; done\n'
+                                                   'echo junk > "$out"')))
+    f = small()
+    assert comp.compiled(f) is f
+    err = capsys.readouterr().err
+    assert err.count("cannot be loaded") == 1, err
+    np.testing.assert_allclose(np.asarray(comp.compiled(f)([1, 2, 3])), np.asarray(small()([1, 2, 3])))
+
+
 def test_an_unwritable_cache_runs_interpreted_and_says_so_once(cache, tmp_path, monkeypatch, capsys):
     need_compiler()
     blocker = tmp_path / "a-file"

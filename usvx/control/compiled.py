@@ -31,6 +31,7 @@ FLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
 SUFFIX = ".dll" if sys.platform == "win32" else ".so"
 _LOADED: dict = {}  # f -> its compiled Function (or f), for this process
 MEMO_SIZE = 128
+COMPILE_TIMEOUT_S = 600
 _SAID: set[str] = set()
 
 
@@ -102,9 +103,14 @@ def _compile(f: ca.Function) -> ca.Function:
             c = Path(tmp) / f"{f.name()}.c"
             c.write_text(source)
             built = Path(tmp) / lib.name
-            proc = subprocess.run([cc, *FLAGS, str(c), "-o", str(built), "-lm"], capture_output=True, text=True)
-            if proc.returncode != 0:
-                first = (proc.stderr.strip().splitlines() or ["no message"])[0]
+            try:
+                proc = subprocess.run([cc, *FLAGS, str(c), "-o", str(built), "-lm"], capture_output=True, text=True,
+                                      timeout=COMPILE_TIMEOUT_S)
+                failed, stderr = proc.returncode != 0, proc.stderr
+            except subprocess.TimeoutExpired:
+                failed, stderr = True, f"no result after {COMPILE_TIMEOUT_S} s"
+            if failed:
+                first = (stderr.strip().splitlines() or ["no message"])[0]
                 say_once(f"the C compiler {cc} failed ({first}): CasADi Functions run interpreted, with the "
                          "same results, more slowly")
                 return f
@@ -113,4 +119,9 @@ def _compile(f: ca.Function) -> ca.Function:
         say_once(f"compiled Functions cannot be kept in {folder} ({err.strerror or err}): CasADi Functions run "
                  "interpreted, with the same results, more slowly (set USVX_CACHE_DIR)")
         return f
-    return ca.external(f.name(), str(lib))
+    try:
+        return ca.external(f.name(), str(lib))
+    except RuntimeError as err:  # built but not loadable here (another loader, a foreign compiler)
+        say_once(f"the compiled library {lib.name} cannot be loaded ({str(err).splitlines()[0][:200]}): CasADi "
+                 "Functions run interpreted, with the same results, more slowly")
+        return f

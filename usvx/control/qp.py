@@ -11,8 +11,8 @@ import casadi as ca
 SOLVERS = ("daqp", "hpipm", "osqp", "proxqp", "qpoases")
 # `qp_solver: auto`: DAQP (dense active set, exact) up to this horizon, PROXQP (proximal interior point,
 # 1e-9) above it. Measured by `usvx bench scenarios/paper.yaml --horizons 10,20,30,40,60,80 --solvers
-# daqp,osqp,proxqp,hpipm` (median us of the steps that ran the solver): N = 20 DAQP 253, PROXQP 345;
-# N = 30 DAQP 564, PROXQP 475; N = 80 DAQP 10033, PROXQP 1176 (README, Benchmarks).
+# daqp,osqp,proxqp,hpipm` (median us of the steps that ran the solver, compiled data): N = 20 DAQP 158,
+# PROXQP 242; N = 30 DAQP 451, PROXQP 355; N = 80 DAQP 9010, PROXQP 998 (README, Benchmarks).
 AUTO_DAQP_MAX_HORIZON = 25
 CHOICES = ("auto",) + SOLVERS  # what mpc.qp_solver and the CLI's --solver accept
 
