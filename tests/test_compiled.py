@@ -22,6 +22,7 @@ import pytest
 from usvx import experiment
 from usvx.control import compiled as comp
 from usvx.control import mpc as mpc_mod
+from usvx.plant import builtin
 from usvx.plant.builtin import _stacked
 
 from conftest import ROOT, console_script, unavailable, variant
@@ -36,7 +37,7 @@ def need_compiler():
 
 
 @pytest.fixture
-def cache(tmp_path, monkeypatch) -> Path:
+def cache(tmp_path, monkeypatch):
     """An empty cache folder of this test, and a process that has compiled and said nothing yet."""
     folder = tmp_path / "cache"
     monkeypatch.setenv("USVX_CACHE_DIR", str(folder))
@@ -44,7 +45,9 @@ def cache(tmp_path, monkeypatch) -> Path:
     monkeypatch.setattr(comp, "_LOADED", {})
     monkeypatch.setattr(comp, "_SAID", set())
     monkeypatch.setattr(mpc_mod, "_CACHE", {})
-    return folder
+    builtin._run_interval.cache_clear()
+    yield folder
+    builtin._run_interval.cache_clear()  # none of this test's Functions outlive it
 
 
 def fake_cc(tmp_path: Path, body: str) -> Path:
@@ -91,10 +94,13 @@ def test_the_pipelines_functions_compile_to_the_interpreters_numbers(cache, pape
     assert len(list(cache.glob("*.so"))) == 3
 
 
-def closed_loop(sc) -> pd.DataFrame:
+def closed_loop(sc) -> tuple[pd.DataFrame, list]:
+    """The run's timeseries (no timings), and the plant's and the QP's Functions it called."""
     exp = experiment.build(sc)
     experiment.first_step(exp)
-    return experiment.run(exp).timeseries.drop(columns=["solve_time_us"])
+    fn = exp.controller.mpc.functions
+    used = [exp.plant._stacked.f, fn.run_data, fn.run_zero]
+    return experiment.run(exp).timeseries.drop(columns=["solve_time_us"]), used
 
 
 @pytest.mark.parametrize("name", ["paper.yaml", "circle_current.yaml", "paper_random_offset_free.yaml"])
@@ -104,11 +110,13 @@ def test_a_compiled_closed_loop_is_the_interpreted_one(cache, monkeypatch, name)
     from usvx.spec.scenario import Scenario
 
     sc = variant(load_model(ROOT / "scenarios" / name, Scenario), simulation={"duration": 40.0})
-    fast = closed_loop(sc)
-    assert any(f.is_a("External") for f in comp._LOADED.values())
+    fast, used = closed_loop(sc)
+    assert all(f.is_a("External") for f in used)
     monkeypatch.setenv("USVX_COMPILE", "0")
     monkeypatch.setattr(mpc_mod, "_CACHE", {})
-    slow = closed_loop(sc)
+    builtin._run_interval.cache_clear()
+    slow, used = closed_loop(sc)
+    assert not any(f.is_a("External") for f in used)
     assert list(fast.columns) == list(slow.columns)
     assert fast["qp_status"].tolist() == slow["qp_status"].tolist()
     num = [c for c in fast.columns if pd.api.types.is_float_dtype(fast[c])]
@@ -228,3 +236,79 @@ def test_a_sweep_without_a_compiler_says_so_once(cache, tmp_path):
                            "--out", str(tmp_path / "out")], capture_output=True, text=True, env=env)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert proc.stderr.count("usvx: no C compiler") == 1, proc.stderr
+
+
+def test_the_index_finds_a_library_without_building_its_graph(cache, tmp_path, monkeypatch):
+    cc, log = counting_cc(tmp_path)
+    monkeypatch.setenv("CC", str(cc))
+    built = []
+
+    def build(c=2.0):
+        built.append(c)
+        return small(c)
+
+    key = ("usvx_test_small", 2.0)
+    g = comp.by_structure(key, build)
+    assert built == [2.0] and runs(log) == 1 and g.is_a("External")
+    monkeypatch.setattr(comp, "_LOADED", {})  # a new process: the index names the library
+    h = comp.by_structure(key, build)
+    assert built == [2.0] and runs(log) == 1 and h.is_a("External")
+    assert_same(small(), h, np.random.default_rng(3))
+    # another key builds its own graph
+    comp.by_structure(("usvx_test_small", 3.0), lambda: build(3.0))
+    assert built == [2.0, 3.0] and runs(log) == 2
+
+
+def test_changed_usvx_sources_miss_the_index(cache, tmp_path, monkeypatch):
+    cc, log = counting_cc(tmp_path)
+    monkeypatch.setenv("CC", str(cc))
+    built = []
+    key = ("usvx_test_small", 2.0)
+    comp.by_structure(key, lambda: built.append(1) or small())
+    monkeypatch.setattr(comp, "source_version", lambda: "usvx's code after an edit")
+    monkeypatch.setattr(comp, "_LOADED", {})
+    g = comp.by_structure(key, lambda: built.append(2) or small())
+    assert built == [1, 2]  # the graph is built again: the index does not vouch for it any more
+    assert runs(log) == 1 and g.is_a("External")  # the same C source: its library is found by content
+
+
+def test_an_index_entry_whose_library_is_gone_builds_again(cache, tmp_path, monkeypatch):
+    cc, log = counting_cc(tmp_path)
+    monkeypatch.setenv("CC", str(cc))
+    key = ("usvx_test_small", 2.0)
+    comp.by_structure(key, small)
+    (lib,) = cache.glob("*.so")
+    lib.unlink()
+    # a new process (this one would get its loaded library back from dlopen, by name)
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); import numpy as np, test_compiled as t; "
+            "from usvx.control.compiled import by_structure; g = by_structure(('usvx_test_small', 2.0), t.small); "
+            "assert g.is_a('External'); t.assert_same(t.small(), g, np.random.default_rng(4)); print('ok')")
+    proc = subprocess.run([sys.executable, "-c", code, str(Path(__file__).parent)], capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
+    assert runs(log) == 2 and lib.exists()
+
+
+def test_a_new_process_runs_the_pipeline_without_building_graphs(cache, paper):
+    need_compiler()
+    sc = variant(paper, simulation={"duration": 10.0})
+    here, _ = closed_loop(sc)  # compiles, and records the index
+    code = """
+import sys, json, pandas as pd
+from usvx import experiment
+from usvx.plant import builtin
+from usvx.spec.scenario import Scenario
+sc = Scenario.model_validate(json.loads(sys.argv[1]))
+exp = experiment.build(sc)
+experiment.first_step(exp)
+fn = exp.controller.mpc.functions
+built = builtin._interval_function.cache_info().currsize, "_graphs" in vars(fn)
+ts = experiment.run(exp).timeseries.drop(columns=["solve_time_us"])
+ts.to_parquet(sys.argv[2])
+print(json.dumps([*built, fn.run_data.is_a("External"), fn.data.is_a("SXFunction")]))
+"""
+    out = cache.parent / "there.parquet"
+    proc = subprocess.run([sys.executable, "-c", code, sc.model_dump_json(), str(out)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    # no graph was built for the run; the graph is still there when asked for (code generation)
+    assert proc.stdout.split("\n")[-2] == "[0, false, true, true]", proc.stdout
+    pd.testing.assert_frame_equal(pd.read_parquet(out), here, rtol=0, atol=0)

@@ -13,6 +13,11 @@ f itself is returned when compiling is off (`USVX_COMPILE=0`), when no compiler 
 cache folder cannot be written or when the compiler fails. usvx then says so once per process on
 stderr and goes on interpreted: the same numbers, more slowly.
 
+`by_structure(key, build)` also skips building the graph: an index file, named by a hash of `key` (what
+the graph is built from), of usvx's own Python sources, the compiler and casadi's version, names the
+library compiled for it before. Any change to usvx's code misses the index, and the graph is built,
+hashed and compiled (or found) as above.
+
 The cache folder is `$USVX_CACHE_DIR`, else the user cache directory (`~/.cache/usvx` on Linux).
 """
 from __future__ import annotations
@@ -23,7 +28,9 @@ import shutil
 import subprocess
 import sys
 import tempfile
+from functools import lru_cache
 from pathlib import Path
+from typing import Callable
 
 import casadi as ca
 
@@ -80,21 +87,64 @@ def compiled(f: ca.Function) -> ca.Function:
     if f not in _LOADED:
         if len(_LOADED) >= MEMO_SIZE:
             _LOADED.pop(next(iter(_LOADED)))
-        _LOADED[f] = _compile(f) if available() else f
+        _LOADED[f] = _compile(f)[0] if available() else f
     return _LOADED[f]
 
 
-def _compile(f: ca.Function) -> ca.Function:
+def by_structure(key: tuple, build: Callable[[], ca.Function]) -> ca.Function:
+    """compiled(build()), without calling build when the index records a library for key.
+
+    key: plain values (numbers, strings, tuples) that fix the graph build() returns, given usvx's code."""
+    if not enabled() or not available():
+        return build()
+    folder = cache_dir()
+    entry = folder / "index" / (_hash(repr(key), source_version(), compiler(), *FLAGS, ca.__version__)[:40] + ".txt")
+    try:
+        name, lib = entry.read_text().split("\n")[:2]
+        return ca.external(name, str(folder / lib))
+    except (OSError, ValueError, RuntimeError):  # no entry yet, or its library is gone or damaged
+        pass
+    f = build()
+    g, lib = _compile(f)
+    if lib is not None:
+        try:
+            entry.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=entry.parent, prefix=".entry-")
+            with os.fdopen(fd, "w") as fh:
+                fh.write(f"{f.name()}\n{lib.name}\n")
+            os.replace(tmp, entry)  # whole or absent, as the libraries
+        except OSError:  # the library is there; only the next process's shortcut is lost
+            pass
+    _LOADED[f] = g
+    return g
+
+
+@lru_cache(maxsize=1)
+def source_version() -> str:
+    """A hash of usvx's own Python sources (the code that builds every graph)."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def _hash(*parts: str) -> str:
+    return hashlib.sha256("\0".join(parts).encode()).hexdigest()
+
+
+def _compile(f: ca.Function) -> tuple[ca.Function, Path | None]:
+    """(the compiled f, its library) or, when that fails (said once), (f, None)."""
     cc = compiler()
     cg = ca.CodeGenerator(f.name() + ".c", {"with_header": False})
     cg.add(f)
     source = cg.dump()
-    key = hashlib.sha256("\0".join([source, cc, *FLAGS, ca.__version__]).encode()).hexdigest()
+    key = _hash(source, cc, *FLAGS, ca.__version__)
     folder = cache_dir()
     lib = folder / f"{f.name()}-{key[:32]}{SUFFIX}"
     if lib.exists():
         try:
-            return ca.external(f.name(), str(lib))
+            return ca.external(f.name(), str(lib)), lib
         except RuntimeError:  # a damaged file (e.g. a full disk): built again below
             lib.unlink(missing_ok=True)
     try:
@@ -113,15 +163,15 @@ def _compile(f: ca.Function) -> ca.Function:
                 first = (stderr.strip().splitlines() or ["no message"])[0]
                 say_once(f"the C compiler {cc} failed ({first}): CasADi Functions run interpreted, with the "
                          "same results, more slowly")
-                return f
+                return f, None
             os.replace(built, lib)  # atomic: a concurrent worker sees the whole library or none
     except OSError as err:
         say_once(f"compiled Functions cannot be kept in {folder} ({err.strerror or err}): CasADi Functions run "
                  "interpreted, with the same results, more slowly (set USVX_CACHE_DIR)")
-        return f
+        return f, None
     try:
-        return ca.external(f.name(), str(lib))
+        return ca.external(f.name(), str(lib)), lib
     except RuntimeError as err:  # built but not loadable here (another loader, a foreign compiler)
         say_once(f"the compiled library {lib.name} cannot be loaded ({str(err).splitlines()[0][:200]}): CasADi "
                  "Functions run interpreted, with the same results, more slowly")
-        return f
+        return f, None

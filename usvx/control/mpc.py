@@ -21,12 +21,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from functools import cached_property
 
 import casadi as ca
 import numpy as np
 
 from . import qp as qp_factory
-from .compiled import compiled
+from .compiled import by_structure
 from .evaluate import Evaluator
 from .linearization import K_sym, discretize_sym
 from .tube import TubeDesign, support_sym
@@ -231,20 +232,36 @@ class TubeMpc:
         return Plan(x[self.ie], x[self.iw], float(cost), "ok", dt_us)
 
 
-@dataclass(frozen=True)
 class Functions:
-    """The built Functions of one structure: data(e, ref, p), zero(e, ref, p), step(e, ref, p, h) (h: H's
-    nonzeros; None for
-    HPIPM) and the QP plugin, as CasADi graphs (for symbolic calls and code generation); and the same
-    three for numeric calls, compiled to C where a compiler is available (usvx.control.compiled)."""
+    """The Functions of one structure. For numeric calls: run_data(e, ref, p), run_zero(e, ref, p) and
+    run_step(e, ref, p, h) (h: H's nonzeros; None for HPIPM), compiled to C where a compiler is available
+    (usvx.control.compiled: found by the structure's key without building a graph when this machine has
+    compiled it before), and the QP plugin qp. As CasADi graphs, for symbolic calls and code generation:
+    data, zero and step, built on first use. pb supplies the structure, not the numbers."""
 
-    data: ca.Function
-    zero: ca.Function
-    step: ca.Function | None
-    qp: ca.Function
-    run_data: ca.Function
-    run_zero: ca.Function
-    run_step: ca.Function | None
+    def __init__(self, key: tuple, pb: MpcProblem, solver: str, H_sparsity: ca.Sparsity):
+        self._pb, self._solver, self._H = pb, solver, H_sparsity
+        self.run_data = by_structure(("tube_mpc_data",) + key, lambda: self.data)
+        self.run_zero = by_structure(("tube_mpc_zero_feasible",) + key, lambda: self.zero)
+        self.qp = qp_factory.make(solver, H_sparsity, self.run_data.sparsity_out(0), pb.horizon, NX, NU)
+        self.run_step = None if solver == "hpipm" else _step(self.run_data, self.qp, pb.horizon, H_sparsity)
+
+    @cached_property
+    def _graphs(self) -> tuple[ca.Function, ca.Function]:
+        return _graphs(self._pb)
+
+    @property
+    def data(self) -> ca.Function:
+        return self._graphs[0]
+
+    @property
+    def zero(self) -> ca.Function:
+        return self._graphs[1]
+
+    @cached_property
+    def step(self) -> ca.Function | None:
+        """HPIPM crashes when nested in a CasADi Function: TubeMpc.solve calls it directly (None here)."""
+        return None if self._solver == "hpipm" else _step(self.data, self.qp, self._pb.horizon, self._H)
 
 
 def structure_key(pb: MpcProblem, solver: str, H: ca.DM) -> tuple:
@@ -261,9 +278,16 @@ CACHE_SIZE = 32
 
 
 def _functions(key: tuple, pb: MpcProblem, solver: str, H_sparsity: ca.Sparsity) -> Functions:
-    """The Functions of key's structure, built on first use (pb supplies the structure, not the numbers)."""
-    if key in _CACHE:
-        return _CACHE[key]
+    """The Functions of key's structure, made on first use in this process."""
+    if key not in _CACHE:
+        if len(_CACHE) >= CACHE_SIZE:
+            _CACHE.pop(next(iter(_CACHE)))
+        _CACHE[key] = Functions(key, pb, solver, H_sparsity)
+    return _CACHE[key]
+
+
+def _graphs(pb: MpcProblem) -> tuple[ca.Function, ca.Function]:
+    """The graphs data(e, ref, p) -> (A, lbx, ubx, crossed bounds) and zero(e, ref, p) of pb's structure."""
     N = pb.horizon
     nv = NX * (N + 1) + NU * N
     e = ca.SX.sym("e", NX)
@@ -299,15 +323,7 @@ def _functions(key: tuple, pb: MpcProblem, solver: str, H_sparsity: ca.Sparsity)
     zero = ca.logic_and(ca.mmax(lb) <= 0, ca.mmin(ca.fmax(lb, ub)) >= 0)
     zero = ca.Function("tube_mpc_zero_feasible", [e, ref, p], [ca.logic_and(zero, empty <= 1e-12)],
                        ["e", "ref", "p"], ["zero"])
-    qp = qp_factory.make(solver, H_sparsity, A.sparsity(), N, NX, NU)
-    fast_data = compiled(data)
-    step = run_step = None
-    if solver != "hpipm":  # HPIPM crashes when nested in a CasADi Function: TubeMpc.solve calls it directly
-        step, run_step = _step(data, qp, N, H_sparsity), _step(fast_data, qp, N, H_sparsity)
-    if len(_CACHE) >= CACHE_SIZE:
-        _CACHE.pop(next(iter(_CACHE)))
-    _CACHE[key] = Functions(data, zero, step, qp, fast_data, compiled(zero), run_step)
-    return _CACHE[key]
+    return data, zero
 
 
 def _step(data: ca.Function, qp: ca.Function, N: int, H_sparsity: ca.Sparsity) -> ca.Function:

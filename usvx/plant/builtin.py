@@ -13,7 +13,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from ..control.compiled import compiled
+from ..control.compiled import by_structure
 from ..control.evaluate import Evaluator
 from ..control.law import ancillary as ancillary_law, compensate, nominal_rate
 from ..control.observer import rates as observer_rates
@@ -34,8 +34,8 @@ class BuiltinPlant:
     """
 
     def __init__(self, Lambda, dt: float, substeps: int, observer=None, eta0=None):
-        self.function = interval_function(Lambda, dt, substeps, observer)
-        self._stacked = Evaluator(compiled(_stacked(self.function)))
+        self._key = _key(Lambda, dt, substeps, observer)
+        self._stacked = Evaluator(_run_interval(*self._key))
         self._obs = None if observer is None else np.concatenate([np.asarray(eta0, float), observer.d_hat0])
 
     def step(self, eta0, e_bar0, omega_bar, ancillary, nodes) -> Interval:
@@ -47,6 +47,11 @@ class BuiltinPlant:
             return Interval(*rows)
         self._obs = out[15:21, -1].copy()
         return Interval(*rows, d_hat=out[18:21])
+
+    @property
+    def function(self) -> ca.Function:
+        """The interval's CasADi graph (interval_function), built on first use."""
+        return _interval_function(*self._key)
 
     def extra_columns(self, n: int) -> dict:
         return {}
@@ -62,8 +67,21 @@ def interval_function(Lambda, dt: float, substeps: int, observer=None) -> ca.Fun
             nodes (9 x 2S+1): per node eta_bar, nu_bar, d; with an observer also obs0 (6): eta_hat, d_hat.
     Outputs (S+1 columns, at the substep instants): eta, e_bar, nu, omega, w; with an observer also obs (6).
     """
+    return _interval_function(*_key(Lambda, dt, substeps, observer))
+
+
+def _key(Lambda, dt: float, substeps: int, observer=None) -> tuple:
+    """(Lambda, dt, substeps, observer gains or None) as plain values: what the interval's graph is built from."""
     gains = None if observer is None else (tuple(map(float, observer.L1)), tuple(map(float, observer.L2)))
-    return _interval_function(tuple(float(x) for x in np.asarray(Lambda, float)), float(dt), int(substeps), gains)
+    return tuple(float(x) for x in np.asarray(Lambda, float)), float(dt), int(substeps), gains
+
+
+@lru_cache(maxsize=32)
+def _run_interval(Lambda: tuple, dt: float, substeps: int, gains: tuple | None) -> ca.Function:
+    """The stacked interval for numeric calls: compiled (found by its key without building the graph when
+    it was compiled before, usvx.control.compiled), else the graph itself."""
+    return by_structure(("usv_interval_stacked", Lambda, dt, substeps, gains),
+                        lambda: _stacked(_interval_function(Lambda, dt, substeps, gains)))
 
 
 @lru_cache(maxsize=32)
