@@ -80,6 +80,9 @@ def tasks_for(points: Iterable[Point], out: Path, keep_runs: bool, plots: bool =
                  "run_dir": str(Path(out).resolve() / "runs" / p.id)}) for p in points]
 
 
+IN_FLIGHT_PER_WORKER = 4
+
+
 def run_local(tasks: list[tuple[Point, dict]], workers: int, on_result: Callable[[Point, dict], None]) -> None:
     """Run in `workers` processes; on_result is called in this process as each point finishes."""
     if not tasks:
@@ -90,15 +93,25 @@ def run_local(tasks: list[tuple[Point, dict]], workers: int, on_result: Callable
     compiled.available()  # a missing compiler is said here, once: forked workers inherit that it was said
 
     ctx = multiprocessing.get_context()
+    queued = iter(tasks)
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=die_with_parent,
                              initargs=(os.getpid(), ctx.get_start_method())) as pool:
-        pending = {pool.submit(run_point, task): point for point, task in tasks}
+        pending: dict = {}
+
+        def submit() -> None:  # a few points per worker in flight: each wait() below then costs O(workers),
+            for point, task in queued:  # not O(points) (10 000 pending futures made the driver a third core)
+                pending[pool.submit(run_point, task)] = point
+                if len(pending) >= IN_FLIGHT_PER_WORKER * workers:
+                    return
+
         try:
+            submit()
             while pending:
                 finished, _ = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in finished:
                     point = pending.pop(fut)
                     on_result(point, fut.result())
+                submit()
         except BaseException:
             for fut in pending:
                 fut.cancel()
