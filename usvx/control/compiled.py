@@ -1,7 +1,7 @@
 """CasADi Functions compiled to C, cached on disk by content hash (docs/method.md section 5.1).
 
 `compiled(f)` returns f as an external Function: CasADi generates f's C code, and the shared library
-built from it is kept at `<cache>/<sha256>.so`. The hash covers the generated C source, the compiler
+built from it is kept at `<cache>/<name>-<hash>.so`. The SHA-256 covers the generated C source, the compiler
 command and casadi's version, so a different graph, a different number inside the graph or another
 compiler never reuses a library. A hit costs one `dlopen`; a miss one compiler run (about 0.5 s for
 usvx's Functions), written to a temporary file and renamed, so concurrent sweep workers are safe.
@@ -85,10 +85,14 @@ def compiled(f: ca.Function) -> ca.Function:
     if not enabled():
         return f
     if f not in _LOADED:
-        if len(_LOADED) >= MEMO_SIZE:
-            _LOADED.pop(next(iter(_LOADED)))
-        _LOADED[f] = _compile(f)[0] if available() else f
+        _remember(f, _compile(f)[0] if available() else f)
     return _LOADED[f]
+
+
+def _remember(f: ca.Function, g: ca.Function) -> None:
+    if len(_LOADED) >= MEMO_SIZE:
+        _LOADED.pop(next(iter(_LOADED)))
+    _LOADED[f] = g
 
 
 def by_structure(key: tuple, build: Callable[[], ca.Function]) -> ca.Function:
@@ -115,7 +119,7 @@ def by_structure(key: tuple, build: Callable[[], ca.Function]) -> ca.Function:
             os.replace(tmp, entry)  # whole or absent, as the libraries
         except OSError:  # the library is there; only the next process's shortcut is lost
             pass
-    _LOADED[f] = g
+    _remember(f, g)
     return g
 
 
