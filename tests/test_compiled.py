@@ -312,3 +312,21 @@ print(json.dumps([*built, fn.run_data.is_a("External"), fn.data.is_a("SXFunction
     # no graph was built for the run; the graph is still there when asked for (code generation)
     assert proc.stdout.split("\n")[-2] == "[0, false, true, true]", proc.stdout
     pd.testing.assert_frame_equal(pd.read_parquet(out), here, rtol=0, atol=0)
+
+
+def test_processes_compiling_the_same_function_at_once_all_get_it(cache, tmp_path, monkeypatch):
+    need_compiler()
+    # four processes, one empty cache, the same graph: each compiles or loads it, none fails or sees half a file
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); import numpy as np, test_compiled as t; "
+            "from usvx.control.compiled import by_structure; g = by_structure(('usvx_test_small', 7.0), "
+            "lambda: t.small(7.0)); assert g.is_a('External'); t.assert_same(t.small(7.0), g, "
+            "np.random.default_rng(5)); print('ok')")
+    env = {**os.environ, "USVX_CACHE_DIR": str(cache)}
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(Path(__file__).parent)], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, env=env) for _ in range(4)]
+    for proc in procs:
+        out, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0 and out.strip() == "ok", err
+    assert len(list(cache.glob("usvx_test_small-*.so"))) == 1
+    assert list(cache.rglob(".*")) == []  # no temporary file or folder left
+    assert len(list((cache / "index").glob("*.txt"))) == 1
