@@ -82,14 +82,15 @@ def hessian(pb: MpcProblem) -> ca.DM:
     """Cost Hessian over x = [e_bar_0, omega_bar_0, ..., e_bar_N]: blocks dt Q, dt R, ..., P."""
     N = pb.horizon
     nv = NX * (N + 1) + NU * N
-    H = np.zeros((nv, nv))
-    for k in range(N):
-        o = k * (NX + NU)
-        H[o:o + NX, o:o + NX] = pb.dt * pb.Q
-        H[o + NX:o + NX + NU, o + NX:o + NX + NU] = pb.dt * pb.R
-    o = N * (NX + NU)
-    H[o:o + NX, o:o + NX] = pb.P
-    return ca.sparsify(ca.DM(H))
+    blocks = [(k * (NX + NU) + d, pb.dt * W) for k in range(N) for d, W in ((0, pb.Q), (NX, pb.R))]
+    blocks.append((N * (NX + NU), pb.P))
+    rows, cols, vals = [], [], []
+    for o, W in blocks:  # the nonzeros only (the pattern ca.sparsify gives a dense H)
+        i, j = np.nonzero(W)
+        rows += (o + i).tolist()
+        cols += (o + j).tolist()
+        vals += np.asarray(W)[i, j].tolist()
+    return ca.DM.triplet(rows, cols, ca.DM(vals), nv, nv)
 
 
 @dataclass(frozen=True)

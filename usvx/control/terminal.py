@@ -15,6 +15,7 @@ import casadi as ca
 import numpy as np
 from scipy import linalg
 
+from .evaluate import Evaluator
 from .linearization import K_matrix, discretize_sym
 
 
@@ -53,11 +54,11 @@ def discrete_terminal_gain(Lambda, ref: np.ndarray, dt: float, method: str) -> n
 
 
 @lru_cache(maxsize=32)
-def _interval_map(dt: float, method: str, n: int) -> ca.Function:
+def _interval_map(dt: float, method: str, n: int) -> Evaluator:
     """(Ad, Bd) of n intervals in one call: input 3 x 3n (each interval's three nodes as rows)."""
     sym = ca.SX.sym("n", 3, 3)
     Ad, Bd = discretize_sym([tuple(sym[i, j] for j in range(3)) for i in range(3)], dt, method)
-    return ca.Function("ab", [sym], [Ad, Bd]).map(n)
+    return Evaluator(ca.Function("ab", [sym], [Ad, Bd]).map(n))
 
 
 def _KtRK(K: np.ndarray, R: np.ndarray) -> np.ndarray:
