@@ -226,3 +226,23 @@ def test_the_zero_solution_shortcut_agrees_with_daqp(name):
     mpc.solve = solve
     assert experiment.run(exp).error is None
     assert taken > 0 and (solved > 0 or name == "circle_current")
+
+
+@pytest.mark.parametrize("full", [False, True])
+def test_the_hessian_is_the_block_diagonal_of_the_cost(paper, full):
+    """H against scipy's block_diag of dt Q, dt R, ..., P: the same values, and exactly its nonzeros."""
+    import dataclasses
+
+    from scipy.linalg import block_diag
+
+    from usvx.control.mpc import hessian
+
+    pb = experiment.build(paper).problem
+    if full:  # full weights, with an exact zero inside a block
+        pb = dataclasses.replace(pb, Q=np.array([[2.0, 0.3, 0.0], [0.3, 1.0, 0.1], [0.0, 0.1, 1.5]]),
+                                 P=np.array([[4.0, -1.0, 0.2], [-1.0, 3.0, 0.0], [0.2, 0.0, 2.0]]))
+    dense = block_diag(*([pb.dt * pb.Q, pb.dt * pb.R] * pb.horizon), pb.P)
+    H = hessian(pb)
+    np.testing.assert_array_equal(np.array(H.full()), dense)
+    rows, cols = H.sparsity().get_triplet()
+    assert sorted(zip(rows, cols)) == sorted(zip(*np.nonzero(dense)))
