@@ -398,12 +398,38 @@ def test_cli_unknown_paths(tmp_path):
     assert res.returncode == 2, _explain(res)
     lines = res.stderr.splitlines()
     assert lines[0] == "error: 2 of 2 points are invalid; nothing was run:"
-    assert lines[1].startswith(f"point 0 (nosuch.thing=1): {f}: nosuch: no such field (allowed: name, description, vessel")
-    assert lines[2].startswith(f"point 1 (nosuch.thing=2): {f}: nosuch: no such field")
+    line = _line_of(f, "nosuch.thing")
+    assert lines[1].startswith(f"point 0 (nosuch.thing=1): {f}:{line}: nosuch: no such field (allowed: name, description, "
+                               "vessel")
+    assert lines[2].startswith(f"point 1 (nosuch.thing=2): {f}:{line}: nosuch: no such field")
     f = write_sweep(tmp_path, axes={"disturbance.amplitude.3": [0.1]})
     res = usvx("sweep", f, "--out", tmp_path / "OUT", cwd=tmp_path)
     assert res.returncode == 2 and "point 0 (disturbance.amplitude.3=0.1)" in res.stderr
     assert "disturbance.amplitude.3: expected a list index below 3" in res.stderr
+    assert not (tmp_path / "OUT").exists()
+
+
+def _line_of(path, key: str) -> int:
+    """The 1-based line of the sweep file that holds `key:`."""
+    return next(i for i, text in enumerate(Path(path).read_text().splitlines(), 1) if text.strip().startswith(f"{key}:")
+                or text.strip().startswith(f"'{key}':") or text.strip().startswith(f'"{key}":'))
+
+
+def test_cli_point_errors_name_the_line_of_the_axis_at_fault(tmp_path):
+    """An axis over a field the scenario does not have, at the top level (no dotted path to name it) or
+    below: every point's error names the sweep file, the axis's line and the field."""
+    write_base(tmp_path)
+    f = write_sweep(tmp_path, axes={"mpc.horizon": [10, 20], "extra": [1, 2]})
+    res = usvx("sweep", f, "--out", tmp_path / "OUT", cwd=tmp_path)
+    assert res.returncode == 2, _explain(res)
+    lines = res.stderr.splitlines()
+    assert lines[0] == "error: 4 of 4 points are invalid; nothing was run:"
+    line = _line_of(f, "extra")
+    for text in lines[1:]:
+        assert f"{f}:{line}: extra: unknown field (allowed: name, description" in text, res.stderr
+    f = write_sweep(tmp_path, axes={"mpc.horizon": [0, 20]})  # a bad value from an axis: that axis's line
+    res = usvx("sweep", f, "--out", tmp_path / "OUT", cwd=tmp_path)
+    assert res.returncode == 2 and f"{f}:{_line_of(f, 'mpc.horizon')}: mpc.horizon: Input should be" in res.stderr
     assert not (tmp_path / "OUT").exists()
 
 

@@ -438,7 +438,7 @@ def test_labels_of_an_alias_bomb_are_short(tmp_path):
     small = ["lol"] * 9
     for _ in range(BOMB_LEVELS - 1):
         small = [small, 0]
-    assert lines[-1] == f"point 9 (mpc.horizon={json.dumps(small)[:37]}...): {f}: mpc.horizon: Input should be a valid integer"
+    assert lines[-1] == f"point 9 (mpc.horizon={json.dumps(small)[:37]}...): {f}:4: mpc.horizon: Input should be a valid integer"
     assert max(map(len, lines)) < 200
 
 

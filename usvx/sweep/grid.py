@@ -205,7 +205,7 @@ def expand(sw: SweepFile, base: dict | list[tuple[str, dict]], path: str | Path 
             raise InputError(f"{path}: repeat: {sw.repeat} would run identical copies: the base scenario "
                              f"{name + ' ' if name else ''}has no 'seed' field (e.g. a random disturbance) and the sweep draws no "
                              "random fields")
-        index = _expand_base(sw, name, data0, seed_fields, path, index, points, errors)
+        index = _expand_base(sw, name, data0, seed_fields, path, index, points, errors, lines)
     if errors:
         n_bad = len({e.split(" ", 2)[1] for e in errors})
         raise InputError(f"{n_bad} of {index} points are invalid; nothing was run:\n" + "\n".join(errors))
@@ -244,14 +244,34 @@ def _field_of(sw: SweepFile, key: str) -> tuple[str, tuple]:
     return f"axes.{key}", ("axes", key)
 
 
-def _expand_base(sw: SweepFile, name, base: dict, seed_fields, path, index: int, points: list, errors: list) -> int:
+class _AxisLines:
+    """A point's scenario field -> the line, in the sweep file, of the axis or random field that sets it (or
+    a field below it); None for the base's own fields. For validate()'s messages."""
+
+    def __init__(self, sw: SweepFile, lines: LineMap | None):
+        self._lines = lines
+        self._set = [(tuple(key.split(".")), (section, key))
+                     for section, keys in (("axes", sw.axes), ("random", sw.random)) for key in keys]
+
+    def line(self, loc: tuple) -> int | None:
+        loc = tuple(str(part) for part in loc)
+        for parts, where in self._set:
+            if self._lines is not None and loc[:len(parts)] == parts:
+                return self._lines.line(where)
+        return None
+
+
+def _expand_base(sw: SweepFile, name, base: dict, seed_fields, path, index: int, points: list, errors: list,
+                 lines: LineMap | None = None) -> int:
     """Append the points of one base scenario (numbered from index on); return the next index."""
+    axis_lines = _AxisLines(sw, lines)
     for combo in combinations(sw):
         for r in range(sw.repeat):
             # seeds only for Monte-Carlo sweeps; an axis over a seed field wins over them
             seed = sw.seed + r if (sw.repeat > 1 or sw.random) else None
             data = copy.deepcopy(base)
             values = ({"base": name} if name is not None else {}) | dict(combo)
+            key = None
             try:
                 if seed is not None:
                     for key in seed_fields:
@@ -263,9 +283,11 @@ def _expand_base(sw: SweepFile, name, base: dict, seed_fields, path, index: int,
                     for key, spec in sw.random.items():
                         values[key] = _draw(spec, rng)
                         set_path(data, key, values[key])
-                sc = validate(path, Scenario, data, None, context=f"point {index} ({_label(values, seed)}): ")
-            except KeyError as err:
-                errors.append(f"point {index} ({_label(values, seed)}): {path}: {err.args[0]}")
+                sc = validate(path, Scenario, data, axis_lines, context=f"point {index} ({_label(values, seed)}): ")
+            except KeyError as err:  # a path that does not exist in the scenario: at the line that names it
+                line = axis_lines.line(tuple(key.split("."))) if key is not None else None
+                where = f"{path}:{line}" if line else str(path)
+                errors.append(f"point {index} ({_label(values, seed)}): {where}: {err.args[0]}")
             except InputError as err:
                 errors.append(str(err))
             else:
