@@ -36,7 +36,7 @@ import casadi as ca
 
 FLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
 SUFFIX = ".dll" if sys.platform == "win32" else ".so"
-_LOADED: dict = {}  # f -> its compiled Function (or f), for this process
+_LOADED: dict = {}  # f -> (its compiled Function, library) or (f, None), for this process
 MEMO_SIZE = 128
 COMPILE_TIMEOUT_S = 600
 _SAID: set[str] = set()
@@ -82,17 +82,18 @@ def available() -> bool:
 
 def compiled(f: ca.Function) -> ca.Function:
     """f compiled to C (from the disk cache, or built now), or f itself when that is not possible."""
+    return _compiled(f)[0]
+
+
+def _compiled(f: ca.Function) -> tuple[ca.Function, Path | None]:
+    """(compiled f, its library), or (f, None); remembered for this process."""
     if not enabled():
-        return f
+        return f, None
     if f not in _LOADED:
-        _remember(f, _compile(f)[0] if available() else f)
+        if len(_LOADED) >= MEMO_SIZE:
+            _LOADED.pop(next(iter(_LOADED)))
+        _LOADED[f] = _compile(f) if available() else (f, None)
     return _LOADED[f]
-
-
-def _remember(f: ca.Function, g: ca.Function) -> None:
-    if len(_LOADED) >= MEMO_SIZE:
-        _LOADED.pop(next(iter(_LOADED)))
-    _LOADED[f] = g
 
 
 def by_structure(key: tuple, build: Callable[[], ca.Function]) -> ca.Function:
@@ -109,7 +110,7 @@ def by_structure(key: tuple, build: Callable[[], ca.Function]) -> ca.Function:
     except (OSError, ValueError, RuntimeError):  # no entry yet, or its library is gone or damaged
         pass
     f = build()
-    g, lib = _compile(f)
+    g, lib = _compiled(f)
     if lib is not None:
         try:
             entry.parent.mkdir(parents=True, exist_ok=True)
@@ -119,7 +120,6 @@ def by_structure(key: tuple, build: Callable[[], ca.Function]) -> ca.Function:
             os.replace(tmp, entry)  # whole or absent, as the libraries
         except OSError:  # the library is there; only the next process's shortcut is lost
             pass
-    _remember(f, g)
     return g
 
 
