@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 from scipy.linalg import expm
 
 from usvx.control.linearization import K_matrix
-from usvx.control.tube import design, linearization_error_bound
+from usvx.control.tube import design, linearization_error_bound, support_sym as tube_support_sym
 from usvx.errors import FieldError
 
 lam_st = st.lists(st.floats(-3.0, -0.2), min_size=3, max_size=3)
@@ -294,8 +294,9 @@ def random_K(seed, Lambda):
 
 
 def support_sym(tube, K):
+    """The QP's symbolic support of K Omega (usvx.control.tube.support_sym, as the MPC calls it), evaluated."""
     k = ca.SX.sym("K", 3, 3)
-    return np.array(ca.Function("support", [k], [tube.support_K_sym(k)])(K)).ravel()
+    return np.array(ca.Function("support", [k], [tube_support_sym(tube.shape, ca.DM(tube.halfwidth), k)])(K)).ravel()
 
 
 @given(Lambda=lam_st, w_max=st.floats(0.01, 2.0), eps_frac=st.floats(0.05, 1.95), seed=seed_st)

@@ -59,13 +59,10 @@ class TubeDesign:
             return self.halfwidth[0] * np.linalg.norm(K, axis=-1)
         return np.abs(K) @ self.halfwidth
 
-    def support_K_sym(self, K):
-        """Same as support_K for a CasADi 3x3 K: a 3x1 expression."""
-        return support_sym(self.shape, ca.DM(self.halfwidth), K)
-
 
 def support_sym(shape: str, halfwidth, K):
-    """Support of K Omega in each input row for a CasADi 3x3 K, the half-widths numbers or symbols (3)."""
+    """TubeDesign.support_K for a CasADi 3x3 K: the support of K Omega in each input row, a 3x1
+    expression; the half-widths numbers or symbols (3)."""
     if shape == "ball":
         return halfwidth[0] * ca.sqrt(ca.sum2(K * K))
     return ca.fabs(K) @ halfwidth
