@@ -40,7 +40,7 @@ def bench_controller(sc, horizon: int, solver: str, repeats: int = 3) -> dict:
 
             def solve(e, window, inner=inner):
                 plan = inner(e, window)
-                flags.append(getattr(plan, "solver_called", True))
+                flags.append(plan.solver_called)
                 return plan
 
             mpc.solve = solve
@@ -74,6 +74,11 @@ def _is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
+def _numbers(v) -> bool:
+    """A number, or a non-empty list of numbers: what --vary can vary."""
+    return _is_number(v) or (isinstance(v, list) and bool(v) and all(_is_number(x) for x in v))
+
+
 def vary_field(sc, field: str | None = None) -> str:
     """The field a warm build or a sweep bench varies: `field` if given (checked to be a number or a
     list of numbers), else the scenario's first 'seed' field, else tube.w_max when it is a number.
@@ -84,7 +89,7 @@ def vary_field(sc, field: str | None = None) -> str:
         if seeds:
             return seeds[0]
         w = data["tube"]["w_max"]
-        if _is_number(w) or (isinstance(w, list) and all(_is_number(x) for x in w)):
+        if _numbers(w):
             return "tube.w_max"
         raise InputError(f"--vary: {sc.name} has no seed field and tube.w_max is {w!r}, not a number: name a "
                          "numeric field to vary, e.g. --vary gains.terminal_level")
@@ -92,7 +97,7 @@ def vary_field(sc, field: str | None = None) -> str:
         value = get_path(data, field)
     except KeyError as err:
         raise InputError(f"--vary: {err.args[0]}") from None
-    if not (_is_number(value) or (isinstance(value, list) and value and all(_is_number(x) for x in value))):
+    if not _numbers(value):
         raise InputError(f"--vary: {field} is {value!r}; expected a number or a list of numbers")
     return field
 
