@@ -250,15 +250,13 @@ class _AxisLines:
 
     def __init__(self, sw: SweepFile, lines: LineMap | None):
         self._lines = lines
-        self._set = [(tuple(key.split(".")), (section, key))
-                     for section, keys in (("axes", sw.axes), ("random", sw.random)) for key in keys]
+        self._set = [] if lines is None else [(tuple(key.split(".")), (section, key))
+                                              for section, keys in (("axes", sw.axes), ("random", sw.random))
+                                              for key in keys]
 
     def line(self, loc: tuple) -> int | None:
         loc = tuple(str(part) for part in loc)
-        for parts, where in self._set:
-            if self._lines is not None and loc[:len(parts)] == parts:
-                return self._lines.line(where)
-        return None
+        return next((self._lines.line(where) for parts, where in self._set if loc[:len(parts)] == parts), None)
 
 
 def _expand_base(sw: SweepFile, name, base: dict, seed_fields, path, index: int, points: list, errors: list,
