@@ -216,12 +216,11 @@ class TubeMpc:
         ref = window.T
         if self._zero(e, ref, self._p)[0][0, 0]:  # x = 0 is feasible, hence optimal
             return Plan(np.zeros((N + 1, NX)), np.zeros((N, NU)), 0.0, "ok", (time.perf_counter() - t0) * 1e6, False)
-        fn = self.functions
         if self._step is not None:
             x, cost, viol, empty = self._step(e, ref, self._p, self._h)
             cost, viol, empty = cost.item(), viol.item(), empty.item()
         else:  # HPIPM crashes when nested in a CasADi Function: call it directly
-            A, lb, ub, empty = fn.run_data(e, ref, self.p)
+            A, lb, ub, empty = self.functions.run_data(e, ref, self.p)
             sol = self.qp(h=self.H, a=A, lba=0, uba=0, lbx=lb, ubx=ub)
             x, cost = sol["x"], sol["cost"]
             viol = max(float(ca.mmax(lb - x)), float(ca.mmax(x - ub)), float(ca.mmax(ca.fabs(A @ x))))

@@ -103,7 +103,6 @@ def build(sc: Scenario, solver: str | None = None) -> Experiment:
                          f"{MAX_GRID_POINTS:.0e}: raise mpc.dt, or shorten simulation.duration")
     eta0 = np.asarray(sc.vessel.initial_pose, float)
     t, ref = _reference(sc, G)
-    eta_com = ref.eta_com
     disturbance = disturbance_model(sc.disturbance)
     d = numeric("disturbance", "the disturbance on the time grid", disturbance.evaluate, t)
     Lambda = np.asarray(sc.gains.Lambda, float)
