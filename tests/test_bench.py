@@ -38,6 +38,15 @@ def table(stdout: str, title: str) -> dict:
     return {"header": lines[i], "row": lines[i + 1].split()}
 
 
+def row_of(r: subprocess.CompletedProcess, title: str, columns: tuple) -> list:
+    """The cells of the one-row table `title` of a successful bench, after checking its header has columns."""
+    assert r.returncode == 0, r.stderr
+    t = table(r.stdout, title)
+    for col in columns:
+        assert col in t["header"]
+    return t["row"]
+
+
 def _positive(cells) -> bool:
     return all(float(c) > 0 for c in cells)
 
@@ -59,11 +68,8 @@ def outputs():
 
 def test_build_prints_cold_and_warm_build_times(outputs):
     r = outputs["build"]
-    assert r.returncode == 0, r.stderr
-    t = table(r.stdout, "build")
-    for col in ("cold s", "warm s", "warm min s", "warm builds", "varied"):
-        assert col in t["header"]
-    name, cold, warm, warm_min, n, field = t["row"]
+    name, cold, warm, warm_min, n, field = row_of(
+        r, "build", ("cold s", "warm s", "warm min s", "warm builds", "varied"))
     assert (name, n, field) == ("paper", str(bench.WARM_BUILDS), "tube.w_max")
     assert _positive([cold, warm, warm_min]) and float(warm_min) <= float(warm)
     assert "solver" not in r.stdout  # the per-step table is not printed instead
@@ -77,12 +83,8 @@ def test_build_varies_the_seed_of_a_seeded_scenario(outputs):
 
 
 def test_whole_prints_build_plus_run_medians(outputs):
-    r = outputs["whole"]
-    assert r.returncode == 0, r.stderr
-    t = table(r.stdout, "whole")
-    for col in ("first s", "median s", "min s", "build s", "run s", "repeats", "steps"):
-        assert col in t["header"]
-    name, first, median, mn, b, run, repeats, steps = t["row"]
+    name, first, median, mn, b, run, repeats, steps = row_of(
+        outputs["whole"], "whole", ("first s", "median s", "min s", "build s", "run s", "repeats", "steps"))
     sc, _ = load_scenario(PAPER)
     assert name == "paper" and int(repeats) == bench.WHOLE_REPEATS
     assert int(steps) == round(sc.simulation.duration / sc.mpc.dt)  # 200 samples of paper.yaml
@@ -90,12 +92,8 @@ def test_whole_prints_build_plus_run_medians(outputs):
 
 
 def test_sweep_bench_prints_points_per_second(outputs):
-    r = outputs["sweep"]
-    assert r.returncode == 0, r.stderr
-    t = table(r.stdout, "sweep")
-    for col in ("points", "workers", "wall s", "points/s", "point s", "failed", "varied"):
-        assert col in t["header"]
-    name, points, workers, wall, rate, point_s, failed, field = t["row"]
+    name, points, workers, wall, rate, point_s, failed, field = row_of(
+        outputs["sweep"], "sweep", ("points", "workers", "wall s", "points/s", "point s", "failed", "varied"))
     assert (name, points, workers, failed, field) == ("paper", "2", "2", "0", "tube.w_max")
     assert _positive([wall, rate, point_s])
     assert float(rate) == pytest.approx(2 / float(wall), rel=0.01)
