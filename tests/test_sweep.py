@@ -611,6 +611,29 @@ def test_local_and_dask_give_identical_summaries(tmp_path, dask_scheduler):
     assert all((dask_out / "runs" / pid / "metrics.json").is_file() for pid in b.id)
 
 
+def test_two_dask_sweeps_of_one_grid_at_once_each_keep_their_own_runs(tmp_path, dask_scheduler):
+    """Both use the same point ids: each sweep's tasks have keys of their own, and the driver alone
+    writes its --keep-runs folders (a shared key once sent one sweep's timeseries into the other's OUT)."""
+    write_base(tmp_path)
+    f = write_sweep(tmp_path, name="two", axes={"mpc.horizon": [10, 12, 14, 16]})
+    outs = [tmp_path / "A", tmp_path / "B"]
+    procs = [subprocess.Popen(_usvx() + ["sweep", str(f), "--out", str(o), "--scheduler", dask_scheduler, "-q",
+                                         "--keep-runs"], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for o in outs]
+    for p in procs:
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err
+    ids = dry_run_ids(f)
+    for o in outs:
+        assert sorted(x.name for x in (o / "runs").iterdir()) == sorted(ids)
+        for pid in ids:
+            run = o / "runs" / pid
+            assert {"timeseries.parquet", "metrics.json", "scenario.resolved.yaml"} <= {x.name for x in run.iterdir()}
+            ts = pd.read_parquet(run / "timeseries.parquet")
+            assert ts.qp_status.iloc[-1] == "end"
+    assert_same_results(summary(outs[0]), summary(outs[1]))
+
+
 # ------------------------------------------------------------ 4. resume after a signal
 
 

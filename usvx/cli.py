@@ -12,7 +12,7 @@ from typing import Optional
 
 import typer
 
-from .errors import FieldError, InputError
+from .errors import FieldError, InputError, stop_exit_code, stop_on_signals
 
 # The schema (pydantic, numpy, yaml) and everything heavier (casadi, scipy, pandas, matplotlib, dask,
 # fmpy, libcosimpy) are imported by the commands that use them, so `usvx --help` starts fast.
@@ -37,6 +37,10 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
 
 
 def _fail(message: str, code: int = 2):
+    if code in (129, 130, 143):  # stopped, what was computed is safe: a further Ctrl-C must not end us by the signal
+        from .io.runner import ignore_sigint
+
+        ignore_sigint()
     typer.echo(f"error: {message}", err=True)
     raise typer.Exit(code)
 
@@ -63,10 +67,10 @@ def _build(path: Path, solver: Optional[str] = None):
         if exp is not None:
             exp.close()
         _fail(_design_message(path, lines, err))
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:
         if exp is not None:
             exp.close()
-        _fail("interrupted before the run started; nothing was written", 130)
+        _fail("interrupted before the run started; nothing was written", stop_exit_code(err))
     return exp
 
 
@@ -126,19 +130,22 @@ def run(
     solver: Optional[str] = typer.Option(None, "--solver", help="Override mpc.qp_solver."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No summary on the terminal."),
     force: bool = typer.Option(False, "--force", help="Replace an output folder that is not a usvx run folder."),
+    wait: bool = typer.Option(False, "--wait", help="If another usvx run is writing to the output folder, wait for "
+                              "it to end (default: exit 2 naming its PID)."),
 ):
     """Run one experiment and write timeseries, metrics, the resolved scenario and plots.
 
-    The outputs are written into a fresh folder next to the destination and renamed into place when
-    the run ends (successful, failed or interrupted), replacing an earlier run folder as a whole.
+    The outputs are written into a fresh folder next to the destination and put in place when they
+    are completely written (the run successful, failed or interrupted), replacing an earlier run
+    folder as a whole; if writing fails, the earlier folder stays as it was.
     """
-    from .io import outputs
-    from .io.runner import run_and_write
-
     from .control.qp import CHOICES
+    from .io import outputs
+    from .io.atomic import LockedError
 
     if solver is not None and solver not in CHOICES:
         _fail(f"--solver: {solver!r} is not one of {', '.join(CHOICES)}")
+    stop_on_signals()
     exp = _build(file, solver)
     sc = exp.scenario
     for w in ([] if quiet else _warnings(exp)):
@@ -149,23 +156,60 @@ def run(
     else:
         line = load_yaml(file)[1].line(("output", "dir"))
         where = f"{file}:{line}: output.dir" if line and line > 1 else f"{file}: output.dir"
-    problem = outputs.check_destination(dest, force)
-    if problem is not None:
-        exp.close()
-        _fail(f"{where}: {problem}")
     try:
-        m, res = run_and_write(exp, dest, csv or sc.output.csv, plots if plots is not None else sc.output.plots)
-    except OSError as err:
+        with outputs.run_lock(dest, wait=wait, on_wait=lambda msg: typer.echo(msg, err=True)):
+            for line in outputs.tidy(dest):
+                typer.echo(f"note: {line}", err=True)
+            problem = outputs.check_destination(dest, force)
+            if problem is not None:
+                exp.close()
+                _fail(f"{where}: {problem}")
+            m, res = _run_into(exp, dest, where, csv or sc.output.csv,
+                               plots if plots is not None else sc.output.plots)
+    except LockedError as err:
+        exp.close()
+        _fail(f"{where}: {dest}: {err}")
+    except OSError as err:  # the lock or the tidying: the destination's folder cannot be written
+        exp.close()
         _fail(f"{where}: cannot write to {dest}: {err.strerror or err}")
-    except KeyboardInterrupt:
-        typer.echo(f"error: interrupted; the partial timeseries and metrics are in {dest}", err=True)
-        raise typer.Exit(130)
     if not quiet:
         typer.echo(f"{sc.name}: {m['steps']} steps, controller {sc.controller.kind} -> {dest}")
         typer.echo(_summary(m))
     if res.error:
         typer.echo(f"error: the run stopped early: {res.error} (partial results in {dest})", err=True)
         raise typer.Exit(1)
+
+
+def _run_into(exp, dest: Path, where: str, csv: bool, plots: bool):
+    """The run proper, holding dest's lock: run and write, then the plots; exit 130 / 2 / 1 naming
+    where the results are when a stop signal or a write failure ends it."""
+    from .io.runner import NotSaved, draw_plots, run_and_write
+
+    try:
+        m, res = run_and_write(exp, dest, csv)
+    except NotSaved as err:
+        if err.kept is None:
+            kept = "nothing was written"
+        elif err.kept == dest:
+            kept = f"the partial results are in {dest}"
+        else:
+            kept = f"{dest} is as it was; the partial results are in {err.kept}"
+        if isinstance(err.cause, KeyboardInterrupt):
+            _fail(f"stopped while writing the results; {kept}", stop_exit_code(err.cause))
+        if isinstance(err.cause, OSError):
+            _fail(f"{where}: cannot write to {dest}: {err.cause.strerror or err.cause}; {kept}")
+        _fail(f"{type(err.cause).__name__}: {err.cause}; {kept}", 1)
+    except KeyboardInterrupt as err:
+        _fail(f"interrupted; the partial timeseries and metrics are in {dest}", stop_exit_code(err))
+    if plots:
+        try:
+            draw_plots(exp, res, dest)
+        except KeyboardInterrupt as err:
+            _fail(f"interrupted while drawing the plots; the results are in {dest}", stop_exit_code(err))
+        except OSError as err:
+            _fail(f"{where}: cannot write the plots into {dest / 'plots'}: {err.strerror or err}; the results are in "
+                  f"{dest}")
+    return m, res
 
 
 @app.command()
@@ -360,7 +404,7 @@ def _sweep_locked(file, sw, points, dest, store, workers, scheduler, keep_runs, 
             failed[0] += result["status"] != "ok"
             bar.update(task, advance=1, failed=failed[0])
 
-        tasks = execute.tasks_for(todo, dest, keep_runs)
+        tasks = execute.tasks_for(todo, keep_runs)
         try:
             if scheduler:
                 execute.run_dask(tasks, scheduler, on_result)
@@ -412,6 +456,7 @@ def calibrate(
     data, _lines = load_yaml(file)
     if out.is_dir():
         _fail(f"--out: {out} is a directory; give the calibrated scenario's file name")
+    _check_out_file(out, file, sc)
 
     def progress(k, r):
         if not quiet:
@@ -459,6 +504,8 @@ def identify(
     lines = None
     try:
         sc, lines = load_scenario(file)
+        if out is not None:
+            _check_out_file(out, file, sc)
         result = run_identify(sc, diagonal)
     except InputError as err:
         _fail(str(err))
@@ -533,6 +580,25 @@ def inspect(fmu: Path = typer.Argument(..., help="FMU file.")):
         typer.echo("  ".join(c[:40].ljust(w) for c, w in zip(r, widths)).rstrip())
 
 
+def _check_out_file(out: Path, file: Path, sc=None, fmu: bool = False) -> None:
+    """Exit 2 if --out would replace one of the command's inputs (the scenario file, its plant's
+    files) or, for an FMU (fmu), an existing file that is not one (not a zip archive)."""
+    import zipfile
+
+    inputs = [file] + ([Path(p) for p in (sc.plant.fmu, sc.plant.structure) if p] if sc is not None else [])
+    for p in inputs:
+        try:
+            same = out.exists() and p.exists() and out.samefile(p)
+        except OSError:
+            same = False
+        if same:
+            _fail(f"--out: {out} is {'the scenario file' if p == file else 'a file the scenario uses'}; "
+                  "give another name (nothing was written)")
+    if fmu and out.is_file() and not zipfile.is_zipfile(out):
+        _fail(f"--out: {out} exists and is not an FMU (not a zip archive); remove it or give another name "
+              "(nothing was written)")
+
+
 def _check_fmi(fmi: int) -> None:
     if fmi not in (2, 3):
         _fail(f"--fmi: {fmi} is not an FMI version usvx exports (allowed: 2, 3)")
@@ -550,6 +616,7 @@ def export_fmu_cmd(
 
     try:
         sc, lines = load_scenario(file)
+        _check_out_file(out, file, sc, fmu=True)
         path = export_fmu(sc, out, fmi_version=fmi)
     except InputError as err:
         _fail(str(err))
@@ -589,6 +656,7 @@ def export_controller_cmd(
 
     exp, lines = _export_build(file)
     try:
+        _check_out_file(out, file, exp.scenario, fmu=True)
         path = export_controller(exp, out, fmi_version=fmi)
     except FieldError as err:
         _fail(_design_message(file, lines, err))

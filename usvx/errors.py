@@ -40,3 +40,38 @@ def env_limit(name: str, default: float, unit: str) -> float:
     if not (0 < value < math.inf):
         raise InputError(f"{name}: expected a positive number of {unit}, got {raw!r}")
     return value
+
+
+# ------------------------------------------------------------- stop signals (README "Reliability")
+STOP_EXIT = {"SIGINT": 130, "SIGTERM": 143, "SIGHUP": 129}  # exit code of a run each stop signal ended (128 + n)
+
+
+class Stopped(KeyboardInterrupt):
+    """A stop signal ended the work: `signal` is its name (SIGINT for Ctrl-C, SIGTERM, SIGHUP).
+    A KeyboardInterrupt, so every path that keeps what was computed on Ctrl-C keeps it for all three."""
+
+    def __init__(self, name: str = "SIGINT"):
+        super().__init__(name)
+        self.signal = name
+
+
+def stop_exit_code(err: BaseException) -> int:
+    """The exit code for a KeyboardInterrupt (a Stopped names its signal; plain Ctrl-C is 130)."""
+    return STOP_EXIT.get(getattr(err, "signal", "SIGINT"), 130)
+
+
+def stop_on_signals() -> None:
+    """Make SIGTERM and SIGHUP raise Stopped, as SIGINT raises KeyboardInterrupt, in the main thread,
+    so that what `timeout`, systemd, a batch system or a closed terminal sends ends the work the way
+    Ctrl-C does (instead of killing the process outright)."""
+    import signal
+
+    def raise_stopped(signum, frame):
+        raise Stopped(signal.Signals(signum).name)
+
+    for name in ("SIGTERM", "SIGHUP"):
+        if hasattr(signal, name):
+            try:
+                signal.signal(getattr(signal, name), raise_stopped)
+            except ValueError:  # not the main thread
+                pass

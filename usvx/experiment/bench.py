@@ -182,19 +182,16 @@ def bench_sweep(sc, field: str, n: int, workers: int, path: str = "bench") -> di
     (usvx.sweep.grid.expand, usvx.sweep.execute.run_local) on `workers` local processes; nothing is
     written. Returns the wall time from the first submission to the last result, points per second
     and each point's result (as usvx.sweep.execute.run_point returns it), in finishing order."""
-    import tempfile
-
     from ..spec.sweep import SweepFile
     from ..sweep import execute, grid
 
     sw = SweepFile(name="bench", base=str(path), axes={field: varied_values(sc, field, n)})
     points = grid.expand(sw, sc.model_dump(mode="json"), path, max_points=max(n, 1))
     results = []
-    with tempfile.TemporaryDirectory(prefix="usvx-bench-") as tmp:
-        tasks = execute.tasks_for(points, tmp, keep_runs=False)
-        t0 = time.perf_counter()
-        execute.run_local(tasks, workers, lambda point, result: results.append(result))
-        wall = time.perf_counter() - t0
+    tasks = execute.tasks_for(points, keep_runs=False)
+    t0 = time.perf_counter()
+    execute.run_local(tasks, workers, lambda point, result: results.append(result))
+    wall = time.perf_counter() - t0
     point_s = [r["wall_time_s"] for r in results]
     return {"points": n, "workers": workers, "wall_s": wall, "points_per_s": n / wall if wall > 0 else float("inf"),
             "failed": sum(r["status"] != "ok" for r in results), "point_median_s": float(np.median(point_s)),

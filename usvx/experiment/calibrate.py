@@ -108,7 +108,7 @@ def calibrate(sc: Scenario, data: dict, path: str | Path = "scenario", workers: 
         for p in points:
             p.scenario["tube"]["w_max"] = w_max
         results: dict = {}
-        tasks = tasks_for(points, Path("."), keep_runs=False)
+        tasks = tasks_for(points, keep_runs=False)
         if workers > 1 and len(tasks) > 1:
             run_local(tasks, workers, lambda point, r: results.__setitem__(point.index, r))
         else:

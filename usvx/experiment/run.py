@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 
 from ..control.controller import InfeasibleStart
+from ..errors import STOP_EXIT, Stopped
 from ..io.columns import COLUMNS, timeseries
 from .build import Experiment
 
@@ -27,27 +28,37 @@ class RunResult:
     plans: list  # (k, cost, stage cost of the first interval) for each solved step
     wall_time_s: float
     error: str | None = None  # set when the run stopped early
-    interrupted: bool = False  # stopped by Ctrl-C (KeyboardInterrupt): the result is partial
+    interrupted: bool = False  # stopped by a signal (Ctrl-C, SIGTERM, SIGHUP): the result is partial
+    stopped_by: str | None = None  # that signal's name
 
 
 class _Interrupt:
-    """Ctrl-C during the loop only sets a flag, checked between samples: a SIGINT that arrives inside a
-    CasADi call would otherwise be taken by the solver as an interruption of that solve (a failed QP)."""
+    """A stop signal (SIGINT, SIGTERM, SIGHUP) during the loop only records its name, checked between
+    samples: a signal that arrives inside a CasADi call would otherwise be taken by the solver as an
+    interruption of that solve (a failed QP)."""
 
     def __init__(self):
-        self.requested, self._old = False, None
-        try:
-            self._old = signal.signal(signal.SIGINT, self._handle)
-        except ValueError:  # not the main thread (e.g. a Dask worker): leave signals alone
-            pass
+        self.signal, self._old = None, {}
+        for name in STOP_EXIT:
+            sig = getattr(signal, name, None)
+            if sig is None:
+                continue
+            try:
+                self._old[sig] = signal.signal(sig, self._handle)
+            except ValueError:  # not the main thread (e.g. a Dask worker): leave signals alone
+                break
+
+    @property
+    def requested(self) -> bool:
+        return self.signal is not None
 
     def _handle(self, signum, frame):
-        self.requested = True
+        self.signal = self.signal or signal.Signals(signum).name
 
     def restore(self) -> None:
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
-            self._old = None
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old = {}
 
 
 def run(exp: Experiment) -> RunResult:
@@ -64,13 +75,13 @@ def run(exp: Experiment) -> RunResult:
         w_tilde = np.full((n_steps, S + 1, 3), np.nan)
     status, solve_us, cost = [""] * (n_steps + 1), np.full(n_steps + 1, np.nan), np.full(n_steps + 1, np.nan)
     z_sub, w_sub = np.full((n_steps, S + 1, 3), np.nan), np.full((n_steps, S + 1, 3), np.nan)  # z = e - e_bar*
-    plans, error, done, interrupted = [], None, 0, False
+    plans, error, done, interrupted, stopped_by = [], None, 0, False, None
     t0 = time.perf_counter()
     stop = _Interrupt()
     try:
         for k in range(n_steps):
             if stop.requested:
-                raise KeyboardInterrupt
+                raise Stopped(stop.signal)
             i = k * 2 * S
             e = eta - exp.ref.eta_bar[i]
             dec = exp.controller.decide(e, exp.window(k), carried)
@@ -93,8 +104,10 @@ def run(exp: Experiment) -> RunResult:
             done = k + 1
     except InfeasibleStart as err:
         error = str(err)
-    except KeyboardInterrupt:  # keep what was computed; the caller re-raises after writing it
-        error, interrupted = f"interrupted (Ctrl-C) at t = {done * pb.dt:g} s", True
+    except KeyboardInterrupt as err:  # keep what was computed; the caller re-raises after writing it
+        stopped_by = getattr(err, "signal", "SIGINT")
+        how = "Ctrl-C" if stopped_by == "SIGINT" else stopped_by
+        error, interrupted = f"interrupted ({how}) at t = {done * pb.dt:g} s", True
     except Exception as err:  # the run never crashes: keep what was computed
         error = f"{type(err).__name__}: {err}"
     finally:
@@ -119,4 +132,4 @@ def run(exp: Experiment) -> RunResult:
     subs = {"z_ratio": exp.tube.ratio(z_sub[:done]), "w": w_sub[:done]}
     if observed:
         subs["w_tilde"] = w_tilde[:done]
-    return RunResult(df, subs, plans, time.perf_counter() - t0, error, interrupted)
+    return RunResult(df, subs, plans, time.perf_counter() - t0, error, interrupted, stopped_by)

@@ -52,6 +52,7 @@ def compute(exp: Experiment, res: RunResult) -> dict:
         "controller": sc.controller.kind,
         "completed": res.error is None,
         "error": res.error,
+        "stopped_by": res.stopped_by,  # the stop signal (SIGINT, SIGTERM, SIGHUP) that ended the run, if one did
         "steps": int(controlled.sum()),
         "duration_s": float(ts["t"].iloc[-1]),
         "rms_error": np.sqrt(np.mean(e**2, axis=0)).tolist(),

@@ -5,17 +5,22 @@ Every file is written atomically (usvx.io.atomic), so a reader never sees half a
 """
 from __future__ import annotations
 
+import ctypes
+import datetime
+import errno
+import io
 import json
 import math
 import os
 import re
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 
 import yaml
 
-from .atomic import atomic_write, atomic_write_text, umask
+from .atomic import atomic_write_text, folder_lock, fsync_path, pid_alive, signals_deferred, umask, write_synced
 
 
 def _clean(obj):
@@ -34,25 +39,48 @@ def output_dir(scenario, out: str | None) -> Path:
 
 
 MARKER = "scenario.resolved.yaml"  # every run folder has it: a folder with it may be replaced as a whole
+RUN_FILES = (MARKER, "timeseries.parquet", "timeseries.csv", "metrics.json")  # what a run writes, and plots/*.png
+
+
+def foreign(dest: Path) -> list[str]:
+    """The entries of the folder dest that usvx's run did not write (all of them without the marker)."""
+    names = sorted(p.name for p in dest.iterdir())
+    if MARKER not in names:
+        return names
+    bad = [n for n in names if n not in RUN_FILES and n != "plots"]
+    plots = dest / "plots"
+    if plots.is_symlink() or (plots.exists() and not plots.is_dir()):
+        bad.append("plots")
+    elif plots.is_dir():
+        bad += [f"plots/{p.name}" for p in sorted(plots.iterdir()) if p.suffix != ".png" or not p.is_file()]
+    return bad
 
 
 def check_destination(dest: Path, force: bool = False) -> str | None:
-    """Why dest cannot take a run (None if it can): a file, or a non-empty folder that is not a usvx
-    run folder (without force). An earlier run folder is replaced as a whole when the run ends."""
+    """Why dest cannot take a run (None if it can): a file, or (without force) a folder holding
+    anything a usvx run did not write. An earlier run folder is replaced as a whole, once the new
+    run is completely written."""
+    if dest.is_symlink() and not dest.exists():
+        return f"{dest} is a symbolic link to nothing ({os.readlink(dest)})"
     if dest.exists() and not dest.is_dir():
         return f"{dest} is a file, not a folder"
-    if dest.is_dir() and not force and not (dest / MARKER).is_file() and any(dest.iterdir()):
-        return f"{dest} holds files that are not a usvx run (no {MARKER}); use --force to replace it"
+    if dest.is_dir() and not force:
+        bad = foreign(dest)
+        if bad:
+            shown = ", ".join(bad[:5]) + (f" and {len(bad) - 5} more" if len(bad) > 5 else "")
+            return f"{dest} holds files that a usvx run did not write ({shown}); use --force to replace it"
     return None
 
 
 class RunFolder:
-    """A run's folder, written atomically as a whole (README, "Reliability").
+    """A run's folder, written as a whole (README, "Reliability").
 
-    Everything is written into a fresh hidden folder next to dest; `close()` renames it into place,
-    whether the run succeeded or not, replacing an earlier folder at dest as a whole. A reader never
-    sees a mix of two runs. If the process is killed before close, dest is untouched and the hidden
-    folder (.<name>.tmp-<pid>-...) holds what was written.
+    Everything is written into a fresh hidden folder next to dest (.<name>.tmp-<pid>-...). `commit()`
+    syncs it and swaps it into place, replacing an earlier folder at dest only then; `keep()` (after a
+    failure) leaves an earlier folder at dest as it was and puts what was written beside it, under a
+    visible name (dest itself if there is nothing to replace). The swap holds back stop signals, so a
+    second Ctrl-C cannot split it; a process killed before either leaves its hidden folder, which the
+    next run on dest tidies (`tidy`).
     """
 
     def __init__(self, dest: Path):
@@ -61,29 +89,117 @@ class RunFolder:
         self.path = Path(tempfile.mkdtemp(prefix=f".{self.dest.name}.tmp-{os.getpid()}-", dir=self.dest.parent))
         os.chmod(self.path, 0o777 & ~umask())  # as a plain mkdir would have created it
 
-    def close(self) -> Path:
-        old = None
-        if self.dest.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{self.dest.name}.old-{os.getpid()}-", dir=self.dest.parent))
-            os.replace(self.dest, old / "run")
-        os.replace(self.path, self.dest)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+    def write(self, files: dict[str, bytes]) -> None:
+        """Write each file (name relative to the run folder), synced to disk."""
+        for name, data in files.items():
+            write_synced(self.path / name, data)
+
+    def commit(self) -> Path:
+        """Sync the folder and put it at dest, replacing an earlier one there (removed afterwards)."""
+        fsync_path(self.path)
+        with signals_deferred():
+            if self.dest.exists() or self.dest.is_symlink():
+                old = self.path.with_name(self.path.name.replace(".tmp-", ".old-", 1))
+                if _exchange(self.path, self.dest):
+                    os.rename(self.path, old)
+                else:  # no atomic exchange here: two renames, signals held back between them
+                    os.rename(self.dest, old)
+                    os.rename(self.path, self.dest)
+                fsync_path(self.dest.parent)
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                os.rename(self.path, self.dest)
+                fsync_path(self.dest.parent)
         return self.dest
 
+    def keep(self) -> Path | None:
+        """After a failure: move what was written to dest if nothing is there, else beside it under
+        a visible name (returned); an earlier run at dest stays as it was. None if nothing but the
+        resolved scenario was written (the folder is removed)."""
+        with signals_deferred():
+            if not self.path.exists():
+                return None
+            if sorted(p.name for p in self.path.iterdir()) in ([], [MARKER]):
+                shutil.rmtree(self.path, ignore_errors=True)
+                return None
+            target = self.dest if not (self.dest.exists() or self.dest.is_symlink()) else _visible_sibling(self.dest)
+            os.rename(self.path, target)
+            return target
 
-def write_scenario(out: Path, scenario) -> Path:
-    out.mkdir(parents=True, exist_ok=True)
-    text = yaml.safe_dump(scenario.model_dump(mode="json"), sort_keys=False, allow_unicode=True)
-    return atomic_write_text(out / "scenario.resolved.yaml", text)
+
+def _visible_sibling(dest: Path) -> Path:
+    """A new name beside dest for a run that could not replace it: NAME.incomplete-YYYYmmdd-HHMMSS[-n]."""
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    for n in range(1000):
+        path = dest.with_name(f"{dest.name}.incomplete-{stamp}" + (f"-{n}" if n else ""))
+        if not (path.exists() or path.is_symlink()):
+            return path
+    raise FileExistsError(f"no free name beside {dest}")
 
 
-def write_timeseries(out: Path, ts, csv: bool) -> list[Path]:
-    out.mkdir(parents=True, exist_ok=True)
-    paths = [atomic_write(out / "timeseries.parquet", lambda p: ts.to_parquet(p, index=False))]
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap the paths a and b atomically (Linux renameat2 RENAME_EXCHANGE); False where unsupported."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    AT_FDCWD, RENAME_EXCHANGE = -100, 2
+    if renameat2(AT_FDCWD, os.fsencode(a), AT_FDCWD, os.fsencode(b), RENAME_EXCHANGE) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP):  # a file system without exchange
+        return False
+    raise OSError(err, os.strerror(err), str(b))
+
+
+def run_lock(dest: Path, wait: bool = False, on_wait=None):
+    """The lock that keeps a second `usvx run` out of dest: .<name>.lock beside it, removed on release."""
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    return folder_lock(dest.parent / f".{dest.name}.lock", "usvx run", wait=wait, on_wait=on_wait, remove=True)
+
+
+_LEFT = re.compile(r"^\.(?P<name>.+)\.(?P<kind>tmp|old)-(?P<pid>\d+)-[^/]*$")
+
+
+def tidy(dest: Path) -> list[str]:
+    """Tidy what runs on dest left when they were killed (call it holding run_lock): hidden folders
+    whose owner (the PID in the name) is dead. An old run that was being replaced is removed; a new
+    run's folder is removed if it holds only the resolved scenario, else moved to a visible name.
+    Returns one line per folder, saying what was done."""
+    said = []
+    if not dest.parent.is_dir():
+        return said
+    for p in sorted(dest.parent.iterdir()):
+        m = _LEFT.match(p.name)
+        if not m or m["name"] != dest.name or not p.is_dir() or p.is_symlink() or pid_alive(int(m["pid"])):
+            continue
+        if m["kind"] == "old" or sorted(q.name for q in p.iterdir()) in ([], [MARKER]):
+            shutil.rmtree(p, ignore_errors=True)
+            said.append(f"removed {p}, left by a stopped run (PID {m['pid']})")
+        else:
+            target = _visible_sibling(dest)
+            os.rename(p, target)
+            said.append(f"moved the results of a stopped run (PID {m['pid']}) from {p} to {target}")
+    return said
+
+
+def scenario_text(scenario) -> bytes:
+    return yaml.safe_dump(scenario.model_dump(mode="json"), sort_keys=False, allow_unicode=True).encode()
+
+
+def run_files(scenario, ts, metrics: dict, csv: bool = False) -> dict[str, bytes]:
+    """Every file of a run folder but the plots, as bytes: the resolved scenario, the timeseries
+    (Parquet, and CSV if asked) and metrics.json."""
+    buf = io.BytesIO()
+    ts.to_parquet(buf, index=False)
+    files = {MARKER: scenario_text(scenario), "timeseries.parquet": buf.getvalue()}
     if csv:
-        paths.append(atomic_write(out / "timeseries.csv", lambda p: ts.to_csv(p, index=False)))
-    return paths
+        files["timeseries.csv"] = ts.to_csv(index=False).encode()
+    files["metrics.json"] = (json.dumps(_clean(metrics), indent=2) + "\n").encode()
+    return files
 
 
 def write_metrics(out: Path, metrics: dict) -> Path:
@@ -96,8 +212,6 @@ def calibrated_text(data: dict, source: Path, dest: Path, cal, command: str) -> 
     """The calibrated scenario (docs/method.md section 4.5): the scenario file's data with tube.w_max
     set to the calibrated bound, its relative paths rewritten for dest's folder, and a header saying
     where the numbers came from."""
-    import datetime
-
     data = dict(data)
     seeds = [x for x in cal.seeds if x is not None]
     name = str(data.get("name", "scenario"))

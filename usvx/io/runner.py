@@ -2,35 +2,64 @@
 by `usvx run` and sweeps."""
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 from .. import experiment
+from ..errors import Stopped
 from . import metrics as metrics_mod, outputs
 
 
-def run_and_write(exp: experiment.Experiment, dest: Path | None, csv: bool = False, plots: bool = False):
-    """Run the closed loop, compute the metrics and, if dest is given, write every output there.
+class NotSaved(Exception):
+    """The new run could not be put in place (its cause: an OSError, a second stop signal, ...).
+    The destination holds what it held before, unless `kept` is the destination itself (there was
+    nothing to replace); `kept` is where what was written is, or None if nothing was."""
 
-    The outputs go into an outputs.RunFolder that replaces dest as a whole when the run ends,
-    successful or not (an interrupted run included: its partial timeseries and metrics are written,
-    then KeyboardInterrupt is raised again). Returns (metrics, RunResult).
+    def __init__(self, cause: BaseException, dest: Path, kept: Path | None):
+        super().__init__(str(cause))
+        self.cause, self.dest, self.kept = cause, dest, kept
+
+
+def run_only(exp: experiment.Experiment):
+    """Run the closed loop and compute the metrics; nothing is written. Returns (metrics, RunResult)."""
+    res = experiment.run(exp)
+    return metrics_mod.compute(exp, res), res
+
+
+def run_and_write(exp: experiment.Experiment, dest: Path, csv: bool = False):
+    """Run the closed loop, compute the metrics and write the run folder dest (outputs.RunFolder).
+
+    The new folder replaces dest only once it is completely written and synced; a run stopped in the
+    loop (its partial timeseries and metrics) counts as complete, and KeyboardInterrupt is raised
+    again after it is in place. Any failure before that (a full disk, a second signal) raises
+    NotSaved, with dest as it was and the partial run kept beside it. Returns (metrics, RunResult).
     """
-    folder = outputs.RunFolder(dest) if dest is not None else None
+    folder = outputs.RunFolder(dest)
     try:
-        if folder is not None:
-            outputs.write_scenario(folder.path, exp.scenario)
-        res = experiment.run(exp)
-        m = metrics_mod.compute(exp, res)
-        if folder is not None:
-            outputs.write_timeseries(folder.path, res.timeseries, csv)
-            outputs.write_metrics(folder.path, m)
-            if plots and not res.interrupted:
-                from .plots import write_plots
-
-                write_plots(res.timeseries, metrics_mod.plot_info(exp), folder.path / "plots")
-    finally:
-        if folder is not None:
-            folder.close()
+        folder.write({outputs.MARKER: outputs.scenario_text(exp.scenario)})
+        m, res = run_only(exp)
+        folder.write(outputs.run_files(exp.scenario, res.timeseries, m, csv))
+        folder.commit()
+    except BaseException as err:
+        if isinstance(err, KeyboardInterrupt):
+            ignore_sigint()  # stopping already: a further Ctrl-C must not cut short the keeping below
+        exp.close()
+        raise NotSaved(err, Path(dest), folder.keep()) from err
     if res.interrupted:
-        raise KeyboardInterrupt
+        raise Stopped(res.stopped_by or "SIGINT")
     return m, res
+
+
+def ignore_sigint() -> None:
+    """Ignore SIGINT from now on (this process is ending; only the main thread can set it)."""
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:
+        pass
+
+
+def draw_plots(exp: experiment.Experiment, res, dest: Path) -> list[Path]:
+    """The run's figures into dest/plots, drawn once the results are safe in dest."""
+    from .plots import write_plots
+
+    return write_plots(res.timeseries, metrics_mod.plot_info(exp), Path(dest) / "plots")

@@ -16,6 +16,7 @@ import os
 import signal
 import sys
 import time
+import uuid
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Callable, Iterable
@@ -27,17 +28,19 @@ def run_point(task: dict) -> dict:
     """Run one point (in a worker). Never raises: failures come back with status 'failed'."""
     from .. import experiment
     from ..errors import FieldError
-    from ..io.runner import run_and_write
+    from ..io.outputs import run_files
+    from ..io.runner import run_only
     from ..spec.scenario import Scenario
 
     t0 = time.perf_counter()
-    metrics, status, error, exp = None, "ok", None, None
+    metrics, status, error, exp, files = None, "ok", None, None, None
     try:
         sc = Scenario.model_validate(task["scenario"])
         exp = experiment.build(sc)
         experiment.first_step(exp)
-        dest = Path(task["run_dir"]) if task.get("keep_runs") else None
-        metrics, _ = run_and_write(exp, dest, plots=task.get("plots", False))
+        metrics, res = run_only(exp)
+        if task.get("keep_runs"):
+            files = run_files(sc, res.timeseries, metrics)
         if not metrics["completed"]:
             status, error = "failed", metrics["error"]
     except FieldError as err:
@@ -48,7 +51,7 @@ def run_point(task: dict) -> dict:
         if exp is not None:
             exp.close()
     return {"id": task["id"], "status": status, "error": error, "metrics": metrics,
-            "wall_time_s": time.perf_counter() - t0, "worker_pid": os.getpid()}
+            "wall_time_s": time.perf_counter() - t0, "worker_pid": os.getpid(), "files": files}
 
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
@@ -75,9 +78,11 @@ def die_with_parent(driver_pid: int, start_method: str = "fork") -> None:
         os._exit(1)
 
 
-def tasks_for(points: Iterable[Point], out: Path, keep_runs: bool, plots: bool = False) -> list[tuple[Point, dict]]:
-    return [(p, {"id": p.id, "scenario": p.scenario, "keep_runs": keep_runs, "plots": plots,
-                 "run_dir": str(Path(out).resolve() / "runs" / p.id)}) for p in points]
+def tasks_for(points: Iterable[Point], keep_runs: bool) -> list[tuple[Point, dict]]:
+    """The task of each point. A task writes nothing: its result (with keep_runs, the run folder's
+    files as bytes) comes back to the driver, which alone writes into OUT, so that nothing is written
+    there once the driver has stopped, wherever the worker runs."""
+    return [(p, {"id": p.id, "scenario": p.scenario, "keep_runs": keep_runs}) for p in points]
 
 
 IN_FLIGHT_PER_WORKER = 4
@@ -125,11 +130,13 @@ def run_dask(tasks: list[tuple[Point, dict]], address: str, on_result: Callable[
 
     if not tasks:
         return
+    run = uuid.uuid4().hex[:16]  # this sweep's own keys: two sweeps of the same grid never share a task
     with Client(address, timeout="10s") as client:
-        futures = {client.submit(run_point, task, key=f"usvx-{point.id}", pure=False): point for point, task in tasks}
+        futures = {client.submit(run_point, task, key=f"usvx-{run}-{point.id}", pure=False): point
+                   for point, task in tasks}
         try:
             for fut in as_completed(futures):
                 on_result(futures[fut], fut.result())
         except BaseException:
-            client.cancel(list(futures))
+            client.cancel(list(futures), force=True)
             raise

@@ -16,16 +16,14 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import os
 import stat
-import time
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
-from ..io.atomic import atomic_write_text
-from ..io.outputs import write_metrics
+from ..io.atomic import LockedError as AtomicLocked, atomic_write_text, folder_lock
+from ..io.outputs import RunFolder, write_metrics
 from .grid import Point
 
 MAX_RECORD_BYTES = 16 * 2**20  # a point's record is a few kB; a bigger file is not one usvx wrote
@@ -124,11 +122,23 @@ class Store:
                 f"(recomputed if in the grid): " + ", ".join(items) + (f" and {more} more" if more > 0 else ""))
 
     def save(self, point: Point, result: dict) -> None:
+        """Store a finished point: its run folder OUT/runs/<id> (the files in result['files'], kept
+        runs, else metrics.json alone), then its record, which marks it done."""
+        result = dict(result)
+        files = result.pop("files", None)
+        if files:
+            run = RunFolder(self.out / "runs" / point.id)
+            try:
+                run.write(files)
+                run.commit()
+            except BaseException:
+                run.keep()
+                raise
+        elif result.get("metrics") is not None:
+            write_metrics(self.out / "runs" / point.id, result["metrics"])
         self.points_dir.mkdir(parents=True, exist_ok=True)
         record = {"index": point.index, "values": point.values, "repeat": point.repeat, "seed": point.seed, **result}
         atomic_write_text(self.points_dir / f"{point.id}.json", json.dumps(record, default=_jsonable))
-        if result.get("metrics") is not None:
-            write_metrics(self.out / "runs" / point.id, result["metrics"])
 
     def write_manifest(self, sweep_path: str, sw, points: list[Point]) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -137,69 +147,16 @@ class Store:
         atomic_write_text(self.out / "sweep.json", json.dumps(data, indent=1))
 
     @contextlib.contextmanager
-    def lock(self, wait: bool = False, on_wait=None, poll: float = 0.2):
+    def lock(self, wait: bool = False, on_wait=None):
         """Hold OUT/.lock for the block (creating OUT). Raise LockedError naming the holder's PID if
         another process holds it, or with `wait` wait until it is released (calling on_wait(message)
-        once as it starts waiting). A no-op without fcntl (not POSIX)."""
+        once as it starts waiting)."""
         self.out.mkdir(parents=True, exist_ok=True)
         try:
-            import fcntl
-        except ImportError:  # not POSIX: no lock
-            yield
-            return
-        path = self.out / ".lock"
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)  # no O_TRUNC: the holder's PID stays readable
-        try:
-            announced = False
-            while True:
-                try:
-                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                    break
-                except BlockingIOError:
-                    holder = _holder(fd)
-                    if not wait:
-                        raise LockedError(f"{self.out}: another sweep ({holder}) is writing to this folder; "
-                                          "wait until it ends, or use --wait") from None
-                    if not announced and on_wait is not None:
-                        on_wait(f"waiting for {holder} to release {path}")
-                        announced = True
-                    time.sleep(poll)
-            os.ftruncate(fd, 0)
-            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-            _HELD.add(fd)
-            try:
+            with folder_lock(self.out / ".lock", "sweep", wait=wait, on_wait=on_wait):
                 yield
-            finally:
-                _HELD.discard(fd)
-                os.ftruncate(fd, 0)
-                fcntl.flock(fd, fcntl.LOCK_UN)
-        finally:
-            os.close(fd)
-
-
-_HELD: set[int] = set()  # lock fds held by this process
-
-
-def _close_held_in_child() -> None:
-    """A forked child (a worker) must not hold OUT's lock: it would outlive a killed driver."""
-    for fd in list(_HELD):
-        with contextlib.suppress(OSError):
-            os.close(fd)
-    _HELD.clear()
-
-
-if hasattr(os, "register_at_fork"):
-    os.register_at_fork(after_in_child=_close_held_in_child)
-
-
-def _holder(fd: int) -> str:
-    """'PID n' of the lock's holder as written in the lock file (it writes it just after locking)."""
-    for _ in range(20):
-        text = os.pread(fd, 64, 0).decode(errors="replace").strip()
-        if text.isdigit():
-            return f"PID {text}"
-        time.sleep(0.05)
-    return "PID unknown"
+        except AtomicLocked as err:
+            raise LockedError(f"{self.out}: {str(err).replace('writing to it', 'writing to this folder')}") from None
 
 
 def _jsonable(o):
