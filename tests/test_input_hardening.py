@@ -369,12 +369,41 @@ def test_file_size_limit_is_exact(tmp_path):
         load_yaml(path, max_mb=0.000999)
 
 
-def test_endless_special_file_is_refused_by_the_size_limit():
-    """/dev/zero has no size: the loader reads at most the limit and refuses."""
-    if not Path("/dev/zero").exists():
-        pytest.skip("no /dev/zero on this system")
-    with pytest.raises(InputError, match="larger than 0.01 MB"):
-        load_yaml("/dev/zero", max_mb=0.01)
+def test_a_fifo_or_a_device_is_refused_unread(tmp_path):
+    """A FIFO would block the read until a writer came, /dev/zero never end: exit 2 at once."""
+    import os
+
+    fifo = tmp_path / "s.yaml"
+    os.mkfifo(fifo)
+    with pytest.raises(InputError, match="is a FIFO, expected a YAML file"):
+        load_yaml(fifo)
+    if Path("/dev/zero").exists():
+        with pytest.raises(InputError, match="is a device, expected a YAML file"):
+            load_yaml("/dev/zero", max_mb=0.01)
+    res = subprocess.run(_usvx() + ["validate", str(fifo)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and res.stderr == f"error: {fifo}: is a FIFO, expected a YAML file\n", res.stderr
+
+
+def test_a_long_list_and_an_alias_bomb_are_refused_before_they_are_built(tmp_path):
+    """A list of 1 000 000 zeros (validate once took 139 s) and 9 levels of 9 aliases (387 million
+    values once expanded): refused naming the line, in seconds."""
+    import time
+
+    from usvx.spec.loader import MAX_EXPANDED, MAX_ITEMS
+
+    big = tmp_path / "big.yaml"
+    big.write_text("name: x\nvessel:\n  initial_pose: [" + ", ".join(["0"] * 1_000_000) + "]\n")
+    t0 = time.perf_counter()
+    with pytest.raises(InputError, match=rf"big.yaml:3: a list or mapping of more than {MAX_ITEMS} entries"):
+        load_yaml(big)
+    bomb = tmp_path / "bomb.yaml"
+    lines = ["a0: &a0 [0, 0, 0, 0, 0, 0, 0, 0, 0]"]
+    lines += [f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 9) + "]" for i in range(1, 10)]
+    bomb.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputError, match=rf"aliases expand this to more than {MAX_EXPANDED} values"):
+        load_yaml(bomb)
+    elapsed = time.perf_counter() - t0
+    assert elapsed < 120, elapsed  # a hang guard only (it was minutes), not a speed target
 
 
 def test_schema_limits_are_json_schema_keywords():

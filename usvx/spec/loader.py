@@ -7,11 +7,15 @@ Messages name the file, the line (where possible), the field path and what is al
 
 Resource limits, checked before anything large is built: a file over MAX_FILE_MB megabytes (10; the
 environment variable USVX_MAX_FILE_MB, or load_yaml's max_mb, raises it), lists and mappings nested
-deeper than MAX_DEPTH (100) levels (aliases included), integers of more than MAX_INT_DIGITS (30) digits.
+deeper than MAX_DEPTH (100) levels (aliases included), lists and mappings of more than MAX_ITEMS
+(100 000) entries, documents whose aliases expand to more than MAX_EXPANDED (5 000 000) values,
+integers of more than MAX_INT_DIGITS (30) digits.
 """
 from __future__ import annotations
 
 import inspect
+import os
+import stat
 from collections.abc import Mapping, Sequence
 from types import UnionType
 from typing import Annotated, Union, get_args, get_origin
@@ -19,7 +23,7 @@ from typing import Annotated, Union, get_args, get_origin
 import yaml
 from pydantic import BaseModel, ValidationError
 from pydantic_core import PydanticCustomError
-from yaml.events import MappingStartEvent, SequenceStartEvent
+from yaml.events import MappingEndEvent, MappingStartEvent, SequenceEndEvent, SequenceStartEvent
 from yaml.nodes import MappingNode, ScalarNode, SequenceNode
 
 from ..errors import InputError, env_limit
@@ -33,6 +37,8 @@ _INT_TAG = "tag:yaml.org,2002:int"
 MAX_FILE_MB = 10.0  # default size limit of a YAML file, MB (10^6 bytes); USVX_MAX_FILE_MB overrides it
 MAX_DEPTH = 100  # lists and mappings inside each other, aliases included
 MAX_INT_DIGITS = 30  # digits of an integer literal
+MAX_ITEMS = 100_000  # entries of one list or mapping (a sweep has at most 100 000 points)
+MAX_EXPANDED = 5_000_000  # values of a document with its aliases expanded (a 10 MB file has fewer)
 
 
 class LineMap:
@@ -65,7 +71,19 @@ def load_yaml(path, max_mb: float | None = None) -> tuple[dict, LineMap]:
     limit = max_file_mb() if max_mb is None else max_mb
     max_bytes = int(limit * 1e6) if limit != float("inf") else None
     try:
-        with open(path, "rb") as f:  # at most limit + 1 bytes: also for /dev/zero or a pipe
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise InputError(f"{path}: file not found") from None
+    except OSError as e:  # a symlink loop, a name too long, no permission on a folder
+        raise InputError(f"{path}: cannot read file ({e.strerror or e})") from None
+    if stat.S_ISDIR(mode):
+        raise InputError(f"{path}: is a directory, expected a YAML file")
+    if not stat.S_ISREG(mode):  # a FIFO would block the read until a writer came, a device never end
+        kind = "a FIFO" if stat.S_ISFIFO(mode) else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else \
+            "a socket" if stat.S_ISSOCK(mode) else "not a regular file"
+        raise InputError(f"{path}: is {kind}, expected a YAML file")
+    try:
+        with open(path, "rb") as f:  # at most limit + 1 bytes
             raw = f.read(max_bytes + 1) if max_bytes is not None else f.read()
     except FileNotFoundError:
         raise InputError(f"{path}: file not found") from None
@@ -101,27 +119,50 @@ def load_yaml(path, max_mb: float | None = None) -> tuple[dict, LineMap]:
     return data, LineMap(lines)
 
 
-class _Loader(yaml.SafeLoader):
-    """SafeLoader refusing lists and mappings nested deeper than MAX_DEPTH while it composes them
-    (composing recurses once per level: this stops it long before Python's recursion limit)."""
+_BASE = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml's parser where PyYAML has it: 20-50x faster
+
+
+class _Loader(_BASE):
+    """SafeLoader (libyaml's where available) that first reads the file's events alone and refuses
+    lists and mappings nested deeper than MAX_DEPTH, before any node is composed (composing recurses
+    once per level)."""
 
     def __init__(self, text: str, filename):
+        _check_depth(text, filename)
         super().__init__(text)
-        self._filename = filename
-        self._depth = 0
 
-    def compose_node(self, parent, index):
-        if not self.check_event(SequenceStartEvent, MappingStartEvent):
-            return super().compose_node(parent, index)
-        if self._depth >= MAX_DEPTH:
-            mark = self.peek_event().start_mark
-            raise InputError(f"{self._filename}:{mark.line + 1}: lists and mappings nested deeper than "
+
+def _check_depth(text: str, filename) -> None:
+    """Refuse nesting deeper than MAX_DEPTH and lists or mappings of more than MAX_ITEMS entries from
+    the event stream (iterative, nothing composed, stopped at the first excess)."""
+    counts = []  # [events so far, events per entry] of each open list or mapping
+    try:
+        for event in yaml.parse(text, Loader=_BASE):
+            _count(event, counts, filename)
+    except yaml.MarkedYAMLError as e:  # libyaml stops at 1000 levels by itself, in its scanner
+        if "nesting depth" not in str(e.problem):
+            raise
+        mark = e.problem_mark or e.context_mark
+        raise InputError(f"{filename}:{mark.line + 1}: lists and mappings nested deeper than {MAX_DEPTH} levels "
+                         "(the limit of a usvx file)") from None
+
+
+def _count(event, counts: list, filename) -> None:
+    """One event of _check_depth: count it in the open collection (a mapping's entry is two events,
+    its key and its value) and refuse an excess."""
+    if isinstance(event, (SequenceEndEvent, MappingEndEvent)):
+        counts.pop()
+        return
+    if counts:
+        counts[-1][0] += 1
+        if counts[-1][0] > MAX_ITEMS * counts[-1][1]:
+            raise InputError(f"{filename}:{event.start_mark.line + 1}: a list or mapping of more than "
+                             f"{MAX_ITEMS} entries (the limit of a usvx file)")
+    if isinstance(event, (SequenceStartEvent, MappingStartEvent)):
+        counts.append([0, 2 if isinstance(event, MappingStartEvent) else 1])
+        if len(counts) > MAX_DEPTH:
+            raise InputError(f"{filename}:{event.start_mark.line + 1}: lists and mappings nested deeper than "
                              f"{MAX_DEPTH} levels (the limit of a usvx file)")
-        self._depth += 1
-        try:
-            return super().compose_node(parent, index)
-        finally:
-            self._depth -= 1
 
 
 def _children(node) -> list:
@@ -133,9 +174,11 @@ def _children(node) -> list:
 
 
 def _check_nodes(root, filename) -> None:
-    """Refuse integers of more than MAX_INT_DIGITS digits, and nesting deeper than MAX_DEPTH levels
-    through aliases (a node's height in the node graph), before anything is constructed. Iterative."""
+    """Refuse integers of more than MAX_INT_DIGITS digits, nesting deeper than MAX_DEPTH levels
+    through aliases (a node's height in the node graph) and more than MAX_EXPANDED values with the
+    aliases expanded (an alias bomb), before anything is constructed. Iterative."""
     height: dict = {}  # node -> levels of lists and mappings at and below it
+    size: dict = {}  # node -> values at and below it, every alias expanded
     on_path: set = set()  # guards recursive documents (an alias to an enclosing node)
     stack = [(root, False)]
     while stack:
@@ -147,11 +190,16 @@ def _check_nodes(root, filename) -> None:
             height[node] = 0
         elif done:
             on_path.discard(node)
-            h = 1 + max((height.get(c, 0) for c in _children(node)), default=0)
+            kids = _children(node)
+            h = 1 + max((height.get(c, 0) for c in kids), default=0)
             if h > MAX_DEPTH:
                 raise InputError(f"{filename}:{node.start_mark.line + 1}: lists and mappings nested deeper than "
                                  f"{MAX_DEPTH} levels through aliases (the limit of a usvx file)")
-            height[node] = h
+            n = 1 + sum(size.get(c, 1) for c in kids)
+            if n > MAX_EXPANDED:
+                raise InputError(f"{filename}:{node.start_mark.line + 1}: aliases expand this to more than "
+                                 f"{MAX_EXPANDED} values (the limit of a usvx file)")
+            height[node], size[node] = h, n
         elif node not in height and node not in on_path:
             on_path.add(node)
             stack.append((node, True))
