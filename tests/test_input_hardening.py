@@ -141,6 +141,13 @@ CASES = [
     Case("lambda_huge", changed(gains={"Lambda": [-1e308, -0.5, -0.5]}), "gains.Lambda.0", ("-1000",)),
     # 6: OverflowError, RecursionError, a 5000-digit integer
     Case("filter_wn_huge", changed(filter={"wn": 1e300}), "filter.wn", ("less than or equal to 1000",)),
+    # in range, but too fast for the step dt / substeps: they overflowed mid-run (exit 1, no field named)
+    Case("lambda_too_fast_for_the_step", changed(gains={"Lambda": [-1000, -1000, -1000]}), "gains.Lambda.0",
+         ("too fast for the step h = mpc.dt / simulation.substeps = 0.01 s", "keep |Lambda_ii| <= 200 1/s")),
+    Case("observer_gains_too_fast_for_the_step",
+         changed(controller={"kind": "offset_free"}, observer={"gains": {"L1": [1e6] * 3, "L2": [1e6] * 3}},
+                 tube={"shape": "box", "w_max": [0.1, 0.1, 0.05]}),
+         "observer.gains", ("fastest pole", "too fast for the step", "within 200 rad/s")),
     Case("yaml_depth_1000", None, None, ("nested deeper than 100 levels",), text=_deep_text(), line=3),
     Case("int_5000_digits", None, None, ("integer of 5000 digits", "at most 30"), text=_big_int_text(),
          line=line_of(_big_int_text(), "mpc.horizon")),

@@ -4,6 +4,7 @@ FieldError naming the scenario field to change.
 - the tube fits inside the state constraints E;
 - the tightened input set V (-) K(t) Omega is not empty at any of the QP's nodes;
 - the terminal set E_f lies inside the tightened state set E (-) Omega;
+- every closed-loop mode is resolved by the step dt / substeps (Lambda, the observer's poles);
 - the QP at t = 0 is feasible (first_step); if not, the message names the cause it can find: a reference
   faster than absolute velocity limits, or weights Q, R, P the QP solver cannot handle.
 
@@ -181,8 +182,38 @@ def _weights_message(exp) -> FieldError | None:
                       "or try another mpc.qp_solver")
 
 
+STEP_LIMIT = 2.0  # |lambda| h above which a mode sampled (or integrated by RK4) every h seconds is not resolved
+
+
+def resolved_by_the_step(exp) -> None:
+    """Raise FieldError if a closed-loop mode is too fast for the step h = dt / substeps at which the
+    law of eq. 27 is applied and the built-in plant (and its observer) are integrated: |lambda| h must
+    stay at most STEP_LIMIT (a sampled feedback e_{k+1} = (1 + lambda h) e_k is unstable beyond 2;
+    RK4's real stability bound is 2.79). Without it, values the schema accepts (gains.Lambda = -1000,
+    observer gains of 1e6) overflow mid-run."""
+    sc = exp.scenario
+    h = sc.mpc.dt / sc.simulation.substeps
+    lam = np.abs(np.asarray(sc.gains.Lambda, float))
+    if lam.max() * h > STEP_LIMIT:
+        i = int(lam.argmax())
+        raise FieldError(f"gains.Lambda.{i}", f"|Lambda_{i}{i}| = {lam[i]:g} 1/s is too fast for the step "
+                         f"h = mpc.dt / simulation.substeps = {h:g} s (|Lambda| h = {lam[i] * h:.3g} > {STEP_LIMIT:g}): "
+                         f"keep |Lambda_ii| <= {STEP_LIMIT / h:g} 1/s, or raise simulation.substeps")
+    if exp.observer is not None:
+        fastest = [max(abs(r) for r in np.roots([1.0, a, b])) for a, b in zip(exp.observer.L1, exp.observer.L2)]
+        i = int(np.argmax(fastest))
+        if fastest[i] * h > STEP_LIMIT:
+            field = "observer.gains" if sc.observer.gains is not None else "observer.bandwidth"
+            raise FieldError(field, f"the observer's fastest pole on axis {i} ({fastest[i]:.4g} rad/s, from L1 = "
+                             f"{exp.observer.L1[i]:g}, L2 = {exp.observer.L2[i]:g}) is too fast for the step h = "
+                             f"mpc.dt / simulation.substeps = {h:g} s (|s| h = {fastest[i] * h:.3g} > {STEP_LIMIT:g}): "
+                             f"keep its poles within {STEP_LIMIT / h:g} rad/s, or raise simulation.substeps")
+
+
 def first_step(exp) -> None:
-    """Raise FieldError if the QP at t = 0 is infeasible, naming the cause where it can tell."""
+    """Raise FieldError if a closed-loop mode is too fast for the integration step
+    (resolved_by_the_step) or the QP at t = 0 is infeasible, naming the cause where it can tell."""
+    resolved_by_the_step(exp)
     if exp.controller.mpc is None:
         return
     e0 = np.asarray(exp.scenario.vessel.initial_pose) - exp.ref.eta_bar[0]
