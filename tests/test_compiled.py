@@ -12,6 +12,7 @@ import shutil
 import stat
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import casadi as ca
@@ -330,3 +331,59 @@ def test_processes_compiling_the_same_function_at_once_all_get_it(cache, tmp_pat
     assert len(list(cache.glob("usvx_test_small-*.so"))) == 1
     assert list(cache.rglob(".*")) == []  # no temporary file or folder left
     assert len(list((cache / "index").glob("*.txt"))) == 1
+
+
+def test_a_hanging_compiler_falls_back_within_the_timeout_and_the_next_process_does_not_wait(cache, tmp_path):
+    """USVX_COMPILE_TIMEOUT (2 s here): the compiler and the process it started are killed, the run
+    goes on interpreted and says so once, and the next process, told by the cache, does not wait again."""
+    marker = tmp_path / "started"
+    cc = fake_cc(tmp_path, f'sleep 600 &\necho $! >> "{marker}"\nwait')
+    env = {**os.environ, "USVX_CACHE_DIR": str(cache), "CC": str(cc), "USVX_COMPILE_TIMEOUT": "2"}
+    sc = ROOT / "scenarios" / "paper.yaml"
+    first = subprocess.run([*USVX, "run", str(sc), "--no-plots", "-q", "--out", str(tmp_path / "a"), "--force"],
+                           capture_output=True, text=True, env=env)
+    assert first.returncode == 0, first.stderr
+    assert first.stderr.count("gave no result within 2 s") == 1, first.stderr
+    sleepers = [int(x) for x in marker.read_text().split()]
+    assert sleepers and not any(_alive(p) for p in sleepers)  # the compiler's own child too
+    marker.unlink()
+    second = subprocess.run([*USVX, "run", str(sc), "--no-plots", "-q", "--out", str(tmp_path / "b")],
+                            capture_output=True, text=True, env=env)
+    assert second.returncode == 0, second.stderr
+    assert "took more than 2 s before" in second.stderr and not marker.exists(), second.stderr
+    assert not [p for p in cache.rglob(".build-*")]
+
+
+def test_a_killed_run_leaves_no_compiler_running_and_nothing_in_tmpdir(cache, tmp_path):
+    """kill -9 of usvx while its compiler runs: the compiler's whole process group dies with it (the
+    kernel tells its shell), nothing lands in TMPDIR, and the next compile removes the build folder."""
+    marker, tmp = tmp_path / "started", tmp_path / "TMP"
+    tmp.mkdir()
+    cc = fake_cc(tmp_path, f'sleep 600 &\necho $! >> "{marker}"\ntouch "$TMPDIR/cc-temp"\nwait')
+    env = {**os.environ, "USVX_CACHE_DIR": str(cache), "CC": str(cc), "TMPDIR": str(tmp)}
+    proc = subprocess.Popen([*USVX, "run", str(ROOT / "scenarios" / "paper.yaml"), "--no-plots", "-q", "--out",
+                             str(tmp_path / "a")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    deadline = time.monotonic() + 120
+    while not marker.exists() or not marker.read_text().strip():
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.02)
+    sleeper = int(marker.read_text().split()[0])
+    proc.kill()
+    proc.communicate()
+    deadline = time.monotonic() + 20
+    while _alive(sleeper):
+        assert time.monotonic() < deadline, f"the compiler's child {sleeper} outlived usvx"
+        time.sleep(0.05)
+    assert list(tmp.iterdir()) == []  # the compiler's temporary files went to the cache's build folder
+    assert list(cache.glob(".build-*"))
+    comp.tidy(cache)
+    assert not list(cache.glob(".build-*"))
+
+
+def _alive(pid: int) -> bool:
+    """Whether pid runs (a zombie, dead but not yet reaped by its new parent, counts as dead)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False

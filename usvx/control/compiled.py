@@ -10,8 +10,11 @@ The compiler is `$CC`, else `cc`, with `-O2 -ffp-contract=off` and no fast-math:
 same IEEE operations in the same order as CasADi's interpreter (tests/test_compiled.py compares them).
 
 f itself is returned when compiling is off (`USVX_COMPILE=0`), when no compiler is found, when the
-cache folder cannot be written or when the compiler fails. usvx then says so once per process on
-stderr and goes on interpreted: the same numbers, more slowly.
+cache folder cannot be written, when the compiler fails, or when it gives no result within
+`USVX_COMPILE_TIMEOUT` seconds (45; remembered beside the library, so the next process does not
+wait again). usvx then says so once per process on stderr and goes on interpreted: the same
+numbers, more slowly. The compiler runs in a temporary folder of the cache (its own temporary files
+too), in a process group that dies with usvx; the next compile removes what a killed one left.
 
 `by_structure(key, build)` also skips building the graph: an index file, named by a hash of `key` (what
 the graph is built from), of usvx's own Python sources, the compiler and casadi's version, names the
@@ -24,7 +27,9 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -34,11 +39,14 @@ from typing import Callable
 
 import casadi as ca
 
+from ..errors import env_limit
+from ..proc import die_with_parent, kill_group, pid_alive
+
 FLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
 SUFFIX = ".dll" if sys.platform == "win32" else ".so"
 _LOADED: dict = {}  # f -> (its compiled Function, library) or (f, None), for this process
 MEMO_SIZE = 128
-COMPILE_TIMEOUT_S = 600
+COMPILE_TIMEOUT_S = 45.0  # default limit of one compiler run, s (USVX_COMPILE_TIMEOUT); then interpreted
 _SAID: set[str] = set()
 
 
@@ -114,13 +122,61 @@ def by_structure(key: tuple, build: Callable[[], ca.Function]) -> ca.Function:
     if lib is not None:
         try:
             entry.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=entry.parent, prefix=".entry-")
-            with os.fdopen(fd, "w") as fh:
-                fh.write(f"{f.name()}\n{lib.name}\n")
-            os.replace(tmp, entry)  # whole or absent, as the libraries
+            _write_atomic(entry, f"{f.name()}\n{lib.name}\n")
         except OSError:  # the library is there; only the next process's shortcut is lost
             pass
     return g
+
+
+def compile_timeout() -> float:
+    """Seconds one compiler run may take: $USVX_COMPILE_TIMEOUT, else COMPILE_TIMEOUT_S."""
+    return env_limit("USVX_COMPILE_TIMEOUT", COMPILE_TIMEOUT_S, "seconds")
+
+
+def _run_compiler(cmd: list[str], folder: Path, timeout: float) -> tuple[bool | str, str]:
+    """Run the compiler in folder (its temporary files there too, not in TMPDIR), in a session of its
+    own that dies with usvx; (False, stderr) on success, (True, stderr) on failure, ("timeout", "")
+    after timeout s. On any exception (a stop signal) the compiler and its children are killed first."""
+    if shutil.which("sh"):  # a shell that, told by the kernel that usvx died, kills the compiler's whole group
+        cmd = ["sh", "-c", 'trap "kill -KILL 0" TERM; "$@" & wait $!', "sh", *cmd]
+    proc = subprocess.Popen(cmd, cwd=folder, env={**os.environ, "TMPDIR": str(folder)}, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: die_with_parent(signal.SIGTERM))
+    try:
+        _, stderr = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        kill_group(proc)
+        return "timeout", ""
+    except BaseException:
+        kill_group(proc)
+        raise
+    kill_group(proc)  # anything the compiler left running in its group
+    return proc.returncode != 0, stderr
+
+
+_LEFT = re.compile(r"^\.(build|entry)-(\d+)-")
+
+
+def tidy(folder: Path) -> None:
+    """Remove the temporary build folders and index entries in the cache whose process (the PID in
+    the name) is dead: what a killed compile left."""
+    for sub in (folder, folder / "index"):
+        if not sub.is_dir():
+            continue
+        for p in sub.iterdir():
+            m = _LEFT.match(p.name)
+            if m and not pid_alive(int(m[2])):
+                if p.is_dir() and not p.is_symlink():
+                    shutil.rmtree(p, ignore_errors=True)
+                else:
+                    p.unlink(missing_ok=True)
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".entry-{os.getpid()}-")
+    with os.fdopen(fd, "w") as fh:
+        fh.write(text)
+    os.replace(tmp, path)  # whole or absent, as the libraries
 
 
 @lru_cache(maxsize=1)
@@ -151,18 +207,28 @@ def _compile(f: ca.Function) -> tuple[ca.Function, Path | None]:
             return ca.external(f.name(), str(lib)), lib
         except RuntimeError:  # a damaged file (e.g. a full disk): built again below
             lib.unlink(missing_ok=True)
+    limit = compile_timeout()
+    gave_up = lib.with_suffix(".timeout")  # compiling this source took longer than the limit written inside
+    try:
+        if float(gave_up.read_text()) >= limit:
+            say_once(f"compiling {f.name()} took more than {limit:g} s before (USVX_COMPILE_TIMEOUT): CasADi "
+                     "Functions run interpreted, with the same results, more slowly")
+            return f, None
+    except (OSError, ValueError):
+        pass
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=folder, prefix=".build-") as tmp:
+        tidy(folder)
+        with tempfile.TemporaryDirectory(dir=folder, prefix=f".build-{os.getpid()}-") as tmp:
             c = Path(tmp) / f"{f.name()}.c"
             c.write_text(source)
             built = Path(tmp) / lib.name
-            try:
-                proc = subprocess.run([cc, *FLAGS, str(c), "-o", str(built), "-lm"], capture_output=True, text=True,
-                                      timeout=COMPILE_TIMEOUT_S)
-                failed, stderr = proc.returncode != 0, proc.stderr
-            except subprocess.TimeoutExpired:
-                failed, stderr = True, f"no result after {COMPILE_TIMEOUT_S} s"
+            failed, stderr = _run_compiler([cc, *FLAGS, str(c), "-o", str(built), "-lm"], Path(tmp), limit)
+            if failed == "timeout":
+                _write_atomic(gave_up, f"{limit:g}\n")
+                say_once(f"the C compiler {cc} gave no result within {limit:g} s (USVX_COMPILE_TIMEOUT): CasADi "
+                         "Functions run interpreted, with the same results, more slowly")
+                return f, None
             if failed:
                 first = (stderr.strip().splitlines() or ["no message"])[0]
                 say_once(f"the C compiler {cc} failed ({first}): CasADi Functions run interpreted, with the "

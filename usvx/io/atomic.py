@@ -159,16 +159,3 @@ def _holder(fd: int) -> str:
             return f"PID {text}"
         time.sleep(0.05)
     return "PID unknown"
-
-
-def pid_alive(pid: int) -> bool:
-    """Whether a process with this PID exists (one of another user counts as alive)."""
-    if pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True

@@ -20,7 +20,8 @@ from pathlib import Path
 
 import yaml
 
-from .atomic import atomic_write_text, folder_lock, fsync_path, pid_alive, signals_deferred, umask, write_synced
+from ..proc import pid_alive
+from .atomic import atomic_write_text, folder_lock, fsync_path, signals_deferred, umask, write_synced
 
 
 def _clean(obj):

@@ -10,17 +10,14 @@ ends (prctl PR_SET_PDEATHSIG), so a kill -9 of the driver leaves no orphaned wor
 """
 from __future__ import annotations
 
-import ctypes
 import multiprocessing
 import os
-import signal
-import sys
 import time
 import uuid
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from pathlib import Path
 from typing import Callable, Iterable
 
+from .. import proc
 from .grid import Point
 
 
@@ -54,22 +51,13 @@ def run_point(task: dict) -> dict:
             "wall_time_s": time.perf_counter() - t0, "worker_pid": os.getpid(), "files": files}
 
 
-PR_SET_PDEATHSIG = 1  # linux/prctl.h
-
-
 def die_with_parent(driver_pid: int, start_method: str = "fork") -> None:
     """Worker initializer: SIGKILL this process when its parent ends (Linux; a no-op elsewhere).
 
     The death signal is armed first, then the parent is checked: had the driver died before that
     (between the fork and here), no signal would ever come, so the worker ends itself."""
-    if not sys.platform.startswith("linux"):
-        return
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        if libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) != 0:
-            return  # not allowed here (a sandbox): the worker simply lives as before
-    except (OSError, AttributeError):
-        return
+    if not proc.die_with_parent():
+        return  # not Linux, or not allowed here (a sandbox): the worker simply lives as before
     # the kernel's parent is the driver for fork and spawn; for forkserver it is the fork server,
     # which exits when the driver does (its parent sentinel says so)
     parent = multiprocessing.parent_process()
