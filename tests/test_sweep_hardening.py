@@ -425,21 +425,23 @@ def _bomb_yaml() -> str:
     return "name: bomb\nbase: base.yaml\naxes:\n  mpc.horizon:\n" + "\n".join(lines) + "\n"
 
 
-def test_labels_of_an_alias_bomb_are_short(tmp_path):
+def test_an_alias_bomb_is_refused_before_it_is_expanded(tmp_path):
+    """10 levels of 9 aliases (3.5e9 values expanded; json.dumps of the last alone would be 20 GB):
+    the loader refuses the document at the first level past its limit, naming that line."""
+    from usvx.spec.loader import MAX_EXPANDED
+
     write_base(tmp_path)
     f = tmp_path / "sweep.yaml"
     f.write_text(_bomb_yaml())
     assert len(f.read_bytes()) < 700
     with pytest.raises(InputError) as err:
-        grid.load(f)  # json.dumps of the last value alone would be 20 GB
-    lines = str(err.value).splitlines()
-    assert lines[0] == f"{BOMB_LEVELS} of {BOMB_LEVELS} points are invalid; nothing was run:"
-    # the label of the deepest value: the JSON text of a small list with the same first items, cut at 40 chars
-    small = ["lol"] * 9
+        grid.load(f)
+    size = [10]  # values at and below level k: the list node and its 9 items, each expanded
     for _ in range(BOMB_LEVELS - 1):
-        small = [small, 0]
-    assert lines[-1] == f"point 9 (mpc.horizon={json.dumps(small)[:37]}...): {f}:4: mpc.horizon: Input should be a valid integer"
-    assert max(map(len, lines)) < 200
+        size.append(1 + 9 * size[-1])
+    first_too_big = next(k for k, n in enumerate(size) if n > MAX_EXPANDED)
+    assert str(err.value) == (f"{f}:{5 + first_too_big}: aliases expand this to more than {MAX_EXPANDED} values "
+                              "(the limit of a usvx file)")
 
 
 def test_labels_of_recursive_and_huge_values_are_short():
