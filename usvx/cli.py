@@ -6,23 +6,32 @@ Exit codes: 0 success, 1 a run (or a sweep point) that failed, 2 bad input (noth
 """
 from __future__ import annotations
 
+import contextlib
+import functools
 import json
+import os
+import sys
 from pathlib import Path
 from typing import Optional
 
 import typer
 
-from .errors import FieldError, InputError, stop_exit_code, stop_on_signals
+from .errors import FieldError, UsvxError, stop_exit_code, stop_on_signals
 
 # The schema (pydantic, numpy, yaml) and everything heavier (casadi, scipy, pandas, matplotlib, dask,
 # fmpy, libcosimpy) are imported by the commands that use them, so `usvx --help` starts fast.
 
 
+_SOURCE: dict = {}  # the scenario file this command read, and its LineMap: FieldErrors are located in it
+
+
 def load_scenario(path):
-    """usvx.spec.scenario.load_scenario, imported on first use."""
+    """usvx.spec.scenario.load_scenario, imported on first use; the file is remembered for messages."""
     from .spec.scenario import load_scenario as load
 
-    return load(path)
+    sc, lines = load(path)
+    _SOURCE.update(path=path, lines=lines)
+    return sc, lines
 
 
 def load_yaml(path):
@@ -33,7 +42,92 @@ def load_yaml(path):
 
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  context_settings={"help_option_names": ["-h", "--help"]},
                   help="Tube MPC experiments for unmanned surface vessels.")
+_DEBUG = {"on": False}
+
+
+def _version(value: bool):
+    if value:
+        from importlib.metadata import version
+
+        typer.echo(f"usvx {version('usvx')}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _options(
+    debug: bool = typer.Option(False, "--debug", help="On an error, also print the traceback with its chained "
+                               "causes (or set USVX_DEBUG=1)."),
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
+):
+    """Tube MPC experiments for unmanned surface vessels."""
+    _DEBUG["on"] = debug
+
+
+def _debugging() -> bool:
+    return _DEBUG["on"] or os.environ.get("USVX_DEBUG", "").strip().lower() not in ("", "0", "false", "no")
+
+
+def _message(err: UsvxError) -> str:
+    """The error's line: a FieldError located in the scenario file this command read; an error about
+    that file as a whole (about_file) prefixed with its name."""
+    if isinstance(err, FieldError):
+        if _SOURCE:
+            return _design_message(_SOURCE["path"], _SOURCE["lines"], err)
+        return f"{err.field}: {err}"
+    if getattr(err, "about_file", False) and _SOURCE:
+        return f"{_SOURCE['path']}: {err}"
+    return str(err)
+
+
+@contextlib.contextmanager
+def _handled():
+    """The one place that turns what a command raises into a line on stderr and an exit code: a
+    UsvxError its own code, a stop signal 128 + its number, an OSError 2 (naming the file), anything
+    else 1 as an internal error; a closed standard output ends quietly. --debug (USVX_DEBUG=1)
+    prints the traceback with its chained causes first."""
+    import click
+
+    try:
+        yield
+    except (typer.Exit, typer.Abort, click.exceptions.Exit, click.exceptions.Abort, click.ClickException):
+        raise
+    except BrokenPipeError:  # `usvx schema | head`: the reader is gone; nothing more to say to it
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        raise typer.Exit(141) from None
+    except BaseException as err:
+        if not isinstance(err, (Exception, KeyboardInterrupt)):
+            raise  # SystemExit, GeneratorExit
+        if _debugging():
+            import traceback
+
+            traceback.print_exception(err, file=sys.stderr)
+        if isinstance(err, UsvxError):
+            _fail(_message(err), err.exit_code)
+        if isinstance(err, KeyboardInterrupt):
+            _fail("interrupted; nothing was written", stop_exit_code(err))
+        if isinstance(err, OSError):
+            name = f"{err.filename}: " if err.filename else ""
+            _fail(f"{name}{err.strerror or err}")
+        if isinstance(err, ValueError) and "null byte" in str(err):  # a path with a NUL character
+            _fail(f"a file name holds a NUL character ({err})")
+        _fail(f"internal error: {type(err).__name__}: {err} (a bug in usvx: please report it, with the "
+              "traceback that --debug or USVX_DEBUG=1 prints)", 1)
+
+
+def command(name: str | None = None):
+    """app.command, with every error handled by _handled."""
+    def register(fn):
+        @functools.wraps(fn)
+        def wrapper(*args, **kwargs):
+            with _handled():
+                return fn(*args, **kwargs)
+
+        return app.command(name)(wrapper)
+
+    return register
 
 
 def _fail(message: str, code: int = 2):
@@ -58,19 +152,15 @@ def _build(path: Path, solver: Optional[str] = None):
 
     exp = None
     try:
-        sc, lines = load_scenario(path)
+        sc, _ = load_scenario(path)
         exp = experiment.build(sc, solver)
         experiment.first_step(exp)
-    except InputError as err:
-        _fail(str(err))
-    except FieldError as err:
+    except BaseException as err:
         if exp is not None:
             exp.close()
-        _fail(_design_message(path, lines, err))
-    except KeyboardInterrupt as err:
-        if exp is not None:
-            exp.close()
-        _fail("interrupted before the run started; nothing was written", stop_exit_code(err))
+        if isinstance(err, KeyboardInterrupt):
+            _fail("interrupted before the run started; nothing was written", stop_exit_code(err))
+        raise
     return exp
 
 
@@ -79,7 +169,7 @@ def _warnings(exp) -> list[str]:
             for c in exp.checks if not c.holds]
 
 
-@app.command()
+@command()
 def validate(file: Path = typer.Argument(..., help="Scenario YAML file.")):
     """Check a scenario: schema, consistency (tube, terminal set, first QP) and terminal conditions 20-22."""
     exp = _build(file)
@@ -91,7 +181,7 @@ def validate(file: Path = typer.Argument(..., help="Scenario YAML file.")):
                f"{[round(float(h), 4) for h in t.halfwidth]}, w bound {t.source})")
 
 
-@app.command()
+@command()
 def schema():
     """Print the JSON Schema of scenario files."""
     from .spec.scenario import Scenario
@@ -121,7 +211,7 @@ def _summary(m: dict) -> str:
     return "\n".join(f"  {a:<{w}}  {b}" for a, b in rows)
 
 
-@app.command()
+@command()
 def run(
     file: Path = typer.Argument(..., help="Scenario YAML file."),
     out: Optional[str] = typer.Option(None, "--out", help="Output folder (default: the scenario's output.dir)."),
@@ -212,7 +302,7 @@ def _run_into(exp, dest: Path, where: str, csv: bool, plots: bool):
     return m, res
 
 
-@app.command()
+@command()
 def bench(
     file: Path = typer.Argument(Path("scenarios/paper.yaml"), help="Scenario to time."),
     horizons: str = typer.Option("10,20,40,80", help="Comma-separated horizons."),
@@ -250,13 +340,11 @@ def bench(
     if vary is not None and not (build_time or sweep_points is not None):
         _fail("--vary: only used with --build or --sweep N")
     try:
-        sc, lines = load_scenario(file)
         hs = [int(h) for h in horizons.split(",")]
-        other = load_scenario(plant)[0] if plant else None
-    except InputError as err:
-        _fail(str(err))
     except ValueError:
         _fail(f"--horizons: expected integers separated by commas, got {horizons!r}")
+    other = load_scenario(plant)[0] if plant else None
+    sc, lines = load_scenario(file)  # the last read: its FieldErrors are located in it
     if any(not 1 <= h <= 400 for h in hs):
         _fail(f"--horizons: each horizon must be between 1 and 400, got {horizons!r}")
     bad = [s_ for s_ in solvers.split(",") if s_.strip() not in CHOICES]
@@ -296,35 +384,30 @@ def _bench_modes(file, sc, lines, build_time, whole, n_sweep, workers, vary):
     from .experiment import bench as b
 
     w = max(8, len(sc.name))
-    try:
-        field = b.vary_field(sc, vary) if (build_time or n_sweep is not None) else None
-        if build_time:
-            r = b.bench_build(sc, field, path=str(file))
-            typer.echo(f"{'build':<{w}} {'cold s':>8} {'warm s':>8} {'warm min s':>10} {'warm builds':>11}  varied")
-            typer.echo(f"{sc.name:<{w}} {r['cold_s']:>8.4f} {r['warm_s']:>8.4f} {r['warm_min_s']:>10.4f} "
-                       f"{r['warm_builds']:>11}  {field}")
-        if whole:
-            r = b.bench_whole(sc)
-            typer.echo(f"{'whole':<{w}} {'first s':>8} {'median s':>8} {'min s':>8} {'build s':>8} {'run s':>8} "
-                       f"{'repeats':>7} {'steps':>6}")
-            typer.echo(f"{sc.name:<{w}} {r['first_s']:>8.4f} {r['median_s']:>8.4f} {r['min_s']:>8.4f} "
-                       f"{r['build_median_s']:>8.4f} {r['run_median_s']:>8.4f} {r['repeats']:>7} {r['steps']:>6}")
-        if n_sweep is not None:
-            r = b.bench_sweep(sc, field, n_sweep, workers, str(file))
-            typer.echo(f"{'sweep':<{w}} {'points':>6} {'workers':>7} {'wall s':>8} {'points/s':>8} {'point s':>8} "
-                       f"{'failed':>6}  varied")
-            typer.echo(f"{sc.name:<{w}} {r['points']:>6} {r['workers']:>7} {r['wall_s']:>8.3f} {r['points_per_s']:>8.2f} "
-                       f"{r['point_median_s']:>8.3f} {r['failed']:>6}  {field}")
-            bad = [x for x in r["results"] if x["status"] != "ok"]
-            if bad:
-                _fail(f"{len(bad)} of {r['points']} points failed: {bad[0]['error']}", 1)
-    except InputError as err:
-        _fail(str(err))
-    except FieldError as err:
-        _fail(_design_message(file, lines, err))
+    field = b.vary_field(sc, vary) if (build_time or n_sweep is not None) else None
+    if build_time:
+        r = b.bench_build(sc, field, path=str(file))
+        typer.echo(f"{'build':<{w}} {'cold s':>8} {'warm s':>8} {'warm min s':>10} {'warm builds':>11}  varied")
+        typer.echo(f"{sc.name:<{w}} {r['cold_s']:>8.4f} {r['warm_s']:>8.4f} {r['warm_min_s']:>10.4f} "
+                   f"{r['warm_builds']:>11}  {field}")
+    if whole:
+        r = b.bench_whole(sc)
+        typer.echo(f"{'whole':<{w}} {'first s':>8} {'median s':>8} {'min s':>8} {'build s':>8} {'run s':>8} "
+                   f"{'repeats':>7} {'steps':>6}")
+        typer.echo(f"{sc.name:<{w}} {r['first_s']:>8.4f} {r['median_s']:>8.4f} {r['min_s']:>8.4f} "
+                   f"{r['build_median_s']:>8.4f} {r['run_median_s']:>8.4f} {r['repeats']:>7} {r['steps']:>6}")
+    if n_sweep is not None:
+        r = b.bench_sweep(sc, field, n_sweep, workers, str(file))
+        typer.echo(f"{'sweep':<{w}} {'points':>6} {'workers':>7} {'wall s':>8} {'points/s':>8} {'point s':>8} "
+                   f"{'failed':>6}  varied")
+        typer.echo(f"{sc.name:<{w}} {r['points']:>6} {r['workers']:>7} {r['wall_s']:>8.3f} {r['points_per_s']:>8.2f} "
+                   f"{r['point_median_s']:>8.3f} {r['failed']:>6}  {field}")
+        bad = [x for x in r["results"] if x["status"] != "ok"]
+        if bad:
+            _fail(f"{len(bad)} of {r['points']} points failed: {bad[0]['error']}", 1)
 
 
-@app.command()
+@command()
 def sweep(
     file: Path = typer.Argument(..., help="Sweep YAML file."),
     out: Optional[Path] = typer.Option(None, "--out", help="Output folder (default: runs/sweeps/<name>)."),
@@ -344,10 +427,7 @@ def sweep(
     from .sweep import grid
     from .sweep.store import LockedError, Store
 
-    try:
-        sw, points = grid.load(file, max_points=max_points)
-    except InputError as err:
-        _fail(str(err))
+    sw, points = grid.load(file, max_points=max_points)
     if dry_run:
         for p in points:
             typer.echo(f"{p.index:>5}  {p.id}  {p.label()}")
@@ -433,7 +513,7 @@ def _sweep_locked(file, sw, points, dest, store, workers, scheduler, keep_runs, 
         raise typer.Exit(1)
 
 
-@app.command()
+@command()
 def calibrate(
     file: Path = typer.Argument(..., help="Scenario YAML file with a calibration section."),
     out: Path = typer.Option(..., "--out", help="The calibrated scenario file to write."),
@@ -465,12 +545,7 @@ def calibrate(
                        f"tube max ratio {r.tube_max_ratio:.4g}, {r.violations} violations"
                        + (f", {len(r.failed)} failed runs" if r.failed else ""))
 
-    try:
-        cal = run_calibration(sc, data, file, workers, progress)
-    except InputError as err:
-        _fail(str(err))
-    except KeyboardInterrupt:
-        _fail("interrupted; nothing was written", 130)
+    cal = run_calibration(sc, data, file, workers, progress)  # Ctrl-C: the handler says nothing was written
     if cal.rounds[-1].failed:
         _fail(f"{len(cal.rounds[-1].failed)} calibration run(s) failed, nothing was written: "
               + "; ".join(cal.rounds[-1].failed[:3]), 1)
@@ -485,7 +560,7 @@ def calibrate(
                    f"runs) -> {out}" + ("" if cal.consistent else " (WARNING: not verified: no round stayed within it)"))
 
 
-@app.command()
+@command()
 def identify(
     file: Path = typer.Argument(..., help="Scenario YAML file with plant.velocity_loop.identify."),
     out: Optional[Path] = typer.Option(None, "--out", help="YAML file for M and D (default: print them)."),
@@ -501,20 +576,13 @@ def identify(
         _fail(f"--out: {out} is a directory; give the file name for M and D")
     if out is not None and not out.parent.is_dir():
         _fail(f"--out: the folder {out.parent} does not exist")
-    lines = None
+    sc, _ = load_scenario(file)
+    if out is not None:
+        _check_out_file(out, file, sc)
     try:
-        sc, lines = load_scenario(file)
-        if out is not None:
-            _check_out_file(out, file, sc)
         result = run_identify(sc, diagonal)
-    except InputError as err:
-        _fail(str(err))
-    except FieldError as err:
-        _fail(_design_message(file, lines, err) if lines is not None else f"{file}: {err.field}: {err}")
     except IdentifyFailed as err:
         _fail(f"{file}: {err}; nothing was written", 1)
-    except KeyboardInterrupt:
-        _fail("interrupted; nothing was written", 130)
     text = snippet(result, str(file))
     if out is None:
         typer.echo(text, nl=False)
@@ -526,7 +594,7 @@ def identify(
     typer.echo(f"M and D (fit error {', '.join(f'{e:.3g}' for e in result.fit.error)}) -> {out}")
 
 
-@app.command()
+@command()
 def report(
     out: Path = typer.Argument(..., help="Output folder of a sweep."),
     sort_by: Optional[str] = typer.Option(None, "--sort-by", help="Metric the table ranks by."),
@@ -538,10 +606,7 @@ def report(
     from .sweep import report as rep
 
     summary = out / "summary.parquet"
-    try:
-        meta, df = rep.load(out)
-    except InputError as err:
-        _fail(str(err))
+    meta, df = rep.load(out)
     if columns is not None:
         names = [c.strip() for c in columns.split(",") if c.strip()]
         missing = [c for c in names if c not in df.columns]
@@ -560,7 +625,7 @@ def report(
         _fail(f"{out / 'plots'}: cannot write the plots ({err.strerror or err})")
 
 
-@app.command()
+@command()
 def inspect(fmu: Path = typer.Argument(..., help="FMU file.")):
     """Print an FMU's interfaces and variables (name, causality, type, unit, start) to write a plant mapping."""
     from .fmi.session import read
@@ -568,7 +633,7 @@ def inspect(fmu: Path = typer.Argument(..., help="FMU file.")):
 
     try:
         md = read(fmu, field="FMU")  # FMI 1.0, 2.0 or 3.0
-    except FieldError as err:
+    except FieldError as err:  # the message names the file: no scenario field
         _fail(str(err))
     typer.echo(f"{fmu}: FMI {md.fmiVersion}, model {md.modelName!r}, interfaces: "
                f"{', '.join({'cs': 'Co-Simulation', 'me': 'Model Exchange'}[i] for i in interfaces(md)) or 'none'}")
@@ -585,6 +650,8 @@ def _check_out_file(out: Path, file: Path, sc=None, fmu: bool = False) -> None:
     files) or, for an FMU (fmu), an existing file that is not one (not a zip archive)."""
     import zipfile
 
+    if out.parent.exists() and not out.parent.is_dir():
+        _fail(f"--out: {out.parent} is a file, not a folder (nothing was written)")
     inputs = [file] + ([Path(p) for p in (sc.plant.fmu, sc.plant.structure) if p] if sc is not None else [])
     for p in inputs:
         try:
@@ -604,7 +671,7 @@ def _check_fmi(fmi: int) -> None:
         _fail(f"--fmi: {fmi} is not an FMI version usvx exports (allowed: 2, 3)")
 
 
-@app.command("export-fmu")
+@command("export-fmu")
 def export_fmu_cmd(
     file: Path = typer.Argument(..., help="Scenario YAML file (its vessel and disturbance model are exported)."),
     out: Path = typer.Option(..., "--out", help="FMU file to write, e.g. fmu/paper.fmu."),
@@ -612,18 +679,11 @@ def export_fmu_cmd(
 ):
     """Export the plant (eq. 1 with the scenario's disturbance model as parameters) as a native FMU."""
     _check_fmi(fmi)
-    from .fmi.export import ExportError, export_fmu
+    from .fmi.export import export_fmu
 
-    try:
-        sc, lines = load_scenario(file)
-        _check_out_file(out, file, sc, fmu=True)
-        path = export_fmu(sc, out, fmi_version=fmi)
-    except InputError as err:
-        _fail(str(err))
-    except FieldError as err:
-        _fail(_design_message(file, lines, err))
-    except ExportError as err:
-        _fail(f"{file}: {err}")
+    sc, _ = load_scenario(file)
+    _check_out_file(out, file, sc, fmu=True)
+    path = export_fmu(sc, out, fmi_version=fmi)
     typer.echo(f"{path}: FMI {fmi}.0 FMU of {sc.name}'s plant")
 
 
@@ -633,17 +693,12 @@ def _export_build(file: Path):
     from . import experiment
     from .fmi.controller import check_exportable
 
-    try:
-        sc, lines = load_scenario(file)
-        check_exportable(sc)
-        return experiment.build(sc), lines
-    except InputError as err:
-        _fail(str(err))
-    except FieldError as err:
-        _fail(_design_message(file, lines, err))
+    sc, lines = load_scenario(file)
+    check_exportable(sc)
+    return experiment.build(sc), lines
 
 
-@app.command("export-controller")
+@command("export-controller")
 def export_controller_cmd(
     file: Path = typer.Argument(..., help="Scenario YAML file (its controller, reference and constraints are exported)."),
     out: Path = typer.Option(..., "--out", help="FMU file to write, e.g. build/paper_controller.fmu."),
@@ -652,16 +707,11 @@ def export_controller_cmd(
     """Export the scenario's tube MPC as a native Co-Simulation FMU: pose in, velocity command out."""
     _check_fmi(fmi)
     from .fmi.controller import export_controller
-    from .fmi.export import ExportError
 
-    exp, lines = _export_build(file)
+    exp, _ = _export_build(file)
     try:
         _check_out_file(out, file, exp.scenario, fmu=True)
         path = export_controller(exp, out, fmi_version=fmi)
-    except FieldError as err:
-        _fail(_design_message(file, lines, err))
-    except ExportError as err:
-        _fail(f"{file}: {err}")
     finally:
         exp.close()
     typer.echo(f"{path}: FMI {fmi}.0 Co-Simulation FMU of {exp.scenario.name}'s {exp.scenario.controller.kind} "
@@ -669,24 +719,19 @@ def export_controller_cmd(
                f"t = {exp.scenario.simulation.duration:g} s)")
 
 
-@app.command("export-system")
+@command("export-system")
 def export_system_cmd(
     file: Path = typer.Argument(..., help="Scenario YAML file (plant.kind builtin or fmu)."),
     out: Path = typer.Option(..., "--out", help="Folder to write the FMUs, OspSystemStructure.xml and system.ssp into."),
 ):
     """Export the closed loop (controller FMU, plant FMU, OspSystemStructure.xml, system.ssp) for other masters."""
-    from .fmi.export import ExportError
     from .fmi.system_export import export_system
 
     if out.exists() and not out.is_dir():
         _fail(f"--out: {out} exists and is not a folder")
-    exp, lines = _export_build(file)
+    exp, _ = _export_build(file)
     try:
         paths = export_system(exp, out)
-    except FieldError as err:
-        _fail(_design_message(file, lines, err))
-    except ExportError as err:
-        _fail(f"{file}: {err}")
     finally:
         exp.close()
     for key in ("controller", "plant", "structure", "ssp"):

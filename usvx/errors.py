@@ -1,25 +1,41 @@
-"""The two kinds of user-facing error usvx raises; the CLI prints them without a traceback.
+"""Every error usvx reports to a user, under one base; the CLI prints them without a traceback (one
+handler, in usvx.cli) and exits with the error's code.
 
 The consistency conditions behind FieldError are those of docs/method.md sections 4.3 and 5.2.
 
-- InputError: bad input found while reading a file; str(err) is the complete message.
-- FieldError: a value that is valid on its own but cannot work (a tube too large for the
+- UsvxError: the base; str(err) is the message, `exit_code` the CLI's exit code.
+- InputError (exit 2): bad input found while reading a file; str(err) is the complete message.
+- FieldError (exit 2): a value that is valid on its own but cannot work (a tube too large for the
   constraints, an FMU without the mapped variable, ...); `field` is the dotted scenario path,
   so the CLI can add the file and the line.
+- Failure (exit 1): valid input whose computation failed (an FMU that crashed, a fit that failed).
+- Stopped: a stop signal (SIGINT, SIGTERM, SIGHUP) ended the work; exit 128 + the signal's number.
 """
 from __future__ import annotations
 
 
-class InputError(Exception):
+class UsvxError(Exception):
+    """An error usvx reports to a user: str(err) is the message, exit_code the CLI's exit code."""
+
+    exit_code = 2
+
+
+class InputError(UsvxError):
     """Bad user input. str(err) is the complete message to print (no traceback)."""
 
 
-class FieldError(ValueError):
+class FieldError(UsvxError, ValueError):
     """An inconsistent setting; `field` names the scenario field at fault (dotted path)."""
 
     def __init__(self, field: str, message: str):
         super().__init__(message)
         self.field = field
+
+
+class Failure(UsvxError):
+    """Valid input whose computation failed (exit 1); str(err) is the message."""
+
+    exit_code = 1
 
 
 def env_limit(name: str, default: float, unit: str) -> float:

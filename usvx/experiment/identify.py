@@ -20,7 +20,7 @@ import numpy as np
 
 from ..control import identify as fit_mod
 from ..control.velocity_loop import VelocityLoop
-from ..errors import FieldError
+from ..errors import Failure, FieldError
 from ..model.vessel import rotation
 from ..spec.scenario import Scenario
 from .build import make_plant
@@ -29,7 +29,7 @@ FIELD = "plant.velocity_loop.identify"
 AXES = ("X", "Y", "N")
 
 
-class IdentifyFailed(RuntimeError):
+class IdentifyFailed(Failure, RuntimeError):
     """The plant failed during a step experiment (str: the complete message)."""
 
 

@@ -26,7 +26,7 @@ from xml.etree import ElementTree as ET
 
 import casadi as ca
 
-from ..errors import FieldError
+from ..errors import FieldError, UsvxError
 from ..experiment.build import disturbance_model
 from ..io.atomic import atomic_write
 from ..model import disturbances as dm
@@ -42,8 +42,11 @@ TEMPLATES = Path(__file__).parent / "c"
 PLATFORM = {2: "linux64", 3: "x86_64-linux"}
 
 
-class ExportError(RuntimeError):
-    """The machine cannot build the FMU (no gcc, no fmpy headers); str is the user message."""
+class ExportError(UsvxError, RuntimeError):
+    """The machine cannot build the FMU (no gcc, no fmpy headers); str is the user message (the CLI
+    names the scenario file before it)."""
+
+    about_file = True
 
 
 @dataclass(frozen=True)
@@ -258,7 +261,8 @@ def compile_c(src: Path, sources: list[str], out: Path, flags: tuple = (), libra
     cmd = [gcc, *GCC_FLAGS, *flags, "-I", str(src), "-o", str(out), *(str(src / f) for f in sources), *libraries, "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
-        raise RuntimeError(f"gcc failed ({' '.join(cmd)}):\n{proc.stderr}")
+        first = (proc.stderr.strip().splitlines() or ["no message"])[0]
+        raise ExportError(f"gcc failed building the FMU's binary ({first}); the command was: {' '.join(cmd)}")
     return cmd
 
 

@@ -19,6 +19,8 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+from lxml import etree as lxml_etree
+
 from ..errors import FieldError
 from ..io.atomic import atomic_write
 from .controller import check_exportable, export_controller, velocity_inputs
@@ -169,7 +171,7 @@ def system_structure(sc, controller: Path, step: float) -> ET.Element:
     from .system import load_structure
 
     st = load_structure(sc.plant.structure, sc.plant.fmu_dir)
-    root = ET.fromstring(ET.tostring(st.tree.getroot()))
+    root = ET.fromstring(lxml_etree.tostring(st.tree.getroot()))  # the file is read by lxml (comments and all)
     ns = root.tag.split("}")[0] + "}" if root.tag.startswith("{") else ""
     ET.register_namespace("", ns.strip("{}"))
     sims = root.find(f"{ns}Simulators")

@@ -11,8 +11,10 @@ import tempfile
 import time
 from pathlib import Path
 
+from ..errors import UsvxError
 
-class LockedError(Exception):
+
+class LockedError(UsvxError):
     """The lock is held by another process; str(err) names it (the CLI adds the option at fault)."""
 
 

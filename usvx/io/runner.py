@@ -6,11 +6,11 @@ import signal
 from pathlib import Path
 
 from .. import experiment
-from ..errors import Stopped
+from ..errors import Stopped, UsvxError
 from . import metrics as metrics_mod, outputs
 
 
-class NotSaved(Exception):
+class NotSaved(UsvxError):
     """The new run could not be put in place (its cause: an OSError, a second stop signal, ...).
     The destination holds what it held before, unless `kept` is the destination itself (there was
     nothing to replace); `kept` is where what was written is, or None if nothing was."""

@@ -1,0 +1,108 @@
+"""The CLI's one error handler (usvx.cli._handled): every error a line on stderr and an exit code,
+never a traceback unless asked (--debug, USVX_DEBUG=1); the two tracebacks that once reached users.
+"""
+from __future__ import annotations
+
+import os
+import stat
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from conftest import ROOT, console_script
+from usvx.cli import app
+
+PAPER = ROOT / "scenarios" / "paper.yaml"
+
+
+def _usvx(*args, env=None, cwd=None) -> subprocess.CompletedProcess:
+    cmd = console_script("usvx", [sys.executable, "-c", "from usvx.cli import app; app()"]) + [str(a) for a in args]
+    return subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd, timeout=600)
+
+
+def test_export_fmu_with_a_failing_gcc_exits_2_with_one_line(tmp_path):
+    """It was a RuntimeError traceback with exit 1 (export-controller said the same case with exit 2)."""
+    bin_ = tmp_path / "bin"
+    bin_.mkdir()
+    gcc = bin_ / "gcc"
+    gcc.write_text("#!/bin/sh\necho 'cc1: fatal error: out of memory' >&2\nexit 1\n")
+    gcc.chmod(gcc.stat().st_mode | stat.S_IXUSR)
+    env = {**os.environ, "PATH": f"{bin_}{os.pathsep}{os.environ['PATH']}"}
+    res = _usvx("export-fmu", PAPER, "--out", tmp_path / "p.fmu", env=env)
+    assert res.returncode == 2, res.stderr
+    assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
+    assert res.stderr.startswith(f"error: {PAPER}: gcc failed building the FMU's binary (cc1: fatal error: out of "
+                                 "memory)"), res.stderr
+    assert not (tmp_path / "p.fmu").exists()
+
+
+def test_export_system_of_a_structure_with_a_comment_inside_its_root(tmp_path):
+    """It was `TypeError: cannot serialize <cyfunction Comment>` (an lxml tree given to xml.etree)."""
+    env = os.environ.get("USVX_DP_SHIP")
+    if not env or not (Path(env) / "OSOM.fmu").is_file():
+        pytest.skip("USVX_DP_SHIP is not set: export USVX_DP_SHIP=/path/to/osp-dp-ship (the OSP DP-ship FMUs)")
+    text = (ROOT / "fmu" / "dp_ship" / "OspSystemStructure.xml").read_text()
+    head, sep, tail = text.partition("<Simulators>")
+    (tmp_path / "OspSystemStructure.xml").write_text(head + "<!-- a user's note -->\n  " + sep + tail)
+    data = yaml.safe_load((ROOT / "scenarios" / "dp_ship_hold.yaml").read_text())
+    data["plant"]["structure"] = "OspSystemStructure.xml"
+    sc = tmp_path / "s.yaml"
+    sc.write_text(yaml.safe_dump(data, sort_keys=False))
+    res = _usvx("export-system", sc, "--out", tmp_path / "sys", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    written = (tmp_path / "sys" / "OspSystemStructure.xml").read_text()
+    assert "controller" in written and "Traceback" not in res.stderr
+
+
+def test_an_unexpected_error_is_one_line_and_debug_shows_its_chain(monkeypatch):
+    from usvx import experiment
+
+    def broken(*a, **kw):
+        try:
+            raise KeyError("inner cause")
+        except KeyError as err:
+            raise RuntimeError("outer") from err
+
+    monkeypatch.setattr(experiment, "build", broken)
+    res = CliRunner().invoke(app, ["validate", str(PAPER)])
+    assert res.exit_code == 1
+    assert res.output.strip().splitlines() == [
+        "error: internal error: RuntimeError: outer (a bug in usvx: please report it, with the traceback that "
+        "--debug or USVX_DEBUG=1 prints)"]
+    res = CliRunner().invoke(app, ["--debug", "validate", str(PAPER)])
+    assert res.exit_code == 1 and "Traceback" in res.output and "inner cause" in res.output, res.output
+    assert "The above exception was the direct cause" in res.output
+    monkeypatch.setenv("USVX_DEBUG", "1")
+    res = CliRunner().invoke(app, ["validate", str(PAPER)])
+    assert res.exit_code == 1 and "Traceback" in res.output
+
+
+def test_paths_that_cannot_be_names_exit_2_with_one_line(tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    for args in (["export-controller", PAPER, "--out", afile / "c.fmu"],
+                 ["export-controller", PAPER, "--out", tmp_path / ("a" * 300 + ".fmu")],
+                 ["run", PAPER, "--out", tmp_path / ("b" * 300), "-q", "--no-plots"]):
+        res = _usvx(*args, cwd=tmp_path)
+        assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
+        assert len(res.stderr.strip().splitlines()) == 1, res.stderr
+    data = yaml.safe_load(PAPER.read_text())
+    data["output"] = {"dir": "x\0y"}
+    (tmp_path / "n.yaml").write_text(yaml.safe_dump(data))
+    res = _usvx("run", tmp_path / "n.yaml", "-q", cwd=tmp_path)
+    assert res.returncode == 2 and "NUL" in res.stderr and "Traceback" not in res.stderr, res.stderr
+
+
+def test_version_and_short_help():
+    from importlib.metadata import version
+
+    res = _usvx("--version")
+    assert res.returncode == 0 and res.stdout == f"usvx {version('usvx')}\n"
+    res = _usvx("-h")
+    assert res.returncode == 0 and "Usage" in res.stdout and "--debug" in res.stdout
+    res = _usvx("run", "-h")
+    assert res.returncode == 0 and "--out" in res.stdout
