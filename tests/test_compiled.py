@@ -1,6 +1,7 @@
 """Compiled CasADi Functions (usvx.control.compiled) against CasADi's own interpreter of the same graph,
-and the disk cache: hits, misses, damaged files, and the fallbacks (no compiler, a failing compiler, an
-unwritable cache, USVX_COMPILE=0), each said once.
+and the disk cache: hits, misses, damaged files, what the index's key covers (the sources' contents, the
+compiler, its flags, casadi's version), and the fallbacks (no compiler, a failing compiler, an
+unwritable cache, USVX_COMPILE=0), each said once. What the structure keys cover: test_structure_keys.py.
 
 The compiled C and the interpreter evaluate the same IEEE operations in the same order (-O2 without
 fast-math, -ffp-contract=off): here they agree bit for bit, and the tests ask for 1e-13.
@@ -330,3 +331,65 @@ def test_processes_compiling_the_same_function_at_once_all_get_it(cache, tmp_pat
     assert len(list(cache.glob("usvx_test_small-*.so"))) == 1
     assert list(cache.rglob(".*")) == []  # no temporary file or folder left
     assert len(list((cache / "index").glob("*.txt"))) == 1
+
+
+def test_the_source_version_covers_what_the_sources_say_not_only_their_names(tmp_path, monkeypatch):
+    # a stand-in usvx tree: source_version hashes the package this module sits in
+    tree = tmp_path / "usvx"
+    (tree / "control").mkdir(parents=True)
+    (tree / "control" / "compiled.py").write_text("# stands in for usvx/control/compiled.py\n")
+    (tree / "control" / "mpc.py").write_text("BIG = 1e9\n")
+    monkeypatch.setattr(comp, "__file__", str(tree / "control" / "compiled.py"))
+
+    def version():
+        comp.source_version.cache_clear()
+        return comp.source_version()
+
+    try:
+        first = version()
+        assert version() == first  # the same sources, the same version
+        (tree / "control" / "mpc.py").write_text("BIG = 1e8\n")  # an edit: same names, another graph
+        assert version() != first
+        (tree / "control" / "mpc.py").write_text("BIG = 1e9\n")
+        assert version() == first
+        (tree / "control" / "nmpc.py").write_text("")  # a new module
+        assert version() != first
+    finally:
+        comp.source_version.cache_clear()  # the real tree's, on next use
+
+
+def _other_compiler(tmp_path, monkeypatch):
+    (tmp_path / "b").mkdir()
+    cc, log = counting_cc(tmp_path / "b")
+    monkeypatch.setenv("CC", str(cc))
+    return log
+
+
+@pytest.mark.parametrize("change", ["compiler", "flags", "casadi"])
+def test_the_index_does_not_vouch_for_another_compiler_or_casadi(cache, tmp_path, monkeypatch, change):
+    """A library found through the index was built by this compiler, with these flags, for this casadi:
+    after a change of any of them the graph is built (and compiled) again; back to the first, the index
+    finds the first library again without building."""
+    (tmp_path / "a").mkdir()
+    cc, log = counting_cc(tmp_path / "a")
+    monkeypatch.setenv("CC", str(cc))
+    built = []
+    key = ("usvx_test_small", 2.0)
+    comp.by_structure(key, lambda: built.append(1) or small())
+    assert built == [1] and runs(log) == 1
+    with monkeypatch.context() as m:
+        other = log
+        if change == "compiler":
+            other = _other_compiler(tmp_path, m)
+        elif change == "flags":
+            m.setattr(comp, "FLAGS", comp.FLAGS + ("-g0",))
+        else:
+            m.setattr(comp.ca, "__version__", comp.ca.__version__ + "-other")
+        m.setattr(comp, "_LOADED", {})  # a new process
+        g = comp.by_structure(key, lambda: built.append(2) or small())
+        assert built == [1, 2], f"the {change} changed, yet the index entry of the first was used"
+        assert runs(other) == (2 if other is log else 1) and g.is_a("External")
+    monkeypatch.setattr(comp, "_LOADED", {})
+    h = comp.by_structure(key, lambda: built.append(3) or small())
+    assert built == [1, 2] and h.is_a("External")
+    assert_same(small(), h, np.random.default_rng(6))
