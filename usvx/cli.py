@@ -1,8 +1,9 @@
 """The `usvx` command line: parse, call, print, exit (the method it runs: docs/method.md).
 
-Commands: run, validate, schema, bench, sweep, report, export-fmu, inspect, identify.
+Commands: run, validate, schema, bench, sweep, report, export-fmu, export-controller, export-system,
+inspect, identify, calibrate.
 Exit codes: 0 success, 1 a run (or a sweep point) that failed, 2 bad input (nothing is run),
-130 a sweep interrupted by Ctrl-C (its finished points are kept).
+130 interrupted by Ctrl-C (a run keeps its partial results, a sweep its finished points).
 """
 from __future__ import annotations
 
