@@ -712,6 +712,19 @@ def test_resume_after_ctrl_c(tmp_path, s12_reference):
     _resume_and_check(f, out, cmd, s12_reference)
 
 
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGHUP, 129)])
+def test_resume_after_sigterm_or_sighup(tmp_path, s12_reference, sig, code):
+    """What timeout, a batch system or a closed terminal sends stops a sweep as Ctrl-C does: no more
+    points, the workers killed and reaped, the finished points kept, the plots left to `usvx report`."""
+    f, out, cmd, proc, stdout, stderr = _interrupt(tmp_path, sig)
+    assert proc.returncode == code, f"exit {proc.returncode}\n{stdout}\n{stderr}"
+    assert _group_gone(proc.pid), "worker processes survived the signal"
+    k = len(point_files(out))
+    assert f"error: the sweep stopped (stopped by {signal.Signals(sig).name}); {k} of 12 points are saved" in stderr
+    assert not (out / "plots").exists() and len(summary(out)) == k
+    _resume_and_check(f, out, cmd, s12_reference)
+
+
 def test_resume_after_sigkill(tmp_path, s12_reference):
     f, out, cmd, proc, stdout, stderr = _interrupt(tmp_path, signal.SIGKILL)
     assert proc.returncode == -signal.SIGKILL

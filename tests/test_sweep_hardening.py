@@ -51,6 +51,9 @@ CORRUPTIONS = {
     "metrics removed": lambda r: {k: v for k, v in r.items() if k != "metrics"},
     "ok with null metrics": lambda r: {**r, "metrics": None},
     "wrong types": lambda r: {**r, "status": 1, "wall_time_s": "fast"},
+    "id missing": lambda r: {k: v for k, v in r.items() if k != "id"},  # once a KeyError after every point ran
+    "id not a text": lambda r: {**r, "id": 7},
+    "id of another point": lambda r: {**r, "id": "p0"},
 }
 
 
@@ -60,23 +63,25 @@ def test_store_takes_a_corrupted_record_as_not_done(tmp_path, kind):
             "error": None, "metrics": {"completed": True, "iae": 1.5}, "wall_time_s": 0.2, "worker_pid": 7}
     points = tmp_path / "points"
     points.mkdir()
-    (points / "good.json").write_text(json.dumps(good))
+    (points / "p0.json").write_text(json.dumps(good))
     bad = CORRUPTIONS[kind]
-    (points / "bad.json").write_bytes(bad if isinstance(bad, bytes) else json.dumps(bad(good)).encode())
+    (points / "bad.json").write_bytes(bad if isinstance(bad, bytes) else json.dumps(bad({**good, "id": "bad"})).encode())
     store = Store(tmp_path)
-    assert store.done() == {"good": good}
+    assert store.done() == {"p0": good}
     assert list(store.rejected) == [points / "bad.json"]
     line = store.rejected_message()
-    assert "\n" not in line and str(points / "bad.json") in line and "good.json" not in line
+    assert "\n" not in line and str(points / "bad.json") in line and "p0.json" not in line
 
 
 def test_check_record_accepts_what_a_point_writes():
-    assert check_record({"status": "failed", "error": "x: boom", "metrics": None}) is None
-    assert check_record({"status": "ok", "error": None, "metrics": {"completed": True}}) is None
-    assert check_record({"status": "ok", "error": None, "metrics": {"completed": False}}) is not None
-    assert check_record({"status": "done", "error": None, "metrics": None}) == "status: \"done\" is not one of ok, failed"
-    assert check_record({"status": "failed", "error": 3, "metrics": None}).startswith("error:")
-    assert check_record({"status": "failed", "metrics": None, "index": True}).startswith("index:")
+    assert check_record({"id": "p", "status": "failed", "error": "x: boom", "metrics": None}) is None
+    assert check_record({"id": "p", "status": "ok", "error": None, "metrics": {"completed": True}}) is None
+    assert check_record({"id": "p", "status": "ok", "error": None, "metrics": {"completed": False}}) is not None
+    assert check_record({"status": "ok", "error": None, "metrics": {"completed": True}}) == "id: missing"
+    assert check_record({"id": "p", "status": "done", "error": None, "metrics": None}) == \
+        "status: \"done\" is not one of ok, failed"
+    assert check_record({"id": "p", "status": "failed", "error": 3, "metrics": None}).startswith("error:")
+    assert check_record({"id": "p", "status": "failed", "metrics": None, "index": True}).startswith("index:")
 
 
 def test_corrupted_point_files_are_recomputed_with_one_warning(tmp_path):
@@ -549,3 +554,61 @@ def test_report_on_garbage_end_to_end(tmp_path):
     res = usvx("report", out)
     assert res.returncode == 2 and res.stderr.startswith(f"error: {out / 'sweep.json'}: not a sweep manifest"), \
         _explain(res)
+
+
+# ------------------------------------------------------------ 8. the scheduler and OUT
+
+
+def test_a_scheduler_that_is_not_an_address_or_does_not_answer_exits_2(tmp_path):
+    write_base(tmp_path, duration=1.0)
+    f = write_sweep(tmp_path, name="sch", axes={"mpc.horizon": [10]})
+    res = usvx("sweep", f, "--out", tmp_path / "OUT", "--scheduler", "tcp://not an address", "-q", cwd=tmp_path)
+    assert res.returncode == 2 and "--scheduler:" in res.stderr and "run the same command" not in res.stderr, \
+        _explain(res)
+    import socket
+
+    with socket.socket() as s:  # a port where nothing listens
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    res = usvx("sweep", f, "--out", tmp_path / "OUT", "--scheduler", f"tcp://127.0.0.1:{port}", "-q", cwd=tmp_path)
+    assert res.returncode == 2, _explain(res)
+    assert f"--scheduler: no Dask scheduler answers at tcp://127.0.0.1:{port}" in res.stderr
+    assert "run the same command" not in res.stderr and "Traceback" not in res.stderr
+
+
+def test_a_scheduler_without_workers_ends_the_sweep_with_exit_1(tmp_path):
+    """USVX_DASK_NO_WORKERS_S (3 s here): the driver does not wait forever for workers that are gone."""
+    from test_sweep import _dask, _free_port, _stop
+
+    write_base(tmp_path, duration=1.0)
+    f = write_sweep(tmp_path, name="nw", axes={"mpc.horizon": [10]})
+    port = _free_port()
+    sched = subprocess.Popen(_dask() + ["scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                             cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+                             env={**os.environ, "DASK_TEMPORARY_DIRECTORY": str(tmp_path)})
+    try:
+        env = {**os.environ, "USVX_DASK_NO_WORKERS_S": "3"}
+        deadline = time.monotonic() + 60
+        while True:  # until the scheduler answers (then the sweep's own wait starts)
+            res = subprocess.run(_usvx() + ["sweep", str(f), "--out", str(tmp_path / "OUT"), "--scheduler",
+                                            f"tcp://127.0.0.1:{port}", "-q"], cwd=tmp_path, capture_output=True,
+                                 text=True, timeout=180, env=env)
+            if "no Dask scheduler answers" not in res.stderr or time.monotonic() > deadline:
+                break
+        assert res.returncode == 1, _explain(res)
+        assert f"the Dask scheduler at tcp://127.0.0.1:{port} has had no workers for 3 s" in res.stderr, res.stderr
+        assert "Traceback" not in res.stderr
+    finally:
+        _stop(sched)
+
+
+def test_an_out_that_cannot_take_a_point_exits_2_without_the_advice_to_rerun(tmp_path):
+    write_base(tmp_path, duration=1.0)
+    f = write_sweep(tmp_path, name="po", axes={"mpc.horizon": [10]})
+    out = tmp_path / "OUT"
+    out.mkdir()
+    (out / "points").write_text("a file where the points folder goes")
+    res = usvx("sweep", f, "--out", out, "-q", "--workers", "1", cwd=tmp_path)
+    assert res.returncode == 2, _explain(res)
+    assert "cannot write the results into" in res.stderr and "run the same command" not in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr

@@ -3,7 +3,8 @@
 Commands: run, validate, schema, bench, sweep, report, export-fmu, export-controller, export-system,
 inspect, identify, calibrate.
 Exit codes: 0 success, 1 a run (or a sweep point) that failed, 2 bad input (nothing is run),
-130 interrupted by Ctrl-C (a run keeps its partial results, a sweep its finished points).
+130 interrupted by Ctrl-C, 143 by SIGTERM, 129 by SIGHUP (a run keeps its partial results, a sweep
+its finished points). Every error goes through one handler (`_handled`): a line, no traceback.
 """
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from typing import Optional
 
 import typer
 
-from .errors import FieldError, UsvxError, stop_exit_code, stop_on_signals
+from .errors import FieldError, InputError, UsvxError, stop_exit_code, stop_on_signals
 
 # The schema (pydantic, numpy, yaml) and everything heavier (casadi, scipy, pandas, matplotlib, dask,
 # fmpy, libcosimpy) are imported by the commands that use them, so `usvx --help` starts fast.
@@ -428,6 +429,9 @@ def sweep(
     from .sweep import grid
     from .sweep.store import LockedError, Store
 
+    if scheduler is not None and not _DASK_ADDRESS.match(scheduler):
+        _fail(f"--scheduler: {scheduler!r} is not the address of a Dask scheduler (e.g. tcp://127.0.0.1:8786)")
+    stop_on_signals()
     sw, points = grid.load(file, max_points=max_points)
     if dry_run:
         for p in points:
@@ -449,8 +453,15 @@ def sweep(
         _fail(str(err))
     except OSError as err:
         _fail(f"{'--out' if out is not None else f'{file}: name'}: cannot write to {dest}: {err.strerror or err}")
-    except KeyboardInterrupt:  # outside the run itself (which reports what it saved): waiting for the lock
-        _fail(f"interrupted (the finished points are kept in {dest})", 130)
+    except KeyboardInterrupt as err:  # outside the run itself (which reports what it saved): waiting for the lock
+        _fail(f"interrupted (the finished points are kept in {dest})", stop_exit_code(err))
+
+
+_DASK_ADDRESS = __import__("re").compile(r"^((tcp|tls|ws|wss|ucx|inproc)://)?\[?[A-Za-z0-9_.:-]+\]?(:\d{1,5})?$")
+
+
+class StoreFailed(Exception):
+    """A finished point could not be stored in OUT (its OSError is the cause)."""
 
 
 def _sweep_locked(file, sw, points, dest, store, workers, scheduler, keep_runs, retry_failed, sort_by, quiet):
@@ -476,12 +487,15 @@ def _sweep_locked(file, sw, points, dest, store, workers, scheduler, keep_runs, 
     failed = [0]
     columns = [TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} done"),
                TextColumn("{task.fields[failed]} failed"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
-    interrupted = None
+    interrupted, refused, code = None, None, 0
     with Progress(*columns, disable=quiet, transient=False) as bar:
         task = bar.add_task(sw.name, total=len(todo), failed=0)
 
         def on_result(point, result):
-            store.save(point, result)
+            try:
+                store.save(point, result)
+            except OSError as err:  # OUT cannot take it: rerunning cannot help
+                raise StoreFailed(err) from err
             failed[0] += result["status"] != "ok"
             bar.update(task, advance=1, failed=failed[0])
 
@@ -491,22 +505,32 @@ def _sweep_locked(file, sw, points, dest, store, workers, scheduler, keep_runs, 
                 execute.run_dask(tasks, scheduler, on_result)
             else:
                 execute.run_local(tasks, workers or os.cpu_count() or 1, on_result)
-        except KeyboardInterrupt:
-            interrupted = "interrupted"
+        except KeyboardInterrupt as err:
+            interrupted, code = "interrupted" if stop_exit_code(err) == 130 else f"stopped by {err}", stop_exit_code(err)
+        except StoreFailed as err:
+            cause = err.__cause__
+            refused = (f"cannot write the results into {dest} ({cause.filename or dest}: {cause.strerror or cause}); "
+                       f"the points finished before are saved there")
+        except InputError as err:  # --scheduler: nothing answers there; rerunning as is cannot help
+            refused = str(err)
+        except UsvxError as err:  # a scheduler without workers: keep what finished
+            interrupted, code = str(err), err.exit_code
         except Exception as err:  # a dead worker pool, a lost scheduler: keep what finished
-            interrupted = f"{type(err).__name__}: {err}"
+            interrupted, code = f"{type(err).__name__}: {err}", 1
     # the current grid's index, values and seed (a stored record may come from an earlier grid)
     records = [{**rec, "index": by_id[pid].index, "values": by_id[pid].values, "seed": by_id[pid].seed,
                 "repeat": by_id[pid].repeat} for pid, rec in store.done().items() if pid in by_id]
     df = report.summary_frame(records, axes)
     report.write_summary(dest, df)
+    if refused is not None:
+        _fail(f"{refused} ({len(records)} of {len(points)} points are saved in {dest})")
     if not quiet and len(df):
         typer.echo(report.table(df, axes, sort_by or sw.sort_by))
-        report.plots(df, axes, dest / "plots")
+        if not interrupted:  # a stopped sweep ends now; `usvx report OUT` draws them
+            report.plots(df, axes, dest / "plots")
     if interrupted:
-        typer.echo(f"error: the sweep stopped ({interrupted}); {len(records)} of {len(points)} points are saved "
-                   f"in {dest}; run the same command again to finish it", err=True)
-        raise typer.Exit(130 if interrupted == "interrupted" else 1)
+        _fail(f"the sweep stopped ({interrupted}); {len(records)} of {len(points)} points are saved in {dest}; run "
+              "the same command again to finish it", code)
     n_failed = int((df.status != "ok").sum()) if len(df) else 0
     if n_failed:
         typer.echo(f"error: {n_failed} of {len(points)} points failed: "

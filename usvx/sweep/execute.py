@@ -10,6 +10,7 @@ ends (prctl PR_SET_PDEATHSIG), so a kill -9 of the driver leaves no orphaned wor
 """
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 import time
@@ -18,6 +19,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Callable, Iterable
 
 from .. import proc
+from ..errors import Failure, InputError, env_limit
 from .grid import Point
 
 
@@ -74,6 +76,8 @@ def tasks_for(points: Iterable[Point], keep_runs: bool) -> list[tuple[Point, dic
 
 
 IN_FLIGHT_PER_WORKER = 4
+NO_WORKERS_S = 120.0  # a Dask sweep stops when its scheduler has had no workers this long (USVX_DASK_NO_WORKERS_S)
+POLL_S = 2.0  # how often a Dask sweep with nothing finished looks for workers
 
 
 def run_local(tasks: list[tuple[Point, dict]], workers: int, on_result: Callable[[Point, dict], None]) -> None:
@@ -105,26 +109,49 @@ def run_local(tasks: list[tuple[Point, dict]], workers: int, on_result: Callable
                     point = pending.pop(fut)
                     on_result(point, fut.result())
                 submit()
-        except BaseException:
+        except BaseException:  # stopped: no more points; the workers are killed and reaped now
             for fut in pending:
                 fut.cancel()
+            workers_now = list((getattr(pool, "_processes", None) or {}).values())
             pool.shutdown(wait=False, cancel_futures=True)
+            for worker in workers_now:
+                with contextlib.suppress(Exception):
+                    worker.kill()
+                    worker.join(10)
             raise
 
 
 def run_dask(tasks: list[tuple[Point, dict]], address: str, on_result: Callable[[Point, dict], None]) -> None:
     """Run on an existing Dask distributed cluster (`dask scheduler` / `dask worker`)."""
-    from distributed import Client, as_completed
+    import logging
+
+    from distributed import Client, wait as dask_wait
 
     if not tasks:
         return
+    limit = env_limit("USVX_DASK_NO_WORKERS_S", NO_WORKERS_S, "seconds")
+    logging.getLogger("distributed").setLevel(logging.CRITICAL)  # its tracebacks of a lost scheduler: ours says it
     run = uuid.uuid4().hex[:16]  # this sweep's own keys: two sweeps of the same grid never share a task
-    with Client(address, timeout="10s") as client:
+    try:
+        client = Client(address, timeout="10s")
+    except (OSError, TimeoutError) as err:
+        raise InputError(f"--scheduler: no Dask scheduler answers at {address} ({err})") from None
+    with client:
         futures = {client.submit(run_point, task, key=f"usvx-{run}-{point.id}", pure=False): point
                    for point, task in tasks}
+        pending, alone_since = set(futures), None
         try:
-            for fut in as_completed(futures):
-                on_result(futures[fut], fut.result())
+            while pending:
+                finished, pending = dask_wait(pending, timeout=POLL_S, return_when="FIRST_COMPLETED")
+                for fut in finished:
+                    on_result(futures[fut], fut.result())
+                if not finished:  # nothing came back: are there workers at all?
+                    if client.scheduler_info().get("workers"):
+                        alone_since = None
+                    elif (alone_since := alone_since or time.monotonic()) + limit < time.monotonic():
+                        raise Failure(f"the Dask scheduler at {address} has had no workers for {limit:g} s "
+                                      "(USVX_DASK_NO_WORKERS_S)")
         except BaseException:
-            client.cancel(list(futures), force=True)
+            with contextlib.suppress(Exception):
+                client.cancel(list(futures), force=True)
             raise

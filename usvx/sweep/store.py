@@ -37,11 +37,13 @@ class LockedError(InputError):
 def check_record(rec) -> str | None:
     """Why `rec` (a parsed OUT/points/<id>.json) is not a finished point's record; None if it is.
 
-    A record is a mapping with status 'ok' or 'failed', error a text or null, metrics a mapping or
-    null ('ok' needs metrics with completed: true), and, where present, numbers for wall_time_s,
-    index, repeat, seed and worker_pid and a mapping for values."""
+    A record is a mapping with its id (a text), status 'ok' or 'failed', error a text or null,
+    metrics a mapping or null ('ok' needs metrics with completed: true), and, where present, numbers
+    for wall_time_s, index, repeat, seed and worker_pid and a mapping for values."""
     if not isinstance(rec, dict):
         return f"a JSON {_kind(rec)}, not an object"
+    if not isinstance(rec.get("id"), str):
+        return "id: missing" if "id" not in rec else f"id: expected a text, got a {_kind(rec['id'])}"
     if "status" not in rec:
         return "status: missing"
     if rec["status"] not in STATUSES:
@@ -105,6 +107,8 @@ class Store:
         if self.points_dir.is_dir():
             for f in sorted(self.points_dir.glob("*.json")):
                 rec, why = read_record(f)
+                if rec is not None and rec["id"] != f.stem:
+                    rec, why = None, f"id {json.dumps(rec['id'])[:40]} is not its file's name"
                 if rec is None:
                     self.rejected[f] = why
                 else:
