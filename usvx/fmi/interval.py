@@ -1,0 +1,257 @@
+"""The plant interval as one typed message (docs/method.md sections 6.2 and 6.4).
+
+One sampling interval of an FMU or system plant is S communication steps of h = dt / S under the
+law of eq. 27 (section 6.2), through the velocity loop of section 6.4 for a force-driven plant.
+`IntervalRequest` holds what the interval needs, `IntervalReply` what it gave; `Session` is the
+protocol of the sessions that run it, and `OPERATIONS` lists its methods, in one place.
+
+Frames and units: eta, eta_bar, e_bar earth frame (m, m, rad); w earth frame (m/s, m/s, rad/s);
+nu, nu_mid, omega, omega_bar body frame (m/s, m/s, rad/s); t, h in s; tau0 in the velocity loop's
+force frame (N, N, N m); nu_meas body frame.
+
+Both messages are frozen: their arrays are read-only float64 copies whose shapes are checked at
+construction (ValueError), and two messages are equal when every field is, arrays bit for bit.
+`pack()` is the flat form of the isolated child's pipe: a header of uint32 counts, the value
+references as uint32, then float64 numbers, little-endian; `unpack` raises MessageError unless the
+bytes are exactly what their header announces.
+"""
+from __future__ import annotations
+
+import inspect
+import math
+import operator
+import struct
+from dataclasses import dataclass, fields
+from typing import Protocol
+
+import numpy as np
+
+_REQUEST = struct.Struct("<IIII")  # len(in_refs), len(out_refs), len(extra_refs), S
+_REPLY = struct.Struct("<III")  # S, len(extra), 1 with a velocity loop (tau0, nu_meas), else 0
+
+
+class MessageError(ValueError):
+    """Bytes that are not a packed IntervalRequest or IntervalReply (a wrong size for their header)."""
+
+
+def _request_shapes(S: int) -> dict:
+    """The arrays of a request of S communication steps and their shapes, in the order pack writes them."""
+    return {"eta": (3,), "omega_bar": (3,), "eta_bar": (3, S + 1), "nu_mid": (3, S + 1), "K": (S + 1, 3, 3),
+            "e_bar": (3, S + 1), "A_mid": (S, 3, 3), "B_mid": (S, 3, 3)}
+
+
+def _reply_shapes(S: int, n_extra: int, loop: bool) -> dict:
+    """The arrays of a reply and their shapes, in the order pack writes them."""
+    shapes = {"eta": (3, S + 1), "nu": (3, S + 1), "omega": (3, S + 1), "w": (3, S + 1), "extra": (n_extra,)}
+    if loop:
+        shapes.update(tau0=(3,), nu_meas=(3,))
+    return shapes
+
+
+def _bits(value):
+    """A field's value for equality: arrays by shape and float64 bits, floats by their bits."""
+    if isinstance(value, np.ndarray):
+        return value.shape, value.tobytes()
+    if isinstance(value, float):
+        return struct.pack("<d", value)
+    return value
+
+
+class _Message:
+    """Equality of two messages of one class: every field equal (arrays bit for bit)."""
+
+    def __eq__(self, other):
+        if type(other) is not type(self):
+            return NotImplemented
+        return all(_bits(getattr(self, f.name)) == _bits(getattr(other, f.name)) for f in fields(self))
+
+    __hash__ = None  # the arrays are values, not keys
+
+    def _freeze(self, shapes: dict) -> None:
+        """Replace the array fields named in shapes by read-only float64 copies (ValueError on a wrong shape)."""
+        for name, shape in shapes.items():
+            a = np.array(getattr(self, name), dtype=float)  # a copy: the caller's array stays its own
+            if a.shape != shape:
+                raise ValueError(f"{type(self).__name__}.{name} has shape {a.shape}, expected {shape}")
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+
+    def _scalar(self, name: str, positive: bool = False) -> None:
+        x = float(getattr(self, name))
+        if not math.isfinite(x) or (positive and x <= 0):
+            kind = "a positive finite number" if positive else "a finite number"
+            raise ValueError(f"{type(self).__name__}.{name} is {x!r}: it must be {kind}")
+        object.__setattr__(self, name, x)
+
+
+def _refs(cls: str, name: str, refs) -> tuple[int, ...]:
+    out = tuple(operator.index(r) for r in refs)
+    bad = [r for r in out if not 0 <= r < 1 << 32]
+    if bad:
+        raise ValueError(f"{cls}.{name}: {bad} are not value references (0 <= ref < 2**32)")
+    return out
+
+
+def _count(data, header: struct.Struct, what: str) -> tuple:
+    if len(data) < header.size:
+        raise MessageError(f"a packed interval {what} of {len(data)} bytes: shorter than its {header.size}-byte header")
+    return header.unpack_from(data, 0)
+
+
+def _reals(data, at: int, n_scalars: int, shapes: dict, what: str) -> tuple[list, dict]:
+    """The float64 part of a packed message from byte `at`: its leading scalars and its arrays."""
+    n = n_scalars + sum(math.prod(s) for s in shapes.values())
+    if len(data) != at + 8 * n:
+        raise MessageError(f"a packed interval {what} of {len(data)} bytes, but its header announces "
+                           f"{at + 8 * n} bytes ({at} of header and value references, {n} float64 numbers)")
+    x = np.frombuffer(data, "<f8", count=n, offset=at).astype(float)  # a copy: aligned, native order
+    arrays, k = {}, n_scalars
+    for name, shape in shapes.items():
+        size = math.prod(shape)
+        arrays[name] = x[k:k + size].reshape(shape)
+        k += size
+    return [float(v) for v in x[:n_scalars]], arrays
+
+
+def _flat(scalars: list, message, shapes: dict) -> bytes:
+    parts = [np.asarray(scalars, float)] + [np.ravel(getattr(message, name)) for name in shapes]
+    return np.concatenate(parts).astype("<f8").tobytes()
+
+
+@dataclass(frozen=True, eq=False)
+class IntervalRequest(_Message):
+    """One sampling interval to run: S >= 1 communication steps of h s from the pose eta at t_0.
+
+    in_refs: the real inputs set at each step (the body velocity u, v, r; with a velocity loop the
+    forces X, Y, N); out_refs: the pose x, y, psi read after each step; extra_refs: read after the
+    last one. eta_bar, nu_mid, e_bar (3, S+1): the reference pose, the feedforward held from each
+    point and the nominal error e_bar* at the points; K (S+1, 3, 3): the ancillary gain there;
+    omega_bar (3): the decision; on: 1 applies K (e - e_bar), 0 holds omega_bar; A_mid, B_mid
+    (S, 3, 3): the error model at the steps' midpoints.
+    """
+
+    in_refs: tuple[int, ...]
+    out_refs: tuple[int, ...]
+    extra_refs: tuple[int, ...]
+    eta: np.ndarray
+    eta_bar: np.ndarray
+    nu_mid: np.ndarray
+    K: np.ndarray
+    e_bar: np.ndarray
+    omega_bar: np.ndarray
+    on: float
+    A_mid: np.ndarray
+    B_mid: np.ndarray
+    h: float
+
+    def __post_init__(self):
+        for name in ("in_refs", "out_refs", "extra_refs"):
+            object.__setattr__(self, name, _refs("IntervalRequest", name, getattr(self, name)))
+        shape = np.shape(self.e_bar)
+        if len(shape) != 2 or shape[0] != 3 or shape[1] < 2:
+            raise ValueError(f"IntervalRequest.e_bar has shape {shape}, expected (3, S+1) with S >= 1 "
+                             "communication steps")
+        self._freeze(_request_shapes(shape[1] - 1))
+        self._scalar("on")
+        self._scalar("h", positive=True)
+
+    @property
+    def S(self) -> int:
+        """The number of communication steps."""
+        return self.e_bar.shape[1] - 1
+
+    def pack(self) -> bytes:
+        refs = self.in_refs + self.out_refs + self.extra_refs
+        head = _REQUEST.pack(len(self.in_refs), len(self.out_refs), len(self.extra_refs), self.S)
+        return head + struct.pack(f"<{len(refs)}I", *refs) + _flat([self.h, self.on], self, _request_shapes(self.S))
+
+    @classmethod
+    def unpack(cls, data) -> IntervalRequest:
+        """The request packed into data (bytes or a memoryview); MessageError if data is not one."""
+        ni, no, ne, S = _count(data, _REQUEST, "request")
+        n = ni + no + ne
+        at = _REQUEST.size + 4 * n
+        (h, on), arrays = _reals(data, at, 2, _request_shapes(S), "request")
+        refs = struct.unpack_from(f"<{n}I", data, _REQUEST.size)
+        return cls(refs[:ni], refs[ni:ni + no], refs[ni + no:], h=h, on=on, **arrays)
+
+
+@dataclass(frozen=True, eq=False)
+class IntervalReply(_Message):
+    """What an interval did. t: the session's time after it (s); eta, nu, omega, w (3, S+1) at the
+    points (w's last column repeats the one before); extra: the extra_refs after the last step. With
+    a velocity loop, tau0: the force held over the first step (3, force frame) and nu_meas: the
+    measured body velocity at the interval's end (3); without one, both None."""
+
+    t: float
+    eta: np.ndarray
+    nu: np.ndarray
+    omega: np.ndarray
+    w: np.ndarray
+    extra: np.ndarray
+    tau0: np.ndarray | None = None
+    nu_meas: np.ndarray | None = None
+
+    def __post_init__(self):
+        shape = np.shape(self.eta)
+        if len(shape) != 2 or shape[0] != 3 or shape[1] < 2:
+            raise ValueError(f"IntervalReply.eta has shape {shape}, expected (3, S+1) with S >= 1")
+        if (self.tau0 is None) != (self.nu_meas is None):
+            raise ValueError("IntervalReply: tau0 and nu_meas come together (a velocity loop) or not at all")
+        self._freeze(_reply_shapes(shape[1] - 1, np.size(self.extra), self.tau0 is not None))
+        self._scalar("t")
+
+    def pack(self) -> bytes:
+        S, loop = self.eta.shape[1] - 1, self.tau0 is not None
+        shapes = _reply_shapes(S, self.extra.size, loop)
+        return _REPLY.pack(S, self.extra.size, int(loop)) + _flat([self.t], self, shapes)
+
+    @classmethod
+    def unpack(cls, data) -> IntervalReply:
+        """The reply packed into data (bytes or a memoryview); MessageError if data is not one."""
+        S, n_extra, loop = _count(data, _REPLY, "reply")
+        if loop not in (0, 1):
+            raise MessageError(f"a packed interval reply whose velocity-loop flag is {loop}, not 0 or 1")
+        (t,), arrays = _reals(data, _REPLY.size, 1, _reply_shapes(S, n_extra, bool(loop)), "reply")
+        return cls(t, **arrays)
+
+
+class Session(Protocol):
+    """What usvx.plant.fmu.FmuPlant drives: an FMU or a system of FMUs stepped from t = 0 (s).
+    Variables by name or by the integer references `refs` returns; real values as float64."""
+
+    t: float  # the simulation time reached, s
+
+    def set(self, values: dict) -> None:
+        """Set variables by name (any FMI type), before or after initialize()."""
+
+    def refs(self, names: list[str]) -> list[int]:
+        """The references of the named variables, for set_reals, get_real, advance and requests."""
+
+    def set_reals(self, refs: list[int], values) -> None:
+        """Set real inputs by reference."""
+
+    def get_real(self, names) -> np.ndarray:
+        """Real values by names or references."""
+
+    def initialize(self) -> None:
+        """Enter and leave initialization at t = 0."""
+
+    def step(self, h: float) -> None:
+        """Advance by h s."""
+
+    def advance(self, in_refs: list[int], values, h: float, out_refs: list[int]) -> np.ndarray:
+        """One communication step: set the real inputs, step by h s, read out_refs."""
+
+    def set_loop(self, design: dict | None, vel_refs: list[int]) -> None:
+        """Drive the inputs through usvx's velocity loop (VelocityLoopDesign.as_dict(); None: no loop)."""
+
+    def interval(self, request: IntervalRequest) -> IntervalReply:
+        """The S communication steps of one sampling interval (run_interval)."""
+
+    def close(self) -> None:
+        """Free the instance (idempotent)."""
+
+
+OPERATIONS = tuple(name for name, member in vars(Session).items() if inspect.isfunction(member)
+                   and not name.startswith("_"))  # the Session methods, in the protocol's order
