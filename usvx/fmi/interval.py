@@ -1,9 +1,11 @@
 """The plant interval as one typed message (docs/method.md sections 6.2 and 6.4).
 
 One sampling interval of an FMU or system plant is S communication steps of h = dt / S under the
-law of eq. 27 (section 6.2), through the velocity loop of section 6.4 for a force-driven plant.
-`IntervalRequest` holds what the interval needs, `IntervalReply` what it gave; `Session` is the
-protocol of the sessions that run it, and `OPERATIONS` lists its methods, in one place.
+law of eq. 27 (section 6.2), through the velocity loop of section 6.4 for a force-driven plant. It
+is one call on every `Session`: `interval(IntervalRequest) -> IntervalReply`. In this process
+(usvx.fmi.session.FmuSession, usvx.fmi.system.SystemSession) it is `run_interval`, shared through
+`IntervalRunner`; usvx.fmi.isolated.IsolatedSession sends `request.pack()` to its child process and
+reads `IntervalReply.unpack(...)` back. `OPERATIONS` lists the protocol's methods, in one place.
 
 Frames and units: eta, eta_bar, e_bar earth frame (m, m, rad); w earth frame (m/s, m/s, rad/s);
 nu, nu_mid, omega, omega_bar body frame (m/s, m/s, rad/s); t, h in s; tau0 in the velocity loop's
@@ -25,6 +27,8 @@ from dataclasses import dataclass, fields
 from typing import Protocol
 
 import numpy as np
+
+from ..control.law import ancillary as ancillary_law
 
 _REQUEST = struct.Struct("<IIII")  # len(in_refs), len(out_refs), len(extra_refs), S
 _REPLY = struct.Struct("<III")  # S, len(extra), 1 with a velocity loop (tau0, nu_meas), else 0
@@ -255,3 +259,83 @@ class Session(Protocol):
 
 OPERATIONS = tuple(name for name, member in vars(Session).items() if inspect.isfunction(member)
                    and not name.startswith("_"))  # the Session methods, in the protocol's order
+
+
+class IntervalRunner:
+    """`set_loop` and `interval` of a session that holds its FMU in this process (FmuSession,
+    SystemSession): the velocity loop's state lives with the session, and run_interval drives its
+    `advance`, `get_real` and `t`."""
+
+    loop = None  # a usvx.control.velocity_loop.VelocityLoop after set_loop(design)
+    vel_refs: tuple = ()  # the velocity outputs the loop reads at every communication point
+    vel0 = np.zeros(0)  # their values at the next interval's start
+
+    def set_loop(self, design: dict | None, vel_refs: list[int]) -> None:
+        """Drive force inputs through usvx's velocity loop (usvx.control.velocity_loop): design as
+        VelocityLoopDesign.as_dict(), vel_refs the velocity outputs read at every communication point.
+        Call after initialize()."""
+        from ..control.velocity_loop import VelocityLoop, VelocityLoopDesign
+
+        self.loop = None if design is None else VelocityLoop(VelocityLoopDesign.from_dict(design))
+        self.vel_refs = list(vel_refs)
+        self.vel0 = self.get_real(self.vel_refs) if self.vel_refs else np.zeros(0)  # after initialize()
+
+    def interval(self, request: IntervalRequest, progress=None) -> IntervalReply:
+        """run_interval on this session."""
+        return run_interval(self, request, progress)
+
+
+def run_interval(session, request: IntervalRequest, progress=None) -> IntervalReply:
+    """The S communication steps of one sampling interval under the law of eq. 27 (docs/method.md
+    sections 6.2, 6.4), on an IntervalRunner: at each point t_i, omega_i = omega_bar + on K_i (e_i -
+    e_bar_i) with e_i = eta_i - eta_bar_i, the command nu_i = nu_mid_i + omega_i held over [t_i, t_i +
+    h] (or, with a velocity loop, the force that loop computes from nu_i and the measured velocity),
+    and the lumped disturbance w_i = (e_{i+1} - e_i) / h - A_i (e_i + e_{i+1}) / 2 - B_i omega_i at
+    the step's midpoint.
+
+    progress: a 1-element array set to the time of each step before it is taken (usvx.fmi.isolated
+    reads it after a crash).
+    """
+    r = request
+    S, h, eta = r.S, r.h, r.eta
+    out = np.zeros((4, 3, S + 1))  # eta, nu, omega, w
+    loop = session.loop
+    vel_refs = session.vel_refs if loop is not None else []
+    step_refs = list(r.out_refs) + list(vel_refs)
+    last_refs = step_refs + list(r.extra_refs)
+    extra = np.zeros(0)
+    tau0 = None
+    vel = session.vel0 if loop is not None else None
+    for i in range(S + 1):
+        e = eta - r.eta_bar[:, i]
+        omega = ancillary_law(r.omega_bar, r.K[i], e, r.e_bar[:, i], r.on)
+        nu = r.nu_mid[:, i] + omega
+        out[0, :, i], out[1, :, i], out[2, :, i] = eta, nu, omega
+        if i == S:
+            break
+        if progress is not None:
+            progress[0] = session.t
+        if loop is None:
+            values = nu
+        else:
+            nu_dot = (r.nu_mid[:, i + 1] - r.nu_mid[:, i]) / h
+            values = loop.force(nu, nu_dot, loop.body_velocity(vel, eta[2]), eta[2], h)
+            if tau0 is None:
+                tau0 = values
+        y = session.advance(r.in_refs, values, h, last_refs if i == S - 1 else step_refs)
+        eta_next = y[:3]
+        if loop is not None:
+            vel = y[3:3 + len(vel_refs)]
+        if i == S - 1:
+            extra = y[len(step_refs):]
+        if not np.all(np.isfinite(eta_next)):
+            raise FloatingPointError(f"returned a non-finite pose {eta_next.tolist()} at t = {session.t:.6g} s")
+        e_next = eta_next - r.eta_bar[:, i + 1]
+        out[3, :, i] = (e_next - e) / h - r.A_mid[i] @ (0.5 * (e + e_next)) - r.B_mid[i] @ omega
+        eta = eta_next
+    out[3, :, S] = out[3, :, S - 1]
+    nu_meas = None
+    if loop is not None:
+        session.vel0 = vel
+        nu_meas = loop.body_velocity(vel, eta[2])
+    return IntervalReply(session.t, out[0], out[1], out[2], out[3], extra, tau0, nu_meas)

@@ -1,11 +1,13 @@
 """An FMU in its own process (docs/method.md section 6.2), as OSP's proxy-fmu runs them.
 
-`IsolatedSession` has the methods of usvx.fmi.session.FmuSession that usvx.plant.fmu.FmuPlant
-calls, and forwards each to an FmuSession hosted by a child process (`python -m
-usvx.fmi.isolated`), over two pipes (multiprocessing.connection framing). `interval` (the S
-communication steps of a sampling interval under the control law: one round trip per sample, the
-plant's hot path) is packed as raw numbers, the other calls are pickled tuples. Before each step of an interval the child writes
-its time into a shared 8-byte file, so that a crash is reported at the step where it happened.
+`IsolatedSession` is a usvx.fmi.interval.Session that forwards each call to an FmuSession (or a
+SystemSession) hosted by a child process (`python -m usvx.fmi.isolated`), over two pipes
+(multiprocessing.connection framing). `interval` (the S communication steps of a sampling interval
+under the control law: one round trip per sample, the plant's hot path) goes as
+IntervalRequest.pack() and comes back as IntervalReply.pack(); the other calls, CALLS (the
+protocol's OPERATIONS but interval and close), are pickled tuples. Before each step of an interval
+the child writes its time into a shared 8-byte file, so that a crash is reported at the step where
+it happened.
 
 What the parent guarantees:
 - the FMU is unpacked by the parent into a temporary folder the parent removes at close(), on
@@ -33,42 +35,14 @@ import time
 import weakref
 from pathlib import Path
 
+from .interval import OPERATIONS, IntervalReply, IntervalRequest
+
 START_TIMEOUT = 120.0  # s: starting the child, loading the binary and instantiating the FMU
 CLOSE_TIMEOUT = 5.0  # s: terminate/freeInstance and the child's exit, before it is killed
-_OPS = ("set", "set_reals", "get_real", "initialize", "step", "advance", "set_loop", "refs")
-_INTERVAL, _PICKLED, _REALS = b"I", b"P", b"R"  # the first byte of a message: its encoding
-_HEADER4 = struct.Struct("<IIII")
-
-
-def _pack_interval(in_refs, out_refs, extra_refs, eta, eta_bar, nu_mid, K, e_bar, omega_bar, on, A_mid, B_mid,
-                   h) -> bytes:
-    import numpy as np
-
-    ni, no, ne, S = len(in_refs), len(out_refs), len(extra_refs), e_bar.shape[1] - 1
-    refs = struct.pack(f"<{ni + no + ne}I", *in_refs, *out_refs, *extra_refs)
-    reals = np.concatenate([[h, on], np.ravel(eta), np.ravel(omega_bar), np.ravel(eta_bar), np.ravel(nu_mid),
-                            np.ravel(K), np.ravel(e_bar), np.ravel(A_mid), np.ravel(B_mid)]).astype("<f8")
-    assert reals.size == 8 + 3 * (S + 1) * 3 + 9 * (S + 1) + 18 * S
-    return _INTERVAL + _HEADER4.pack(ni, no, ne, S) + refs + reals.tobytes()
-
-
-def _unpack_interval(msg: bytes) -> tuple:
-    """The arguments of FmuSession.interval (without progress)."""
-    import numpy as np
-
-    ni, no, ne, S = _HEADER4.unpack_from(msg, 1)
-    at = 1 + _HEADER4.size
-    refs = list(struct.unpack_from(f"<{ni + no + ne}I", msg, at))
-    x = np.frombuffer(msg, "<f8", offset=at + 4 * (ni + no + ne)).astype(float)  # a copy: aligned, native
-    h, on = float(x[0]), float(x[1])
-    sizes = [3, 3, 3 * (S + 1), 3 * (S + 1), 9 * (S + 1), 3 * (S + 1), 9 * S, 9 * S]
-    parts, k = [], 2
-    for n in sizes:
-        parts.append(x[k:k + n])
-        k += n
-    eta, wbar, eta_bar, nu_mid, K, e_bar, A_mid, B_mid = parts
-    return (refs[:ni], refs[ni:ni + no], refs[ni + no:], eta, eta_bar.reshape(3, S + 1), nu_mid.reshape(3, S + 1),
-            K.reshape(S + 1, 3, 3), e_bar.reshape(3, S + 1), wbar, on, A_mid.reshape(S, 3, 3), B_mid.reshape(S, 3, 3), h)
+_INTERVAL, _PICKLED, _REPLY = b"I", b"P", b"R"  # the first byte of a message: its encoding
+# the Session calls sent pickled: all but interval (packed: IntervalRequest.pack) and close (ends the child)
+CALLS = tuple(op for op in OPERATIONS if op not in ("interval", "close"))
+_OPENERS = ("open", "open_system")  # the child's first request: the session it hosts
 
 
 class FmuError(RuntimeError):
@@ -124,7 +98,7 @@ def _release(state: dict) -> None:
 
 
 class IsolatedSession:
-    """One instance of an FMU in a child process, stepped from t = 0 (the FmuSession methods FmuPlant uses)."""
+    """One instance of an FMU (or a system) in a child process, stepped from t = 0 (a usvx.fmi.interval.Session)."""
 
     def __init__(self, path: Path, md, interface: str, *, step_timeout: float = 30.0, instance: str = "usvx_plant",
                  me_substeps: int = 4, me_solver: str = "cvode", me_rtol: float = 1e-8, system=None):
@@ -206,7 +180,7 @@ class IsolatedSession:
         tx, rx, proc = self._state["tx"], self._state["rx"], self._state["proc"]
         try:
             try:
-                tx.send_bytes(msg if isinstance(msg, bytes) else _PICKLED + pickle.dumps(msg, protocol=5))
+                tx.send_bytes(msg if isinstance(msg, bytes) else _pickled(msg))
                 answered = self._wait(timeout, watch=isinstance(what, tuple))
                 reply = rx.recv_bytes() if answered else None
             except (EOFError, OSError):  # the child is gone
@@ -227,10 +201,8 @@ class IsolatedSession:
             self._failed = FmuError("interrupted")
             self.close()
             raise
-        if reply[:1] == _REALS:
-            import numpy as np
-
-            return np.frombuffer(reply, "<f8", offset=1).copy()
+        if reply[:1] == _REPLY:
+            return IntervalReply.unpack(memoryview(reply)[1:])
         reply = pickle.loads(reply[1:])
         if reply[0] == "ok":
             return reply[1]
@@ -306,18 +278,11 @@ class IsolatedSession:
         self.t += h
         return np.asarray(y, float)
 
-    def interval(self, in_refs, out_refs, extra_refs, eta, eta_bar, nu_mid, K, e_bar, omega_bar, on: float,
-                 A_mid, B_mid, h: float):
+    def interval(self, request: IntervalRequest) -> IntervalReply:
         """FmuSession.interval in the child: one round trip per sampling interval."""
-        import numpy as np
-
-        S = e_bar.shape[1] - 1
-        y = self._call(_pack_interval(in_refs, out_refs, extra_refs, eta, eta_bar, nu_mid, K, e_bar, omega_bar, on,
-                                      A_mid, B_mid, h), self.step_timeout, ("interval", float(h)))
-        self.t = float(y[0])
-        n = 3 * (S + 1)
-        eta, nu, omega, w = (np.asarray(y[1 + k * n:1 + (k + 1) * n]).reshape(3, S + 1) for k in range(4))
-        return eta, nu, omega, w, np.asarray(y[1 + 4 * n:])
+        reply = self._call(_INTERVAL + request.pack(), self.step_timeout, ("interval", request.h))
+        self.t = reply.t
+        return reply
 
     def close(self) -> None:
         """Terminate the FMU, end the child (killed if it does not exit in CLOSE_TIMEOUT), remove the
@@ -329,7 +294,7 @@ class IsolatedSession:
             proc = self._state.get("proc")
             if proc is not None and self._failed is None and proc.poll() is None:
                 try:
-                    self._state["tx"].send_bytes(_PICKLED + pickle.dumps(("close",)))
+                    self._state["tx"].send_bytes(_pickled(("close",)))
                     if self._state["rx"].poll(CLOSE_TIMEOUT):
                         self._state["rx"].recv_bytes()
                     proc.wait(timeout=CLOSE_TIMEOUT)
@@ -349,8 +314,58 @@ def _watch_parent(ppid: int) -> None:
             os._exit(3)
 
 
+def _open(op: str, *args):
+    """The session the child hosts ("open": an FmuSession, "open_system": a SystemSession) and the
+    progress array it writes the time of each step into."""
+    import numpy as np
+
+    progress_file = args[1] if op == "open" else args[2]
+    with open(progress_file, "r+b") as f:
+        progress = np.frombuffer(mmap.mmap(f.fileno(), 8), "<f8", count=1)
+    if op == "open":
+        from fmpy import read_model_description
+
+        from .session import FmuSession
+
+        folder, _, interface, instance, me_substeps, me_solver, me_rtol = args
+        md = read_model_description(os.path.join(folder, "modelDescription.xml"), validate=False)
+        return FmuSession(folder, md, interface, instance=instance, me_substeps=me_substeps, me_solver=me_solver,
+                          me_rtol=me_rtol, unzip_dir=folder), progress
+    from .system import SystemSession
+
+    structure, resolved, _ = args
+    return SystemSession(structure, resolved=resolved), progress
+
+
+def _loaded(session):
+    if session is None:
+        raise RuntimeError("the FMU is not loaded")
+    return session
+
+
+def _serve_interval(session, raw, progress) -> bytes:
+    """The child's answer to a packed interval (_INTERVAL + IntervalRequest.pack()): _REPLY +
+    IntervalReply.pack(). Raises what the session raises (MessageError for bytes that are no request)."""
+    request = IntervalRequest.unpack(memoryview(raw)[1:])
+    return _REPLY + _loaded(session).interval(request, progress=progress).pack()
+
+
+def _serve_call(session, op: str, args) -> bytes:
+    """The child's answer to a pickled call (op, *args) of CALLS: the pickled ("ok", result)."""
+    import numpy as np
+
+    if op not in CALLS:
+        raise RuntimeError(f"unknown request {op!r}")
+    result = getattr(_loaded(session), op)(*args)
+    return _pickled(("ok", result.tolist() if isinstance(result, np.ndarray) else result))
+
+
+def _pickled(obj) -> bytes:
+    return _PICKLED + pickle.dumps(obj, protocol=5)
+
+
 def main(argv: list[str]) -> int:
-    """The child: host one FmuSession and answer the parent's calls until "close" or the pipe closes."""
+    """The child: host one session and answer the parent's requests until "close" or the pipe closes."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
     rfd, wfd, ppid = (int(a) for a in argv)
     if os.getppid() != ppid:
@@ -358,13 +373,7 @@ def main(argv: list[str]) -> int:
     threading.Thread(target=_watch_parent, args=(ppid,), daemon=True).start()
     from multiprocessing.connection import Connection
 
-    import numpy as np
-
     rx, tx = Connection(rfd, writable=False), Connection(wfd, readable=False)
-
-    def send(obj) -> None:
-        tx.send_bytes(_PICKLED + pickle.dumps(obj, protocol=5))
-
     session = progress = None
     while True:
         try:
@@ -373,51 +382,25 @@ def main(argv: list[str]) -> int:
             break
         try:
             if raw[:1] == _INTERVAL:
-                if session is None:
-                    raise RuntimeError("the FMU is not loaded")
-                eta, nu, omega, w, extra = session.interval(*_unpack_interval(raw), progress=progress)
-                tx.send_bytes(_REALS + np.concatenate([[session.t], eta.ravel(), nu.ravel(), omega.ravel(),
-                                                       w.ravel(), extra]).astype("<f8").tobytes())
-                continue
-            msg = pickle.loads(raw[1:])
-            op = msg[0]
-            if op == "close":
-                if session is not None:
-                    session.close()
-                send(("ok", None))
-                break
-            if op == "open":
-                from fmpy import read_model_description
-
-                from .session import FmuSession
-
-                folder, progress_file, interface, instance, me_substeps, me_solver, me_rtol = msg[1:]
-                with open(progress_file, "r+b") as f:
-                    progress = np.frombuffer(mmap.mmap(f.fileno(), 8), "<f8", count=1)
-                md = read_model_description(os.path.join(folder, "modelDescription.xml"), validate=False)
-                session = FmuSession(folder, md, interface, instance=instance, me_substeps=me_substeps,
-                                     me_solver=me_solver, me_rtol=me_rtol, unzip_dir=folder)
-                result = None
-            elif op == "open_system":
-                from .system import SystemSession
-
-                structure, resolved, progress_file = msg[1:]
-                with open(progress_file, "r+b") as f:
-                    progress = np.frombuffer(mmap.mmap(f.fileno(), 8), "<f8", count=1)
-                session = SystemSession(structure, resolved=resolved)
-                result = None
-            elif op in _OPS and session is not None:
-                result = getattr(session, op)(*msg[1:])
-                if isinstance(result, np.ndarray):
-                    result = result.tolist()
+                answer = _serve_interval(session, raw, progress)
             else:
-                raise RuntimeError(f"unknown request {op!r}")
-            send(("ok", result))
+                op, *args = pickle.loads(raw[1:])
+                if op == "close":
+                    if session is not None:
+                        session.close()
+                    tx.send_bytes(_pickled(("ok", None)))
+                    break
+                if op in _OPENERS:
+                    session, progress = _open(op, *args)
+                    answer = _pickled(("ok", None))
+                else:
+                    answer = _serve_call(session, op, args)
         except Exception as err:  # an FMI call that failed: the parent raises FmuError with it
-            try:
-                send(("err", type(err).__name__, str(err)))
-            except OSError:
-                break
+            answer = _pickled(("err", type(err).__name__, str(err)))
+        try:
+            tx.send_bytes(answer)
+        except OSError:
+            break
     return 0
 
 

@@ -4,11 +4,11 @@ Model Exchange.
 `read` checks an FMU archive and loads its model description; `extract` unpacks it into a folder
 its caller owns; `FmuSession` is a small uniform interface over the four cases: set values,
 initialize, step by h, read values, and run the communication steps of one sampling interval under
-the control law (`interval`: one call per sample, one round trip for an isolated FMU). Model
-Exchange FMUs are integrated by fmpy's CVode (BDF, re-initialized at every communication point
-since the inputs jump there) or by classical RK4 sub-steps on their derivatives; no event handling
-(check_mapping refuses ME FMUs with event indicators). usvx.fmi.isolated runs an FmuSession in a
-child process.
+the control law (`interval`, usvx.fmi.interval: one call per sample, one round trip for an isolated
+FMU). Model Exchange FMUs are integrated by fmpy's CVode (BDF, re-initialized at every
+communication point since the inputs jump there) or by classical RK4 sub-steps on their
+derivatives; no event handling (check_mapping refuses ME FMUs with event indicators).
+usvx.fmi.isolated runs an FmuSession in a child process.
 
 FMI 1.0 (fmpy.fmi1): a Co-Simulation FMU is instantiated with fmiInstantiateSlave, started with
 fmiInitializeSlave(0, no stop time) and stepped by fmiDoStep; a Model Exchange FMU (a separate
@@ -33,9 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..control.law import ancillary as ancillary_law
 from ..errors import FieldError, InputError, env_limit
 from ..model.integrate import rk4_step
+from .interval import IntervalRunner
 
 MAX_FMU_BYTES = 1 << 30  # uncompressed size limit of an FMU archive; USVX_MAX_FMU_BYTES overrides it
 MAX_ENTRIES = 100_000  # entries in an FMU archive
@@ -161,8 +161,8 @@ def _remove(folder: str) -> None:
     shutil.rmtree(folder, ignore_errors=True)
 
 
-class FmuSession:
-    """One instance of an FMU, stepped from t = 0. Values by variable name."""
+class FmuSession(IntervalRunner):
+    """One instance of an FMU, stepped from t = 0 (a usvx.fmi.interval.Session). Values by variable name."""
 
     def __init__(self, path: Path, md, interface: str, instance: str = "usvx_plant", me_substeps: int = 4,
                  me_solver: str = "cvode", me_rtol: float = 1e-8, unzip_dir: str | Path | None = None):
@@ -251,22 +251,6 @@ class FmuSession:
         self.set_reals(in_refs, values)
         self.step(h)
         return self.get_real(out_refs)
-
-    def set_loop(self, design: dict | None, vel_refs: list[int]) -> None:
-        """Drive force inputs through usvx's velocity loop (usvx.control.velocity_loop): design as
-        VelocityLoopDesign.as_dict(), vel_refs the velocity outputs read at every communication point.
-        Call after initialize()."""
-        from ..control.velocity_loop import VelocityLoop, VelocityLoopDesign
-
-        self.loop = None if design is None else VelocityLoop(VelocityLoopDesign.from_dict(design))
-        self.vel_refs = list(vel_refs)
-        self.vel0 = self.get_real(self.vel_refs) if self.vel_refs else np.zeros(0)  # after initialize()
-
-    def interval(self, in_refs, out_refs, extra_refs, eta, eta_bar, nu_mid, K, e_bar, omega_bar, on: float,
-                 A_mid, B_mid, h: float, progress=None):
-        """run_interval on this session."""
-        return run_interval(self, in_refs, out_refs, extra_refs, eta, eta_bar, nu_mid, K, e_bar, omega_bar, on,
-                            A_mid, B_mid, h, progress)
 
     # --------------------------------------------------------------- lifecycle
     def initialize(self) -> None:
@@ -376,62 +360,3 @@ class FmuSession:
         finally:
             if self._cleanup is not None:  # the unpacked FMU, when this session owns it
                 self._cleanup()
-
-
-def run_interval(session, in_refs, out_refs, extra_refs, eta, eta_bar, nu_mid, K, e_bar, omega_bar, on: float,
-                 A_mid, B_mid, h: float, progress=None):
-    """The S communication steps of one sampling interval under the law of eq. 27 (docs/method.md
-    sections 6.2, 6.4), on any session with `advance`, `t` and `loop` (FmuSession, SystemSession): at
-    each point t_i, omega_i = omega_bar + on K_i (e_i - e_bar_i) with e_i = eta_i - eta_bar_i, the
-    command nu_i = nu_mid_i + omega_i held over [t_i, t_i + h] (or, with a velocity loop, the force that
-    loop computes from nu_i and the measured velocity), and the lumped disturbance
-    w_i = (e_{i+1} - e_i) / h - A_i (e_i + e_{i+1}) / 2 - B_i omega_i at the step's midpoint.
-
-    eta: the pose at t_0; eta_bar, nu_mid, e_bar: (3, S+1) at the points (nu_mid: the feedforward
-    held from each); K: (S+1, 3, 3); A_mid, B_mid: (S, 3, 3). progress: a 1-element array set to
-    the time of each step before it is taken (usvx.fmi.isolated reads it after a crash).
-    Returns eta, nu, omega, w (3, S+1 each; w's last column repeats the one before) and the
-    extra_refs values after the last step; with a velocity loop these are followed by the force held
-    over the first step (3, force frame) and the measured body velocity at the interval's end (3).
-    """
-    S = e_bar.shape[1] - 1
-    out = np.zeros((4, 3, S + 1))  # eta, nu, omega, w
-    loop = getattr(session, "loop", None)
-    vel_refs = session.vel_refs if loop is not None else []
-    step_refs = list(out_refs) + list(vel_refs)
-    last_refs = step_refs + list(extra_refs)
-    extra = np.zeros(0)
-    tau0 = None
-    vel = session.vel0 if loop is not None else None
-    for i in range(S + 1):
-        e = eta - eta_bar[:, i]
-        omega = ancillary_law(omega_bar, K[i], e, e_bar[:, i], on)
-        nu = nu_mid[:, i] + omega
-        out[0, :, i], out[1, :, i], out[2, :, i] = eta, nu, omega
-        if i == S:
-            break
-        if progress is not None:
-            progress[0] = session.t
-        if loop is None:
-            values = nu
-        else:
-            nu_dot = (nu_mid[:, i + 1] - nu_mid[:, i]) / h
-            values = loop.force(nu, nu_dot, loop.body_velocity(vel, eta[2]), eta[2], h)
-            if tau0 is None:
-                tau0 = values
-        y = session.advance(in_refs, values, h, last_refs if i == S - 1 else step_refs)
-        eta_next = y[:3]
-        if loop is not None:
-            vel = y[3:3 + len(vel_refs)]
-        if i == S - 1:
-            extra = y[len(step_refs):]
-        if not np.all(np.isfinite(eta_next)):
-            raise FloatingPointError(f"returned a non-finite pose {eta_next.tolist()} at t = {session.t:.6g} s")
-        e_next = eta_next - eta_bar[:, i + 1]
-        out[3, :, i] = (e_next - e) / h - A_mid[i] @ (0.5 * (e + e_next)) - B_mid[i] @ omega
-        eta = eta_next
-    out[3, :, S] = out[3, :, S - 1]
-    if loop is not None:
-        session.vel0 = vel
-        extra = np.concatenate([extra, tau0, loop.body_velocity(vel, eta[2])])
-    return out[0], out[1], out[2], out[3], extra

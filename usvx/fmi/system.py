@@ -8,9 +8,10 @@ structure's folder) and model description, and the variables its connections dri
 checks of usvx.fmi.variables (name, causality, type, unit), plus: an input usvx sets must not be
 driven by a connection of the structure.
 
-`SystemSession` has the interface of usvx.fmi.session.FmuSession over a libcosim execution: values
-are set through an override manipulator (before the start: as initial values), read through a
-last-value observer, and `step(h)` takes h / BaseStepSize base steps of the structure's fixed-step
+`SystemSession` is a usvx.fmi.interval.Session like usvx.fmi.session.FmuSession (the same
+`interval` and velocity loop, IntervalRunner's) over a libcosim execution: values are set through
+an override manipulator (before the start: as initial values), read through a last-value
+observer, and `step(h)` takes h / BaseStepSize base steps of the structure's fixed-step
 algorithm (h must be a whole number of base steps). libcosim loads the FMUs from a resolved copy of
 the structure (absolute sources) written into a temporary folder the session owns and removes at
 close() (or when it is garbage-collected); libcosim's own unpacked FMUs are put there too (TMPDIR
@@ -32,7 +33,7 @@ from urllib.parse import unquote, urlparse
 import numpy as np
 
 from ..errors import FieldError
-from .session import FmuSession, run_interval
+from .interval import IntervalRunner
 
 NS = 1_000_000_000  # libcosim's time unit: integer nanoseconds
 OSP_NS = "http://opensimulationplatform.com/MSMI/OSPSystemStructure"
@@ -287,15 +288,15 @@ def _load_execution(config: Path, tmp: Path | None, label: str):
                 os.environ["TMPDIR"] = old
 
 
-class SystemSession:
-    """One libcosim execution of an OSP system, stepped from t = 0. Values by 'instance.variable'."""
+class SystemSession(IntervalRunner):
+    """One libcosim execution of an OSP system, stepped from t = 0 (a usvx.fmi.interval.Session). Values
+    by 'instance.variable'."""
 
     def __init__(self, structure, fmu_dir=None, *, resolved: str | Path | None = None):
         """structure: a SystemStructure or the structure file (checked by load_structure); resolved: a
         resolved copy of it in a folder its owner removes (usvx.fmi.isolated), loaded as it is."""
         self._cleanup = None
         self.t = 0.0
-        self.loop, self.vel_refs, self.vel0 = None, [], np.zeros(0)
         self._closed = False
         if resolved is None:
             if not isinstance(structure, SystemStructure):
@@ -458,14 +459,6 @@ class SystemSession:
         self.set_reals(in_refs, values)
         self.step(h)
         return self.get_real(out_refs)
-
-    set_loop = FmuSession.set_loop  # the same code: the loop reads the velocity through get_real
-
-    def interval(self, in_refs, out_refs, extra_refs, eta, eta_bar, nu_mid, K, e_bar, omega_bar, on: float,
-                 A_mid, B_mid, h: float, progress=None):
-        """run_interval on this session."""
-        return run_interval(self, in_refs, out_refs, extra_refs, eta, eta_bar, nu_mid, K, e_bar, omega_bar, on,
-                            A_mid, B_mid, h, progress)
 
     # --------------------------------------------------------------- lifecycle
     def initialize(self) -> None:

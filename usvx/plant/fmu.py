@@ -8,8 +8,9 @@ midpoint keeps the hold second-order accurate in the fast-varying reference). e_
 The lumped w over a step is estimated from the measured error by central differences:
 w = (e_{i+1} - e_i) / h - A e_mid - B omega_i, at the step's midpoint.
 
-The reference-dependent quantities (K, A, B at the points, e_bar*) are computed here per interval;
-the loop over the communication steps is FmuSession.interval. With `isolation: process` (the
+The reference-dependent quantities (K, A, B at the points, e_bar*) are computed here per interval
+and sent as one usvx.fmi.interval.IntervalRequest; the loop over the communication steps is the
+session's `interval` (usvx.fmi.interval.run_interval). With `isolation: process` (the
 default) the FMU and that loop run in a child process (usvx.fmi.isolated, one round trip per
 sample): a crash, an exit() or a hang (longer than `step_timeout`) of the FMU raises FmuCrash, which ends the run with
 its partial result; `isolation: none` calls the FMU in this process. Every failure of the FMU during
@@ -23,6 +24,7 @@ import numpy as np
 
 from ..control.linearization import A_matrix, K_matrix
 from ..errors import FieldError
+from ..fmi.interval import IntervalRequest
 from ..fmi.isolated import FmuError
 from ..fmi.session import FmuSession, read
 from ..fmi.variables import check_mapping
@@ -139,8 +141,8 @@ class FmuPlant:
 
     def step(self, eta0, e_bar0, omega_bar, ancillary, nodes) -> Interval:
         """One sampling interval; eta0 unused (the pose is read from the FMU), d in nodes unused (the FMU
-        has its own disturbance). The S communication steps run in FmuSession.interval (in the FMU's
-        process for isolation: process: one round trip per sample)."""
+        has its own disturbance). The S communication steps are one IntervalRequest to the session's
+        `interval` (in the FMU's process for isolation: process: one round trip per sample)."""
         S, h = self.S, self.h
         eta_bar, nu_bar = nodes[0:3], nodes[3:6]
         wbar = np.asarray(omega_bar, float)
@@ -153,12 +155,13 @@ class FmuPlant:
         # the held command: the feedforward nu_bar at each step's midpoint (second-order accurate hold
         # of the fast-varying reference) plus the feedback from t_i; at the interval's end, nu_bar there
         nu_mid = nu_bar[:, [min(2 * i + 1, 2 * S) for i in range(S + 1)]]
+        request = IntervalRequest(self.input_refs, self.output_refs, self.extra_refs, eta=self._eta,
+                                  eta_bar=eta_bar[:, even], nu_mid=nu_mid, K=K, e_bar=ebar, omega_bar=wbar,
+                                  on=float(ancillary), A_mid=A_mid, B_mid=B_mid, h=h)
         if self.extra:
             self.extra_log.append(self._extra)
         try:
-            eta, nu, omega, w, extra = self.session.interval(
-                self.input_refs, self.output_refs, self.extra_refs, self._eta, eta_bar[:, even], nu_mid, K, ebar,
-                wbar, float(ancillary), A_mid, B_mid, h)
+            reply = self.session.interval(request)
         except FmuError:
             raise
         except FloatingPointError as err:  # in-process: a non-finite pose
@@ -167,13 +170,12 @@ class FmuPlant:
             t = self.session.t  # the failing step's start: it advances only after a step succeeded
             raise FmuError(f"{self.label} failed in the step from t = {t:.6g} s to {t + h:.6g} s: "
                            f"{type(err).__name__}: {err}") from None
-        self._eta = eta[:, -1].copy()
+        self._eta = reply.eta[:, -1].copy()
         if self.loop is not None:
-            self.loop_log.append(extra[len(self.extra):])
-            extra = extra[:len(self.extra)]
+            self.loop_log.append(np.concatenate([reply.tau0, reply.nu_meas]))
         if self.extra:
-            self._extra = extra
-        return Interval(eta=eta, e_bar=ebar, nu=nu, omega=omega, w=w)
+            self._extra = reply.extra
+        return Interval(eta=reply.eta, e_bar=ebar, nu=reply.nu, omega=reply.omega, w=reply.w)
 
     def extra_columns(self, n: int) -> dict:
         """Logged extra outputs at the first n samples: {'fmu_<name>': array}; with a velocity loop also
