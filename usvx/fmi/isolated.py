@@ -279,7 +279,7 @@ class IsolatedSession:
         return np.asarray(y, float)
 
     def interval(self, request: IntervalRequest) -> IntervalReply:
-        """FmuSession.interval in the child: one round trip per sampling interval."""
+        """The hosted session's interval, in the child: one round trip per sampling interval."""
         reply = self._call(_INTERVAL + request.pack(), self.step_timeout, ("interval", request.h))
         self.t = reply.t
         return reply
