@@ -19,34 +19,21 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-import yaml
 from typer.testing import CliRunner
 
-from conftest import ROOT, console_script
+from conftest import console_script
+from test_run_folder import _hidden, _scenario
 from usvx.cli import app
 from usvx.io import outputs
 
-PAPER = ROOT / "scenarios" / "paper.yaml"
 
 
 def _usvx(*args) -> list[str]:
     return console_script("usvx", [sys.executable, "-c", "from usvx.cli import app; app()"]) + [str(a) for a in args]
 
 
-def _scenario(tmp_path: Path, name: str = "s.yaml", **sim) -> Path:
-    data = yaml.safe_load(PAPER.read_text())
-    data["simulation"].update(sim)
-    path = tmp_path / name
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
-
-
 def _snapshot(folder: Path) -> dict[str, bytes]:
     return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
-
-
-def _hidden(folder: Path) -> list[str]:
-    return sorted(p.name for p in folder.iterdir() if p.name.startswith("."))
 
 
 def _finished_run(tmp_path: Path, out: Path, sc: Path) -> dict[str, bytes]:

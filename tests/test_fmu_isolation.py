@@ -495,3 +495,19 @@ def test_inspect_on_a_directory_says_so(tmp_path):
     assert res.exit_code == 2 and "is a directory" in res.output and "not found" not in res.output
     res = CliRunner().invoke(app, ["inspect", str(tmp_path / "missing.fmu")])
     assert res.exit_code == 2 and "file not found" in res.output
+
+
+@pytest.mark.parametrize("isolation", ["process", "none"])
+def test_an_fmu_whose_pose_runs_away_ends_the_run_naming_its_output(fmus, tmp_path, isolation):
+    """x = 1e300 from t = 1 s (finite, so no non-finite check saw it): once exit 0 with `completed:
+    true` and max_abs_error 1e300; now exit 1 naming the FMU's output variable, the value and the time."""
+    bad = _build_fmu(fmus["good"], "{ i->m.eta[0] = 1e300; }", tmp_path / "runaway.fmu")
+    out = tmp_path / "out"
+    path = _scenario(tmp_path / "runaway.yaml", bad, "runaway", out, isolation=isolation)
+    r = _cli(["run", path, "-q"], tmp_path / "tmp")
+    assert r["rc"] == 1, r["stderr"]
+    line = next(ln for ln in r["stderr"].splitlines() if ln.startswith("error: the run stopped early"))
+    assert "returned x = 1e+300 at t = 1.01 s, beyond 1e+08 (m, rad)" in line, line  # x: the FMU's variable
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["completed"] is False and max(m["max_abs_error"]) < 1e3
+    assert r["left"] == [] and r["tmp"] == []

@@ -11,6 +11,7 @@ import numpy as np
 
 # the unit of each signal: pose (earth frame) and body velocity
 UNITS = {"x": "m", "y": "m", "psi": "rad", "u": "m/s", "v": "m/s", "r": "rad/s"}
+POSE_MAX = 1e8  # |x|, |y| (m) and |psi| (rad) usvx takes: the scenario's limit on poses; a plant beyond it diverged
 
 
 def rotation(psi) -> np.ndarray:

@@ -28,7 +28,7 @@ from ..fmi.interval import IntervalRequest
 from ..fmi.isolated import FmuError
 from ..fmi.session import FmuSession, read
 from ..fmi.variables import check_mapping
-from ..model.vessel import rotation
+from ..model.vessel import POSE_MAX, rotation
 from . import Interval
 from .builtin import nominal_function
 
@@ -170,6 +170,11 @@ class FmuPlant:
             t = self.session.t  # the failing step's start: it advances only after a step succeeded
             raise FmuError(f"{self.label} failed in the step from t = {t:.6g} s to {t + h:.6g} s: "
                            f"{type(err).__name__}: {err}") from None
+        far = np.abs(reply.eta) > POSE_MAX  # finite, but beyond any pose usvx takes: the plant diverged
+        if far.any():
+            axis, i = map(int, np.argwhere(far)[0])
+            raise FmuError(f"{self.label} returned {self.outputs[axis]} = {reply.eta[axis, i]:.6g} at t = "
+                           f"{self.session.t - (self.S - i) * h:.6g} s, beyond {POSE_MAX:g} (m, rad): the plant diverged")
         self._eta = reply.eta[:, -1].copy()
         if self.loop is not None:
             self.loop_log.append(np.concatenate([reply.tau0, reply.nu_meas]))

@@ -142,7 +142,10 @@ def run_dask(tasks: list[tuple[Point, dict]], address: str, on_result: Callable[
         pending, alone_since = set(futures), None
         try:
             while pending:
-                finished, pending = dask_wait(pending, timeout=POLL_S, return_when="FIRST_COMPLETED")
+                try:
+                    finished, pending = dask_wait(pending, timeout=POLL_S, return_when="FIRST_COMPLETED")
+                except TimeoutError:  # nothing finished within POLL_S (distributed raises rather than returns)
+                    finished = set()
                 for fut in finished:
                     on_result(futures[fut], fut.result())
                 if not finished:  # nothing came back: are there workers at all?
