@@ -106,3 +106,22 @@ def test_version_and_short_help():
     assert res.returncode == 0 and "Usage" in res.stdout and "--debug" in res.stdout
     res = _usvx("run", "-h")
     assert res.returncode == 0 and "--out" in res.stdout
+
+
+def test_a_long_legal_out_an_empty_out_and_a_home_relative_output_dir(tmp_path):
+    """A 250-character --out once failed as 'File name too long' (the hidden name beside it is longer);
+    --out "" was silently ignored; output.dir: ~/x made a folder named '~'."""
+    long = tmp_path / ("c" * 250)
+    res = _usvx("run", PAPER, "--out", long, "-q", "--no-plots", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert (long / "metrics.json").is_file() and not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+    res = _usvx("run", PAPER, "--out", "", "-q", "--no-plots", cwd=tmp_path)
+    assert res.returncode == 2 and "--out: an empty folder name" in res.stderr, res.stderr
+    data = yaml.safe_load(PAPER.read_text())
+    data["output"] = {"dir": "~/from-home", "plots": False}
+    (tmp_path / "h.yaml").write_text(yaml.safe_dump(data))
+    home = tmp_path / "home"
+    home.mkdir()
+    res = _usvx("run", tmp_path / "h.yaml", "-q", cwd=tmp_path, env={**os.environ, "HOME": str(home)})
+    assert res.returncode == 0, res.stderr
+    assert (home / "from-home" / "metrics.json").is_file() and not (tmp_path / "~").exists()

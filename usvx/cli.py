@@ -119,6 +119,16 @@ def _handled():
               "traceback that --debug or USVX_DEBUG=1 prints)", 1)
 
 
+def main() -> None:
+    """The console script: the app, and a Ctrl-C that lands before any command runs (while Python
+    imports, or typer parses) ends quietly with 130 instead of a traceback."""
+    try:
+        app()
+    except KeyboardInterrupt:
+        sys.stderr.write("error: interrupted; nothing was written\n")
+        raise SystemExit(130) from None
+
+
 def command(name: str | None = None):
     """app.command, with every error handled by _handled."""
     def register(fn):
@@ -242,6 +252,9 @@ def run(
     sc = exp.scenario
     for w in ([] if quiet else _warnings(exp)):
         typer.echo(w, err=True)
+    if out is not None and not out.strip():
+        exp.close()
+        _fail("--out: an empty folder name; give a folder, or leave --out out to use output.dir")
     dest = outputs.output_dir(sc, out)
     if out is not None:
         where = "--out"

@@ -36,7 +36,25 @@ def _clean(obj):
 
 
 def output_dir(scenario, out: str | None) -> Path:
-    return Path(out) if out else Path(scenario.output.dir.replace("{name}", scenario.name))
+    """--out if given, else the scenario's output.dir with {name} replaced and ~ expanded."""
+    if out is not None:
+        return Path(out)
+    return Path(os.path.expanduser(scenario.output.dir.replace("{name}", scenario.name)))
+
+
+NAME_MAX = 255  # bytes of one file name on the usual file systems
+
+
+def short(name: str, room: int) -> str:
+    """name, or a shortened but unique stand-in for it (its start and a hash), such that `room` more
+    characters still fit in one file name: the hidden and visible names usvx puts beside dest."""
+    if len(os.fsencode(name)) + room <= NAME_MAX:
+        return name
+    import hashlib
+
+    digest = hashlib.sha256(os.fsencode(name)).hexdigest()[:12]
+    keep = name.encode("utf-8", "surrogateescape")[:NAME_MAX - room - 14].decode("utf-8", "ignore")
+    return f"{keep}~{digest}"
 
 
 MARKER = "scenario.resolved.yaml"  # every run folder has it: a folder with it may be replaced as a whole
@@ -87,7 +105,8 @@ class RunFolder:
     def __init__(self, dest: Path):
         self.dest = Path(dest)
         self.dest.parent.mkdir(parents=True, exist_ok=True)
-        self.path = Path(tempfile.mkdtemp(prefix=f".{self.dest.name}.tmp-{os.getpid()}-", dir=self.dest.parent))
+        self.path = Path(tempfile.mkdtemp(prefix=f".{short(self.dest.name, 40)}.tmp-{os.getpid()}-",
+                                          dir=self.dest.parent))
         os.chmod(self.path, 0o777 & ~umask())  # as a plain mkdir would have created it
 
     def write(self, files: dict[str, bytes]) -> None:
@@ -132,7 +151,7 @@ def _visible_sibling(dest: Path) -> Path:
     """A new name beside dest for a run that could not replace it: NAME.incomplete-YYYYmmdd-HHMMSS[-n]."""
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     for n in range(1000):
-        path = dest.with_name(f"{dest.name}.incomplete-{stamp}" + (f"-{n}" if n else ""))
+        path = dest.with_name(f"{short(dest.name, 40)}.incomplete-{stamp}" + (f"-{n}" if n else ""))
         if not (path.exists() or path.is_symlink()):
             return path
     raise FileExistsError(f"no free name beside {dest}")
@@ -159,7 +178,8 @@ def _exchange(a: Path, b: Path) -> bool:
 def run_lock(dest: Path, wait: bool = False, on_wait=None):
     """The lock that keeps a second `usvx run` out of dest: .<name>.lock beside it, removed on release."""
     dest.parent.mkdir(parents=True, exist_ok=True)
-    return folder_lock(dest.parent / f".{dest.name}.lock", "usvx run", wait=wait, on_wait=on_wait, remove=True)
+    return folder_lock(dest.parent / f".{short(dest.name, 40)}.lock", "usvx run", wait=wait, on_wait=on_wait,
+                       remove=True)
 
 
 _LEFT = re.compile(r"^\.(?P<name>.+)\.(?P<kind>tmp|old)-(?P<pid>\d+)-[^/]*$")
@@ -175,7 +195,7 @@ def tidy(dest: Path) -> list[str]:
         return said
     for p in sorted(dest.parent.iterdir()):
         m = _LEFT.match(p.name)
-        if not m or m["name"] != dest.name or not p.is_dir() or p.is_symlink() or pid_alive(int(m["pid"])):
+        if not m or m["name"] != short(dest.name, 40) or not p.is_dir() or p.is_symlink() or pid_alive(int(m["pid"])):
             continue
         if m["kind"] == "old" or sorted(q.name for q in p.iterdir()) in ([], [MARKER]):
             shutil.rmtree(p, ignore_errors=True)
