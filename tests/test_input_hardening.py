@@ -455,3 +455,25 @@ def test_build_checks_the_grid_size_before_allocating_even_without_the_schema(pa
     with pytest.raises(FieldError, match="time grid would have 4e\\+11 points") as err:
         build(sc)
     assert err.value.field == "mpc.dt"
+
+
+def test_an_fmu_path_that_is_a_fifo_a_device_or_a_link_loop_says_what_it_is(tmp_path):
+    """They were all 'file not found'."""
+    import os
+
+    from usvx.errors import FieldError
+    from usvx.fmi.session import read
+
+    fifo, loop, dangling = tmp_path / "p.fmu", tmp_path / "loop.fmu", tmp_path / "gone.fmu"
+    os.mkfifo(fifo)
+    loop.symlink_to(loop)
+    dangling.symlink_to(tmp_path / "nothing.fmu")
+    cases = [(fifo, "is a FIFO"), (loop, "cannot be read (Too many levels of symbolic links)"),
+             (dangling, "file not found (a symbolic link to nothing)")]
+    if Path("/dev/null").exists():
+        cases.append((Path("/dev/null"), "is a device"))
+    for path, said in cases:
+        with pytest.raises(FieldError) as err:
+            read(path)
+        assert err.value.field == "plant.fmu" and str(err.value) == f"{path}: {said}" + (
+            "; an FMU is a .fmu file (a zip archive)" if said.startswith("is a") else "")

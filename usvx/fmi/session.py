@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import re
 import shutil
+import stat
 import tempfile
 import weakref
 import zipfile
@@ -120,10 +121,19 @@ def read(path: Path, field: str = "plant.fmu", runnable: bool = True):
     from fmpy import read_model_description
 
     path = Path(path)
-    if path.is_dir():
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        raise FieldError(field, f"{path}: file not found" + (" (a symbolic link to nothing)" if path.is_symlink()
+                                                              else "")) from None
+    except OSError as err:  # a symlink loop, a name too long, a folder without permission
+        raise FieldError(field, f"{path}: cannot be read ({err.strerror or err})") from None
+    if stat.S_ISDIR(mode):
         raise FieldError(field, f"{path}: is a directory; an FMU is a .fmu file (a zip archive), give its path")
-    if not path.is_file():
-        raise FieldError(field, f"{path}: file not found")
+    if not stat.S_ISREG(mode):
+        kind = "a FIFO" if stat.S_ISFIFO(mode) else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else \
+            "not a regular file"
+        raise FieldError(field, f"{path}: is {kind}; an FMU is a .fmu file (a zip archive)")
     if not zipfile.is_zipfile(path):
         raise FieldError(field, f"{path}: not an FMU (not a zip archive)")
     check_archive(path, field)
