@@ -511,3 +511,19 @@ def test_an_fmu_whose_pose_runs_away_ends_the_run_naming_its_output(fmus, tmp_pa
     m = json.loads((out / "metrics.json").read_text())
     assert m["completed"] is False and max(m["max_abs_error"]) < 1e3
     assert r["left"] == [] and r["tmp"] == []
+
+
+def test_what_an_isolated_fmu_writes_into_its_working_folder_never_reaches_the_users(fmus, tmp_path):
+    """The child runs in a scratch folder of its own, removed with it (it once ran in the user's
+    current folder, so an FMU's log file landed there)."""
+    code = '{ FILE *f = fopen("written-by-the-fmu.txt", "a"); if (f) { fputs("x", f); fclose(f); } }'  # stdio.h: in
+    bad = _build_fmu(fmus["good"], code, tmp_path / "writer.fmu")
+    work = tmp_path / "cwd"
+    work.mkdir()
+    path = _scenario(tmp_path / "writer.yaml", bad, "writer", tmp_path / "out")
+    env = dict(os.environ, TMPDIR=str(tmp_path / "tmp"), MPLBACKEND="Agg")
+    (tmp_path / "tmp").mkdir()
+    p = subprocess.run(_usvx() + ["run", str(path), "-q"], capture_output=True, text=True, env=env, cwd=work,
+                       timeout=240)
+    assert p.returncode == 0, p.stderr
+    assert list(work.iterdir()) == [] and list((tmp_path / "tmp").iterdir()) == []

@@ -128,8 +128,7 @@ class IsolatedSession:
             else:
                 from .system import write_resolved
 
-                (root / "tmp").mkdir()
-                opening = ("open_system", str(self.path), str(write_resolved(system, root / "fmu")),
+                opening = ("open_system", str(self.path.resolve()), str(write_resolved(system, root / "fmu")),
                            str(root / "progress"))
             with open(root / "progress", "w+b") as f:  # the time of the child's current step, float64
                 f.write(bytes(8))
@@ -140,8 +139,9 @@ class IsolatedSession:
             to_parent, from_child = os.pipe()
             self._state["rx"] = Connection(to_parent, writable=False)
             env = dict(os.environ)
-            if system is not None:
-                env["TMPDIR"] = str(root / "tmp")  # libcosim unpacks the FMUs there: removed with the folder
+            (root / "work").mkdir()  # the child's working folder: what an FMU writes there goes with the folder
+            (root / "tmp").mkdir(exist_ok=True)
+            env["TMPDIR"] = str(root / "tmp")  # libcosim unpacks the FMUs there; an FMU's own temporary files
             package = str(Path(__file__).resolve().parents[2])  # the folder holding the usvx package
             env["PYTHONPATH"] = package + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
             try:
@@ -152,7 +152,8 @@ class IsolatedSession:
             try:
                 self._state["proc"] = subprocess.Popen(
                     [sys.executable, "-m", "usvx.fmi.isolated", str(to_child), str(from_child), str(os.getpid())],
-                    pass_fds=(to_child, from_child), stdin=subprocess.DEVNULL, stdout=out, env=env)
+                    pass_fds=(to_child, from_child), stdin=subprocess.DEVNULL, stdout=out, env=env,
+                    cwd=root / "work")
             finally:  # the child's ends: closed here, so that its death is seen as end of file
                 os.close(to_child)
                 os.close(from_child)
