@@ -37,6 +37,8 @@ _INT_TAG = "tag:yaml.org,2002:int"
 MAX_FILE_MB = 10.0  # default size limit of a YAML file, MB (10^6 bytes); USVX_MAX_FILE_MB overrides it
 MAX_DEPTH = 100  # lists and mappings inside each other, aliases included
 MAX_INT_DIGITS = 30  # digits of an integer literal
+# a scenario's or a sweep's name, a folder name usvx writes: no path separators, no leading '.', never '.' or '..'
+NAME_PATTERN = r"^[A-Za-z0-9_-][A-Za-z0-9_.-]*$"
 MAX_ITEMS = 100_000  # entries of one list or mapping (a sweep has at most 100 000 points)
 MAX_EXPANDED = 5_000_000  # values of a document with its aliases expanded (a 10 MB file has fewer)
 

@@ -16,15 +16,19 @@ before anything is built: the time grid (MAX_GRID_POINTS) and a random disturban
 from __future__ import annotations
 
 import math
+import os
 import re
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
 import numpy as np
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag, field_validator, model_validator
+from pydantic import (BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag, ValidationError, field_validator,
+                      model_validator)
 from pydantic_core import PydanticCustomError
 
-from .loader import LineMap, field_error, load_yaml, validate
+from ..errors import FieldError, InputError
+from .loader import NAME_PATTERN, LineMap, field_error, load_yaml, validate
+from .sweep import SweepFile
 
 # Ranges that keep every computation finite (documented in the fields' descriptions)
 POSITION_MAX = 1e8  # |x|, |y|, |psi| of poses, centres, waypoints [m, rad]; also angles [rad]
@@ -599,10 +603,6 @@ class Calibration(Strict):
 
     @model_validator(mode="after")
     def _check(self):
-        from pydantic import ValidationError
-
-        from .sweep import SweepFile
-
         try:
             SweepFile.model_validate({"base": "scenario", "repeat": max(self.repeat, 2) if not (self.axes or self.random)
                                       else self.repeat, "seed": self.seed, "random": self.random, "axes": self.axes,
@@ -618,9 +618,6 @@ class Output(Strict):
     csv: bool = Field(default=False, description="Also write timeseries.csv.")
     plots: bool = Field(default=True, description="Draw the figures into DIR/plots.")
 
-
-# a folder name under output.dir's parent: no path separators, no leading '.', so never '.' or '..'
-NAME_PATTERN = r"^[A-Za-z0-9_-][A-Za-z0-9_.-]*$"
 
 
 def _random_terms(spec, field: str):
@@ -707,16 +704,12 @@ def with_paths_from(sc: Scenario, folder) -> Scenario:
 def _expand(value: str) -> str:
     """${NAME} -> the environment variable NAME (FieldError naming plant.fmu_dir if it is not set);
     ${NAME:-default} -> NAME if set and not empty, else default."""
-    import os
-
     def sub(m):
         name, default = m.group(1), m.group(3)
         if os.environ.get(name):
             return os.environ[name]
         if default is not None:
             return default
-        from ..errors import FieldError
-
         raise FieldError("plant.fmu_dir", f"{value}: the environment variable {name} is not set")
 
     return re.sub(r"\$\{([A-Za-z_][A-Za-z0-9_]*)(:-([^}]*))?\}", sub, value)
@@ -724,8 +717,6 @@ def _expand(value: str) -> str:
 
 def load_scenario(path) -> tuple[Scenario, LineMap]:
     """Read, validate and resolve a scenario file; InputError (file, line, field) on bad input."""
-    from ..errors import FieldError, InputError
-
     data, lines = load_yaml(path)
     try:
         return with_paths_from(validate(path, Scenario, data, lines), Path(path).parent), lines

@@ -19,8 +19,7 @@ import numpy as np
 from pydantic import (AfterValidator, BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag, field_validator,
                       model_validator)
 
-from .loader import field_error
-from .scenario import NAME_PATTERN
+from .loader import NAME_PATTERN, field_error
 
 
 
