@@ -44,9 +44,9 @@ def test_numerics_import_nothing_from_the_file_format_io_or_cli(layer):
 
 def test_the_import_check_sees_relative_and_nested_imports():
     """The checker itself: relative imports of the schema from control/, at any depth, are found."""
-    source = "from ..spec.scenario import Scenario\ndef f():\n    from ..io import columns\n"
+    source = "from ..spec.scenario import Scenario\ndef f():\n    from ..experiment import columns\n"
     names = _imports(PACKAGE / "control" / "mpc.py", source)
-    assert {"usvx.spec.scenario", "usvx.io.columns"} <= names
+    assert {"usvx.spec.scenario", "usvx.experiment.columns"} <= names
     assert "usvx.control.qp" in _imports(PACKAGE / "control" / "mpc.py")
 
 

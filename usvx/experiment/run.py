@@ -15,7 +15,7 @@ import pandas as pd
 
 from ..control.controller import InfeasibleStart
 from ..errors import STOP_EXIT, Stopped
-from ..io.columns import COLUMNS, timeseries
+from .columns import COLUMNS, timeseries
 from .build import Experiment
 
 

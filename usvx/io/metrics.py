@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..experiment import Experiment, RunResult
-from .columns import columns
+from ..experiment.columns import columns
 
 TOL = 1e-9
 
