@@ -18,7 +18,7 @@ from typing import Optional
 
 import typer
 
-from .errors import FieldError, InputError, UsvxError, stop_exit_code, stop_on_signals
+from .errors import STOP_EXIT, FieldError, InputError, UsvxError, stop_exit_code, stop_on_signals
 
 # The schema (pydantic, numpy, yaml) and everything heavier (casadi, scipy, pandas, matplotlib, dask,
 # fmpy, libcosimpy) are imported by the commands that use them, so `usvx --help` starts fast.
@@ -46,7 +46,7 @@ def load_yaml(path):
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   context_settings={"help_option_names": ["-h", "--help"]},
                   help="Tube MPC experiments for unmanned surface vessels.")
-_DEBUG = {"on": False}
+_PROCESS = {"debug": False, "console": False}  # --debug given; run as the console script (main)
 
 
 def _version(value: bool):
@@ -64,11 +64,11 @@ def _options(
     version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
 ):
     """Tube MPC experiments for unmanned surface vessels."""
-    _DEBUG["on"] = debug
+    _PROCESS["debug"] = debug
 
 
 def _debugging() -> bool:
-    return _DEBUG["on"] or os.environ.get("USVX_DEBUG", "").strip().lower() not in ("", "0", "false", "no")
+    return _PROCESS["debug"] or os.environ.get("USVX_DEBUG", "").strip().lower() not in ("", "0", "false", "no")
 
 
 def _message(err: UsvxError) -> str:
@@ -122,6 +122,7 @@ def _handled():
 def main() -> None:
     """The console script: the app, and a Ctrl-C that lands before any command runs (while Python
     imports, or typer parses) ends quietly with 130 instead of a traceback."""
+    _PROCESS["console"] = True
     try:
         app()
     except KeyboardInterrupt:
@@ -143,10 +144,10 @@ def command(name: str | None = None):
 
 
 def _fail(message: str, code: int = 2):
-    if code in (129, 130, 143):  # stopped, what was computed is safe: a further Ctrl-C must not end us by the signal
-        from .io.runner import ignore_sigint
+    if code in STOP_EXIT.values() and _PROCESS["console"]:  # stopped, what was computed is safe and said:
+        import signal  # a further Ctrl-C must not end the process by the signal (the console script only)
 
-        ignore_sigint()
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     typer.echo(f"error: {message}", err=True)
     raise typer.Exit(code)
 

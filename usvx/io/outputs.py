@@ -135,16 +135,22 @@ class RunFolder:
     def keep(self) -> Path | None:
         """After a failure: move what was written to dest if nothing is there, else beside it under
         a visible name (returned); an earlier run at dest stays as it was. None if nothing but the
-        resolved scenario was written (the folder is removed)."""
-        with signals_deferred():
-            if not self.path.exists():
-                return None
-            if sorted(p.name for p in self.path.iterdir()) in ([], [MARKER]):
-                shutil.rmtree(self.path, ignore_errors=True)
-                return None
-            target = self.dest if not (self.dest.exists() or self.dest.is_symlink()) else _visible_sibling(self.dest)
-            os.rename(self.path, target)
-            return target
+        resolved scenario was written (the folder is removed). Idempotent: a stop signal held back
+        meanwhile and raised as the block ends leaves the answer for the next call."""
+        if not hasattr(self, "kept"):
+            with signals_deferred():
+                self.kept = self._keep()
+        return self.kept
+
+    def _keep(self) -> Path | None:
+        if not self.path.exists():
+            return None
+        if sorted(p.name for p in self.path.iterdir()) in ([], [MARKER]):
+            shutil.rmtree(self.path, ignore_errors=True)
+            return None
+        target = self.dest if not (self.dest.exists() or self.dest.is_symlink()) else _visible_sibling(self.dest)
+        os.rename(self.path, target)
+        return target
 
 
 def _visible_sibling(dest: Path) -> Path:

@@ -2,7 +2,6 @@
 by `usvx run` and sweeps."""
 from __future__ import annotations
 
-import signal
 from pathlib import Path
 
 from .. import experiment
@@ -41,21 +40,17 @@ def run_and_write(exp: experiment.Experiment, dest: Path, csv: bool = False):
         folder.write(outputs.run_files(exp.scenario, res.timeseries, m, csv))
         folder.commit()
     except BaseException as err:
-        if isinstance(err, KeyboardInterrupt):
-            ignore_sigint()  # stopping already: a further Ctrl-C must not cut short the keeping below
         exp.close()
-        raise NotSaved(err, Path(dest), folder.keep()) from err
+        while True:  # a further stop signal must not cut the keeping short: it is quick, and then said
+            try:
+                kept = folder.keep()
+                break
+            except KeyboardInterrupt:
+                continue
+        raise NotSaved(err, Path(dest), kept) from err
     if res.interrupted:
         raise Stopped(res.stopped_by or "SIGINT")
     return m, res
-
-
-def ignore_sigint() -> None:
-    """Ignore SIGINT from now on (this process is ending; only the main thread can set it)."""
-    try:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-    except ValueError:
-        pass
 
 
 def draw_plots(exp: experiment.Experiment, res, dest: Path) -> list[Path]:
