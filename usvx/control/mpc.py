@@ -34,6 +34,8 @@ from .tube import TubeDesign, support_sym
 
 NX = NU = 3
 BIG = 1e9  # stands in for an absent bound
+EMPTY_TOL = 1e-12  # a bound pair crossed by more than this: the QP is infeasible as posed
+VIOLATION_TOL = 1e-6  # the largest constraint violation of an accepted plan (units of the bounded variable)
 
 
 @dataclass(frozen=True)
@@ -161,10 +163,11 @@ def terminal_bounds(nb: Numbers, lbx: list, ubx: list):
 
 
 def plan_status(x: np.ndarray, viol: float, empty: float) -> str:
-    """'ok' when x is finite and satisfies every constraint to 1e-6; 'infeasible' for crossed bounds."""
-    if float(empty) > 1e-12:
+    """'ok' when x is finite and satisfies every constraint to VIOLATION_TOL; 'infeasible' for bounds crossed by
+    more than EMPTY_TOL."""
+    if float(empty) > EMPTY_TOL:
         return "infeasible"
-    return "ok" if np.all(np.isfinite(x)) and float(viol) <= 1e-6 else "failed"
+    return "ok" if np.all(np.isfinite(x)) and float(viol) <= VIOLATION_TOL else "failed"
 
 
 class TubeMpc:
@@ -208,7 +211,7 @@ class TubeMpc:
     def solve(self, e: np.ndarray, window: np.ndarray) -> Plan:
         """Solve at one sample: e the current error (3,), window (2N+1, 4).
 
-        Status 'ok' when the returned point is finite and satisfies every constraint to 1e-6
+        Status 'ok' when the returned point is finite and satisfies every constraint to VIOLATION_TOL
         (checked here, whatever the solver says); else 'infeasible' (crossed bounds) or 'failed'.
         """
         t0 = time.perf_counter()
@@ -321,7 +324,7 @@ def _graphs(pb: MpcProblem) -> tuple[ca.Function, ca.Function]:
     data = ca.Function("tube_mpc_data", [e, ref, p], [A, lb, ca.fmax(lb, ub), empty],
                        ["e", "ref", "p"], ["A", "lbx", "ubx", "empty"])
     zero = ca.logic_and(ca.mmax(lb) <= 0, ca.mmin(ca.fmax(lb, ub)) >= 0)
-    zero = ca.Function("tube_mpc_zero_feasible", [e, ref, p], [ca.logic_and(zero, empty <= 1e-12)],
+    zero = ca.Function("tube_mpc_zero_feasible", [e, ref, p], [ca.logic_and(zero, empty <= EMPTY_TOL)],
                        ["e", "ref", "p"], ["zero"])
     return data, zero
 

@@ -12,7 +12,8 @@ in the shooting constraints, so Gauss-Newton SQP is exact Newton on the Lagrangi
 constraints' curvature: each iteration linearizes e_{k+1} = F_k(e_k, omega_k) at the current
 iterate and solves the QP with the same solver plugins as the tube MPC. The iterate is warm-started
 from the previous solution shifted by one interval; a fixed number of iterations runs in one
-CasADi Function, and the plan is accepted when its nonlinear shooting defect is below 1e-6.
+CasADi Function (COLD_ROUNDS times from a cold start), and the plan is accepted when its nonlinear shooting
+defect is below DEFECT_TOL.
 """
 from __future__ import annotations
 
@@ -27,6 +28,7 @@ from . import qp as qp_factory
 from .mpc import NU, NX, MpcProblem, Numbers, Plan, hessian, input_bounds_sym, plan_status, terminal_bounds, window_width
 
 DEFECT_TOL = 1e-6  # m, m, rad: the largest shooting defect of an accepted plan
+COLD_ROUNDS = 3  # calls of the SQP Function from a cold start (no shifted plan to start from); warm: 1
 
 
 def shooting_function(dt: float) -> ca.Function:
@@ -111,14 +113,14 @@ class Nmpc:
         return x, 0.5 * float(ca.bilin(ca.DM(self.H), x, x)), viol, empty, defect
 
     def solve(self, e: np.ndarray, window: np.ndarray) -> Plan:
-        """One sample: e (3,), window (2N+1, 4). Status 'ok' when the plan meets every bound to 1e-6 and
+        """One sample: e (3,), window (2N+1, 4). Status 'ok' when the plan meets every bound to VIOLATION_TOL and
         its nonlinear shooting defect is below DEFECT_TOL; else 'failed' (or 'infeasible')."""
         t0 = time.perf_counter()
         N = self.problem.horizon
         cold = self._guess is None
         x = np.zeros(self.nv) if cold else self._guess
         x[:NX] = e
-        for _ in range(3 if cold else 1):  # a cold start gets more iterations
+        for _ in range(COLD_ROUNDS if cold else 1):  # a cold start gets more iterations
             x, cost, viol, empty, defect = self._iterate(e, window.T, x)
         x = np.asarray(x).ravel()
         status = plan_status(x, viol, empty)
