@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .kinds import KINDS
 from .linearization import K_matrix
 from .mpc import Plan, TubeMpc
 from .nmpc import Nmpc
@@ -28,9 +29,9 @@ class Decision:
 class Controller:
     """Receding-horizon logic around a TubeMpc: the feasible fallback of Theorem 1.
 
-    kind: 'tube' | 'offset_free' | 'nominal' | 'nmpc' | 'feedback'. If a QP fails, the shifted previous plan is applied
-    (its omega_bar beyond the horizon is the terminal law K(t) e_bar), starting from the
-    nominal state e_bar*(t_k) that the simulator carried over from the last interval.
+    kind: a key of usvx.control.kinds.KINDS; mpc None: no MPC (e_bar = omega_bar = 0). If a QP fails, the shifted
+    previous plan is applied (its omega_bar beyond the horizon is the terminal law K(t) e_bar), starting from the
+    nominal state e_bar*(t_k) that the simulator carried over from the last interval (a kind without a tube: from e).
     """
 
     kind: str
@@ -40,7 +41,7 @@ class Controller:
     _shift: int = 0
 
     def decide(self, e: np.ndarray, window: np.ndarray, e_bar_carried: np.ndarray | None) -> Decision:
-        if self.kind == "feedback" or self.mpc is None:
+        if self.mpc is None:
             return Decision(np.zeros(3), np.zeros(3), "feedback", np.nan, 0.0)
         plan = self.mpc.solve(e, window)
         if plan.status == "ok":
@@ -51,7 +52,7 @@ class Controller:
             raise InfeasibleStart(f"the first MPC problem is {reason}")
         self._shift += 1
         N = self.mpc.problem.horizon
-        e_bar0 = e_bar_carried if self.kind in ("tube", "offset_free") else e
+        e_bar0 = e_bar_carried if KINDS[self.kind].tube else e
         if self._shift < N:
             omega = self._plan.omega_bar[self._shift]
         else:

@@ -15,8 +15,8 @@ import numpy as np
 
 from ..control import qp as qp_solvers, reference, terminal, tube as tube_stage
 from ..control.controller import Controller
-from ..control.mpc import MpcProblem, TubeMpc
-from ..control.nmpc import Nmpc
+from ..control.kinds import KINDS
+from ..control.mpc import MpcProblem
 from ..control.observer import Observer
 from ..control.velocity_loop import VelocityLoopDesign
 from ..errors import FieldError
@@ -42,8 +42,8 @@ class Experiment:
     plant: Plant
     n_steps: int
     checks: list[terminal.Check] = field(default_factory=list)
-    observer: Observer | None = None  # offset_free only
-    w_tilde_bound: np.ndarray | None = None  # offset_free: the a priori bound on |d - d_hat| per axis
+    observer: Observer | None = None  # kinds with an observer (offset_free) only
+    w_tilde_bound: np.ndarray | None = None  # with an observer: the a priori bound on |d - d_hat| per axis
     qp_solver: str = "daqp"  # the QP plugin the MPC was built with
 
     @property
@@ -107,24 +107,23 @@ def build(sc: Scenario, solver: str | None = None) -> Experiment:
     d = numeric("disturbance", "the disturbance on the time grid", disturbance.evaluate, t)
     Lambda = np.asarray(sc.gains.Lambda, float)
     error_max = np.asarray(sc.constraints.error_max, float)
-    kind = sc.controller.kind
-    is_tube = kind in ("tube", "offset_free")
-    offset_free = kind == "offset_free"
+    kind = KINDS[sc.controller.kind]
+    is_tube, observed = kind.tube, kind.observer
 
     observer = w_tilde = compensation = None
     d_bound = disturbance.bound()
-    if offset_free:  # the tube is sized for the estimation error, not for d (docs/method.md section 5.6)
+    if observed:  # the tube is sized for the estimation error, not for d (docs/method.md section 5.6)
         observer, w_tilde, compensation = numeric("observer.bandwidth", "the observer's error bound", _observer, sc,
                                                   disturbance)
         d_bound = (w_tilde, float(np.linalg.norm(w_tilde)))
     if sc.tube.w_max == "auto":
         speed = float(np.linalg.norm(ref.nu_bar[:, :2], axis=1).max())
-        extra = float(np.linalg.norm(compensation[:2])) if offset_free else 0.0
+        extra = float(np.linalg.norm(compensation[:2])) if observed else 0.0
         try:
             tube = numeric("tube.w_max", "sizing the tube ('auto')", tube_stage.auto, sc.tube.shape, Lambda, d_bound,
                            speed, eta0 - ref.eta_bar[0], error_max, sc.tube.auto_margin, sc.tube.epsilon, extra)
         except FieldError as err:
-            if not offset_free:
+            if not observed:
                 raise
             raise FieldError("observer.rate_bound", f"{err} The tube is sized for the observer's estimation-error "
                              f"bound {np.round(w_tilde, 4).tolist()}, from observer.rate_bound and the disturbance "
@@ -134,7 +133,7 @@ def build(sc: Scenario, solver: str | None = None) -> Experiment:
         tube = numeric("tube.w_max", "sizing the tube", tube_stage.design, sc.tube.shape, Lambda, w_axes, w_norm,
                        sc.tube.epsilon)
     if is_tube:
-        checks.tube_fits(tube, error_max, "observer.rate_bound" if offset_free and sc.tube.w_max == "auto"
+        checks.tube_fits(tube, error_max, "observer.rate_bound" if observed and sc.tube.w_max == "auto"
                          else "tube.w_max")
     c = sc.constraints
     vmin, vmax = np.asarray(c.velocity_min, float), np.asarray(c.velocity_max, float)
@@ -161,13 +160,7 @@ def build(sc: Scenario, solver: str | None = None) -> Experiment:
                     terminal.check, P, Q, R, Lambda, sc.gains.terminal_level, ref3, m.dt, m.discretization,
                     problem.state_bound, lo, hi)
     solver = qp_solvers.resolve(solver or m.qp_solver, m.horizon)
-    if kind == "feedback":
-        mpc = None
-    elif kind == "nmpc":
-        mpc = Nmpc(problem, solver, m.nmpc_iterations)
-    else:
-        mpc = TubeMpc(problem, solver)
-    controller = Controller(kind, mpc, Lambda)
+    controller = Controller(sc.controller.kind, kind.make_mpc(problem, solver, m.nmpc_iterations), Lambda)
     return Experiment(sc, t, ref, d, tube, problem, P, controller, make_plant(sc, Lambda, observer), n_steps, found,
                       observer, w_tilde, solver)
 
@@ -224,8 +217,8 @@ def make_plant(sc: Scenario, Lambda, observer: Observer | None = None, identify:
 
         return BuiltinPlant(Lambda, m.dt, S, observer, sc.vessel.initial_pose)
     if observer is not None:
-        raise FieldError("controller.kind", "offset_free runs on the built-in plant only (plant.kind: builtin): the "
-                         "FMU plant does not integrate the disturbance observer yet")
+        raise FieldError("controller.kind", f"{sc.controller.kind} runs on the built-in plant only (plant.kind: "
+                         "builtin): the FMU plant does not integrate the disturbance observer yet")
     from ..plant.fmu import FmuPlant
 
     options = sc.plant.model_dump(exclude={"kind", "fmu", "structure", "fmu_dir", "velocity_loop"})

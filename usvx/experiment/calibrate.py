@@ -18,6 +18,7 @@ from typing import Callable
 
 import numpy as np
 
+from ..control.kinds import KINDS, named
 from ..errors import InputError
 from ..spec.scenario import Scenario
 
@@ -39,7 +40,7 @@ class Calibration:
     """The result: the calibrated tube.w_max, the rounds, and whether the last round stayed within it."""
 
     w_max: object  # a 3-list (box) or a number (ball)
-    signal: str  # 'w' or 'w_tilde' (offset_free)
+    signal: str  # 'w' or 'w_tilde' (a kind with an observer: offset_free)
     margin: float
     runs: list[str]  # the runs' labels (seeds and drawn values)
     seeds: list  # each run's seed (None: no seed)
@@ -94,13 +95,14 @@ def calibrate(sc: Scenario, data: dict, path: str | Path = "scenario", workers: 
     if sc.calibration is None:
         raise InputError(f"{path}: calibration: missing: `usvx calibrate` needs a calibration section naming "
                          "the runs (repeat, seed, random, axes) and the margin")
-    if sc.controller.kind not in ("tube", "offset_free"):
-        raise InputError(f"{path}: controller.kind: {sc.controller.kind} has no tube to calibrate (tube or "
-                         "offset_free)")
+    kind = KINDS[sc.controller.kind]
+    if not kind.tube:
+        raise InputError(f"{path}: controller.kind: {sc.controller.kind} has no tube to calibrate "
+                         f"({' or '.join(named(tube=True))})")
     cal = sc.calibration
     resolved = sc.model_dump(mode="json")  # the paths resolved: the points run from anywhere
     points = calibration_points(resolved, path)
-    signal = "w_tilde" if sc.controller.kind == "offset_free" else "w"
+    signal = "w_tilde" if kind.observer else "w"  # an observer's tube is sized for w - d_hat
     shape = sc.tube.shape
     w_max = sc.tube.w_max
     rounds: list[Round] = []

@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 
 from ..control.controller import InfeasibleStart
+from ..control.kinds import KINDS
 from ..errors import STOP_EXIT, Stopped
 from ..io.columns import COLUMNS, timeseries
 from .build import Experiment
@@ -65,7 +66,7 @@ def run(exp: Experiment) -> RunResult:
     """Simulate the closed loop; the plant is released at the end, on every path."""
     sc, S, n_steps = exp.scenario, exp.substeps, exp.n_steps
     pb = exp.problem
-    anc = 0.0 if sc.controller.kind in ("nominal", "nmpc") else 1.0  # these hold omega_bar over the interval
+    anc = 1.0 if KINDS[sc.controller.kind].ancillary else 0.0  # else omega_bar is held over the interval
     eta = np.asarray(sc.vessel.initial_pose, float).copy()
     carried = None
     rows = {k: np.full((n_steps + 1, 3), np.nan) for k in COLUMNS}

@@ -24,6 +24,7 @@ import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag, field_validator, model_validator
 from pydantic_core import PydanticCustomError
 
+from ..control.kinds import KINDS, described
 from .loader import LineMap, field_error, load_yaml, validate
 
 # Ranges that keep every computation finite (documented in the fields' descriptions)
@@ -406,13 +407,7 @@ class Mpc(Strict):
 
 
 class Controller(Strict):
-    kind: Literal["tube", "offset_free", "nominal", "nmpc", "feedback"] = Field(
-        default="tube",
-        description="'tube': the paper's tube MPC; 'offset_free': the tube MPC with a disturbance observer whose "
-        "estimate the ancillary law cancels (section `observer`); 'nominal': the same LTV MPC with e_bar_0 = e, no "
-        "tightening, omega_bar held over each interval; 'nmpc': nonlinear MPC of the kinematic model, same cost and "
-        "constraints, by SQP (mpc.nmpc_iterations) on mpc.qp_solver; 'feedback': the ancillary law omega = K(t) e alone.",
-    )
+    kind: Literal[tuple(KINDS)] = Field(default="tube", description=described())
 
 
 BandwidthVec = Union[num(gt=0, le=WN_MAX), _vec(3, gt=0, le=WN_MAX)]

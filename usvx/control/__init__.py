@@ -1,0 +1,1 @@
+"""The numerics of stages 1-4 (docs/method.md sections 2-5): reference, linearization, tube, MPC, controller."""
