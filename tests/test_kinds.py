@@ -2,10 +2,13 @@
 place that says what a kind is made of:
 
 - the schema allows exactly its keys, in its order;
-- build and run follow each row (tube, ancillary law, observer, MPC class).
+- build, run and the exporter follow each row (tube, ancillary law, observer, MPC class, export);
+- the controller FMU's C takes the kind's flags and plan_status's tolerances from a header generated
+  from the Python constants, and holds no copy of them.
 """
 from __future__ import annotations
 
+import re
 import typing
 
 import pytest
@@ -13,6 +16,11 @@ import pytest
 from conftest import variant
 from usvx import experiment
 from usvx.control.kinds import KINDS, Kind, described
+from usvx.control.mpc import EMPTY_TOL, VIOLATION_TOL
+from usvx.control.nmpc import COLD_ROUNDS, DEFECT_TOL, Nmpc
+from usvx.errors import FieldError
+from usvx.fmi.controller import check_exportable, kind_header
+from usvx.fmi.export import TEMPLATES
 from usvx.spec.scenario import Controller, Scenario
 
 
@@ -44,8 +52,42 @@ def test_build_and_run_follow_the_kinds_row(paper, name):
     assert held != row.ancillary  # without the ancillary law omega is omega_bar at every sample
 
 
+@pytest.mark.parametrize("name", list(KINDS))
+def test_what_the_fmu_holds_follows_the_kinds_row(paper, name):
+    if KINDS[name].exportable:
+        check_exportable(_short(paper, name))
+    else:
+        with pytest.raises(FieldError, match=f"'{name}' cannot be exported .*{name} {KINDS[name].not_exported}"):
+            check_exportable(_short(paper, name))
+
+
 def test_a_kind_that_cannot_be_exported_says_why():
     with pytest.raises(ValueError):
         Kind("x", tube=False, ancillary=True, observer=False, mpc=None, exportable=False)
     with pytest.raises(ValueError):
         Kind("x", tube=False, ancillary=True, observer=False, mpc=None, exportable=True, not_exported="why")
+
+
+def _defines(text: str) -> dict[str, str]:
+    return dict(re.findall(r"^#define (UC_\w+) (\S+)$", text, flags=re.M))
+
+
+@pytest.mark.parametrize("name", [n for n, k in KINDS.items() if k.exportable])
+def test_the_generated_header_holds_the_python_constants(name):
+    row, defines = KINDS[name], _defines(kind_header(name))
+    assert float(defines["UC_EMPTY_TOL"]) == EMPTY_TOL
+    assert float(defines["UC_VIOLATION_TOL"]) == VIOLATION_TOL
+    assert float(defines["UC_DEFECT_TOL"]) == DEFECT_TOL
+    assert int(defines["UC_COLD_ROUNDS"]) == COLD_ROUNDS
+    assert int(defines["UC_TUBE"]) == row.tube
+    assert float(defines["UC_ANCILLARY"]) == float(row.ancillary)
+    assert int(defines["UC_NMPC"]) == (row.mpc is Nmpc)
+
+
+def test_the_controller_c_uses_the_generated_header_and_copies_none_of_it():
+    source = "\n".join((TEMPLATES / f).read_text() for f in ("usvx_controller.c", "usvx_controller.h"))
+    source = re.sub(r"/\*.*?\*/|//[^\n]*", "", source, flags=re.S)  # the code, without its comments
+    assert '#include "usvx_kind.h"' in source
+    for macro in _defines(kind_header("tube")):
+        assert re.search(rf"\b{macro}\b", source), f"the C does not use {macro}"
+        assert not re.search(rf"#define {macro}\b", source), f"the C defines {macro} itself"

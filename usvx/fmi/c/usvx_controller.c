@@ -104,9 +104,9 @@ static int decide(UsvxModel *m, long k) {
         for (c = 0; c <= 2 * UC_N; c++)
             for (j = 0; j < 4; j++) window[4 * c + j] = usvx_reference[j0 + c * UC_S][2 + j];
 #if UC_NMPC
-        {   /* usvx.control.nmpc.Nmpc.solve: SQP from the shifted last plan (3 rounds from a cold start) */
+        {   /* usvx.control.nmpc.Nmpc.solve: SQP from the shifted last plan (UC_COLD_ROUNDS from a cold start) */
             double x0[UC_NV], defect = NAN;
-            int round, rounds = (p->valid && p->has_guess) ? 1 : 3;
+            int round, rounds = (p->valid && p->has_guess) ? 1 : UC_COLD_ROUNDS;
             if (rounds == 1) memcpy(x0, p->guess, sizeof(x0)); else memset(x0, 0, sizeof(x0));
             memcpy(x0, e, 3 * sizeof(double));
             clock_gettime(CLOCK_MONOTONIC, &t0);
@@ -135,7 +135,7 @@ static int decide(UsvxModel *m, long k) {
         }
 #endif
         m->out[UC_OUT_SOLVE] = (double)(t1.tv_sec - t0.tv_sec) + 1e-9 * (double)(t1.tv_nsec - t0.tv_nsec);
-        ok = flag == 0 && !(empty > 1e-12) && viol <= 1e-6;  /* the check of usvx.control.mpc.plan_status */
+        ok = flag == 0 && !(empty > UC_EMPTY_TOL) && viol <= UC_VIOLATION_TOL;  /* usvx.control.mpc.plan_status */
         for (c = 0; ok && c < UC_NV; c++) ok = isfinite(x[c]);
     }
 #if UC_NMPC
@@ -169,7 +169,7 @@ static int decide(UsvxModel *m, long k) {
         m->out[UC_OUT_STATUS] = 2.0;
         m->out[UC_OUT_COST] = NAN;
         say(m, "t = %g s: %s and there is no earlier plan: commanding the reference velocity alone", m->time,
-            finite ? (empty > 1e-12 ? "the QP is infeasible" : "the QP failed") : "the pose input is not finite");
+            finite ? (empty > UC_EMPTY_TOL ? "the QP is infeasible" : "the QP failed") : "the pose input is not finite");
     }
     for (c = 0; c <= 2 * UC_S; c++) {
         for (j = 0; j < 6; j++) nodes[9 * c + j] = usvx_reference[j0 + c][j];

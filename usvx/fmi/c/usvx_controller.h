@@ -16,12 +16,14 @@
  * feedthrough: set the pose, then read the command (a Gauss-Seidel master); a master that steps all FMUs
  * before exchanging values (libcosim, ecos) applies each command one communication step later.
  * The reference eta_bar, nu_bar is the scenario's command filter, tabulated at export on usvx's grid of
- * dt / (2 S) (usvx_reference.c). usvx_config.h (generated) holds sizes, value references and constants.
+ * dt / (2 S) (usvx_reference.c). usvx_config.h (generated) holds sizes, value references and constants,
+ * usvx_kind.h (generated) the controller kind's flags and the tolerances by which a plan is accepted.
  */
 #ifndef USVX_CONTROLLER_H
 #define USVX_CONTROLLER_H
 
 #include "usvx_config.h"
+#include "usvx_kind.h"
 
 /* What the controller applies over one sampling interval. */
 typedef struct {
