@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..model.vessel import rotation
+from ..model.vessel import rotation, rotation_sym
 
 
 def _matrix(m) -> np.ndarray:
@@ -60,8 +60,6 @@ class VelocityLoopDesign:
         """nu (body) from the plant's velocity outputs: as they are, or R(psi)^T times earth-frame rates
         (numpy; with ops the casadi module, CasADi expressions)."""
         if ops is not None:
-            from ..model.vessel import rotation_sym
-
             return measured if self.velocity_frame == "body" else rotation_sym(psi).T @ measured
         measured = np.asarray(measured, float)
         return measured if self.velocity_frame == "body" else rotation(psi).T @ measured
@@ -88,8 +86,6 @@ def loop_step(d: VelocityLoopDesign, state, nu_c, nu_c_dot, nu, psi, h, first, o
         def unless(frozen, value):
             return np.where(frozen, 0.0, value)
     else:
-        from ..model.vessel import rotation_sym
-
         R, fmin, fmax, absolute = rotation_sym(psi), ops.fmin, ops.fmax, ops.fabs
         M, D, kp, ki, kd, fmax_ = (ops.DM(x) for x in (d.M, d.D, d.kp, d.ki, d.kd, d.force_max))
 

@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..control.linearization import K_matrix
+from ..control.mpc import TubeMpc
+from ..control.nmpc import Nmpc
 from ..errors import FieldError
 from ..model.vessel import UNITS
 
@@ -159,9 +161,6 @@ def reference_excess(nu_bar: np.ndarray, vmin, vmax, spacing: float, wn: float |
 def _weights_message(exp) -> FieldError | None:
     """If the first QP solves with the weights Q = R = P = I (same constraints, same terminal box), the
     solver failed on the weights: a FieldError naming the most extreme of gains.Q, R, P. Else None."""
-    from ..control.mpc import TubeMpc
-    from ..control.nmpc import Nmpc
-
     pb, mpc = exp.problem, exp.controller.mpc
     unit = dataclasses.replace(pb, Q=np.eye(3), R=np.eye(3), P=np.eye(3))
     try:

@@ -274,7 +274,7 @@ class IntervalRunner:
         """Drive force inputs through usvx's velocity loop (usvx.control.velocity_loop): design as
         VelocityLoopDesign.as_dict(), vel_refs the velocity outputs read at every communication point.
         Call after initialize()."""
-        from ..control.velocity_loop import VelocityLoop, VelocityLoopDesign
+        from ..control.velocity_loop import VelocityLoop, VelocityLoopDesign  # lazy: casadi, for a velocity loop only
 
         self.loop = None if design is None else VelocityLoop(VelocityLoopDesign.from_dict(design))
         self.vel_refs = list(vel_refs)

@@ -107,7 +107,7 @@ class IsolatedSession:
         (the child's TMPDIR) are in the folder this session removes."""
         from multiprocessing.connection import Connection
 
-        from .session import extract
+        from .session import extract  # lazy: the FMU's process imports only the driver it runs
 
         self.path, self.md, self.interface = Path(path), md, interface
         self.label = f"the {'system' if system is not None else 'FMU'} {self.path}"
@@ -126,7 +126,7 @@ class IsolatedSession:
                 opening = ("open", str(root / "fmu"), str(root / "progress"), interface, instance, me_substeps,
                            me_solver, me_rtol)
             else:
-                from .system import write_resolved
+                from .system import write_resolved  # lazy: the FMU's process imports only the driver it runs
 
                 opening = ("open_system", str(self.path.resolve()), str(write_resolved(system, root / "fmu")),
                            str(root / "progress"))
@@ -326,13 +326,13 @@ def _open(op: str, *args):
     if op == "open":
         from fmpy import read_model_description
 
-        from .session import FmuSession
+        from .session import FmuSession  # lazy: the FMU's process imports only the driver it runs
 
         folder, _, interface, instance, me_substeps, me_solver, me_rtol = args
         md = read_model_description(os.path.join(folder, "modelDescription.xml"), validate=False)
         return FmuSession(folder, md, interface, instance=instance, me_substeps=me_substeps, me_solver=me_solver,
                           me_rtol=me_rtol, unzip_dir=folder), progress
-    from .system import SystemSession
+    from .system import SystemSession  # lazy: the FMU's process imports only the driver it runs
 
     structure, resolved, _ = args
     return SystemSession(structure, resolved=resolved), progress

@@ -34,6 +34,8 @@ import numpy as np
 
 from ..errors import FieldError
 from .interval import IntervalRunner
+from .session import read
+from .variables import check_force_input, check_parameter, check_variable
 
 NS = 1_000_000_000  # libcosim's time unit: integer nanoseconds
 OSP_NS = "http://opensimulationplatform.com/MSMI/OSPSystemStructure"
@@ -92,8 +94,6 @@ def _source(source: str, folder: Path) -> Path:
 
 def load_structure(path, fmu_dir=None) -> SystemStructure:
     """Read and check an OspSystemStructure.xml (FieldError naming plant.structure or plant.fmu_dir)."""
-    from .session import read
-
     path = Path(path)
     if path.suffix.lower() in (".ssp", ".ssd"):
         raise FieldError("plant.structure", f"{path}: usvx's system plant reads OspSystemStructure.xml files; SSP "
@@ -202,8 +202,6 @@ def check_system_mapping(structure: SystemStructure, inputs: dict, outputs: dict
                          forces: dict | None = None, velocity: dict | None = None) -> None:
     """usvx's mapping onto the system's 'instance.variable' names, with check_mapping's checks per
     variable; inputs usvx sets must not be driven by a connection. FieldError naming the field."""
-    from .variables import check_force_input, check_parameter, check_variable
-
     def where(inst: str) -> str:
         return f"{structure.path}: instance {inst!r} ({structure.instances[inst].name})"
 

@@ -25,6 +25,9 @@ from ..errors import FieldError
 from ..io.atomic import atomic_write
 from .controller import check_exportable, export_controller, velocity_inputs
 from .export import export_fmu
+from .session import read
+from .system import load_structure
+from .variables import interfaces
 
 __all__ = ["export_system", "OSP_NS", "SSD_NS", "SSC_NS"]
 
@@ -54,9 +57,6 @@ def _plant(sc, out_dir: Path) -> tuple[Path, dict, dict, dict]:
         path = export_fmu(sc, out_dir / f"{PLANT}.fmu", fmi_version=2)
         axes = {a: a for a in ("x", "y", "psi")}
         return path, axes, {n: n for n in ("u", "v", "r")}, {}
-    from .session import read
-    from .variables import interfaces
-
     src = Path(sc.plant.fmu)
     md = read(src)
     if not md.fmiVersion.startswith(("1.", "2.")) or "cs" not in interfaces(md):
@@ -168,8 +168,6 @@ def _write_xml(path: Path, root: ET.Element) -> Path:
 
 def system_structure(sc, controller: Path, step: float) -> ET.Element:
     """The scenario's system structure with the controller FMU in usvx's place (plant.kind: system)."""
-    from .system import load_structure
-
     st = load_structure(sc.plant.structure, sc.plant.fmu_dir)
     root = ET.fromstring(lxml_etree.tostring(st.tree.getroot()))  # the file is read by lxml (comments and all)
     ns = root.tag.split("}")[0] + "}" if root.tag.startswith("{") else ""

@@ -55,6 +55,6 @@ def run_and_write(exp: experiment.Experiment, dest: Path, csv: bool = False):
 
 def draw_plots(exp: experiment.Experiment, res, dest: Path) -> list[Path]:
     """The run's figures into dest/plots, drawn once the results are safe in dest."""
-    from .plots import write_plots
+    from .plots import write_plots  # lazy: matplotlib, only when plots are drawn
 
     return write_plots(res.timeseries, metrics_mod.plot_info(exp), Path(dest) / "plots")

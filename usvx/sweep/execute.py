@@ -18,19 +18,17 @@ import uuid
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Callable, Iterable
 
-from .. import proc
-from ..errors import Failure, InputError, env_limit
+from .. import experiment, proc
+from ..control import compiled
+from ..errors import Failure, FieldError, InputError, env_limit
+from ..io.outputs import run_files
+from ..io.runner import run_only
+from ..spec.scenario import Scenario
 from .grid import Point
 
 
 def run_point(task: dict) -> dict:
     """Run one point (in a worker). Never raises: failures come back with status 'failed'."""
-    from .. import experiment
-    from ..errors import FieldError
-    from ..io.outputs import run_files
-    from ..io.runner import run_only
-    from ..spec.scenario import Scenario
-
     t0 = time.perf_counter()
     metrics, status, error, exp, files = None, "ok", None, None, None
     try:
@@ -84,9 +82,6 @@ def run_local(tasks: list[tuple[Point, dict]], workers: int, on_result: Callable
     """Run in `workers` processes; on_result is called in this process as each point finishes."""
     if not tasks:
         return
-    from ..control import compiled
-    from ..io import runner  # noqa: F401  (imported before the fork: workers start warm)
-
     compiled.available()  # a missing compiler is said here, once: forked workers inherit that it was said
 
     ctx = multiprocessing.get_context()

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import __version__
 from ..errors import InputError
 from ..spec.loader import LineMap, load_yaml, validate
 from ..spec.scenario import Scenario, load_scenario
@@ -87,8 +88,6 @@ def _scalar(v, room: int) -> str:
 def scenario_id(data: dict) -> str:
     """Stable hash of what a point computes: the resolved scenario (canonical JSON), the usvx
     version, and for an FMU plant the FMU file's contents (a rebuilt FMU is a new point)."""
-    from .. import __version__
-
     payload = {"scenario": data, "usvx": __version__}
     fmu = (data.get("plant") or {}).get("fmu")
     if fmu and Path(fmu).is_file():
