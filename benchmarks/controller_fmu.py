@@ -26,10 +26,10 @@ def main() -> None:
     import fmpy
     from fmpy.fmi2 import FMU2Slave
 
-    from usvx.experiment.bench import bench_controller
+    from usvx.studies.bench import bench_controller
     from usvx.experiment.build import build
     from usvx.experiment.run import run
-    from usvx.fmi.controller import export_controller
+    from usvx.export.controller import export_controller
     from usvx.spec.scenario import load_scenario
 
     sc, _ = load_scenario(Path(args.scenario))

@@ -14,7 +14,7 @@ interval dt/2 (e^T Q e + (nu - nu_bar)^T R (nu - nu_bar)) with e = eta - eta_bar
 scenario's disturbance, integrated by RK4 on usvx's fine grid (simulation.substeps per sample).
 
 Timed: each do-mpc `make_step` (one NLP solve, warm-started from the previous one), and usvx's
-controller call per step (usvx.experiment.bench.bench_controller: linearization, tightening and
+controller call per step (usvx.studies.bench.bench_controller: linearization, tightening and
 QP). Prints both medians and their ratio, and the tracking error of both runs. A benchmark, not
 a test: figures depend on the machine and its load. Without do-mpc installed it says so and
 exits 0.
@@ -158,7 +158,7 @@ def main(argv=None) -> int:
 
     from usvx.errors import FieldError, InputError
     from usvx.experiment import build
-    from usvx.experiment.bench import bench_controller
+    from usvx.studies.bench import bench_controller
     from usvx.spec.scenario import load_scenario
 
     try:

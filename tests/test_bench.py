@@ -1,4 +1,4 @@
-"""`usvx bench --build / --whole / --sweep N` (usvx.experiment.bench): which rows and columns they
+"""`usvx bench --build / --whole / --sweep N` (usvx.studies.bench): which rows and columns they
 print, which scenarios they build, what a sweep bench returns, and the short exit-2 messages for
 bad values. No timing is asserted: only that the figures are there and are positive numbers.
 
@@ -17,7 +17,7 @@ import yaml
 from conftest import console_script
 
 from usvx.errors import InputError
-from usvx.experiment import bench
+from usvx.studies import bench
 from usvx.spec.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -18,7 +18,7 @@ import yaml
 from hypothesis import example, given
 from hypothesis import strategies as st
 
-from usvx.experiment.calibrate import calibrate
+from usvx.studies.calibrate import calibrate
 from usvx.spec.scenario import Scenario
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,4 +1,4 @@
-"""The controller FMU's fallback (usvx/fmi/c/usvx_controller.c, Theorem 1 of docs/method.md section 5.5),
+"""The controller FMU's fallback (usvx/export/c/usvx_controller.c, Theorem 1 of docs/method.md section 5.5),
 checked by the command it applies.
 
 When the QP at sample k + j fails (a pose 50 m off: infeasible, status 1) or cannot be posed (a NaN pose:
@@ -29,7 +29,7 @@ if shutil.which("gcc") is None:
 
 from usvx import experiment  # noqa: E402
 from usvx.control.linearization import K_matrix  # noqa: E402
-from usvx.fmi.controller import export_controller  # noqa: E402
+from usvx.export.controller import export_controller  # noqa: E402
 from usvx.spec.scenario import Scenario  # noqa: E402
 
 POSE, COMMAND, EBAR = ("x", "y", "psi"), ("u", "v", "r"), ("ebar_x", "ebar_y", "ebar_psi")

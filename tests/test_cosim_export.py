@@ -7,7 +7,7 @@ import pytest
 from usvx import experiment
 from usvx.errors import FieldError
 from usvx.io import metrics
-from usvx.fmi.export import export_fmu
+from usvx.export.plant import export_fmu
 from usvx.spec.loader import load_model
 from usvx.spec.scenario import Scenario
 

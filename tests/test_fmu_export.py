@@ -1,4 +1,4 @@
-"""FMU export of the plant (usvx.fmi.export, docs/method.md section 7): validity, three independent masters (fmpy, libcosimpy,
+"""FMU export of the plant (usvx.export.plant, docs/method.md section 7): validity, three independent masters (fmpy, libcosimpy,
 ecospy and its `ecos` program), FMU state save/restore, tunable disturbance parameters.
 
 Every master drives the same piecewise-constant input sequence (u, v, r change every 0.5 s, 10 s,
@@ -22,7 +22,7 @@ from scipy.integrate import solve_ivp
 
 from conftest import ecos_program, import_ecospy, need_module, unavailable, variant
 from usvx.errors import FieldError
-from usvx.fmi.export import GCC_FLAGS, ExportError, export_fmu
+from usvx.export.plant import GCC_FLAGS, ExportError, export_fmu
 
 fmpy = need_module("fmpy", "pip install -e '.[test]'")
 from fmpy.fmi1 import FMICallException  # noqa: E402  (fmpy's error for an FMI call that fails)
@@ -436,7 +436,7 @@ def test_random_disturbance_is_refused(paper, tmp_path):
 
 
 def test_several_currents_add_up():
-    from usvx.fmi.export import disturbance_start
+    from usvx.export.plant import disturbance_start
     from usvx.model.disturbances import Current, SumOf
 
     start = disturbance_start(SumOf((Current(speed=0.3, direction=0.0), Current(speed=0.4, direction=math.pi / 2))))

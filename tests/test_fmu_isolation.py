@@ -39,7 +39,7 @@ if not Path("/proc/self/environ").exists():
     unavailable("no /proc: the leftover-process checks read /proc/<pid>/environ", True)
 
 from usvx.errors import FieldError  # noqa: E402
-from usvx.fmi.export import PLATFORM, c_sources, compile_c, export_fmu, zip_fmu  # noqa: E402
+from usvx.export.plant import PLATFORM, c_sources, compile_c, export_fmu, zip_fmu  # noqa: E402
 from usvx.fmi.isolated import FmuCrash, IsolatedSession  # noqa: E402
 from usvx.fmi.session import FmuSession, extract, read  # noqa: E402
 from usvx.spec.loader import load_model  # noqa: E402
@@ -94,7 +94,7 @@ def _build_fmu(good: Path, code: str, out: Path) -> Path:
             z.extractall(root)
         src = root / "sources" / "fmi2.c"
         text = src.read_text()
-        assert text.count(ANCHOR) == 1, "fmi2DoStep of usvx/fmi/c/fmi2.c changed: update ANCHOR"
+        assert text.count(ANCHOR) == 1, "fmi2DoStep of usvx/export/c/fmi2.c changed: update ANCHOR"
         src.write_text(text.replace(ANCHOR, ANCHOR + f"\n    if (currentCommunicationPoint >= 0.9995) {code}"))
         (so,) = (root / "binaries" / PLATFORM[2]).glob("*.so")
         compile_c(root / "sources", c_sources(2), so)

@@ -172,7 +172,7 @@ def test_identify_recovers_the_fmu_linear_model(vessel_fmu, tmp_path):
     assert all(0 < float(e) < 1e-3 for e in errors)
 
     # in-process, half the amplitudes: the deviation from the linear model halves (it is C's)
-    from usvx.experiment.identify import identify
+    from usvx.studies.identify import identify
     from usvx.spec.scenario import load_scenario
 
     half = _scenario(tmp_path, vessel_fmu, "half.yaml", identify={"amplitude": [a / 2 for a in SMALL], "duration": 60.0})

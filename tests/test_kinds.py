@@ -19,8 +19,8 @@ from usvx.control.kinds import KINDS, Kind, described
 from usvx.control.mpc import EMPTY_TOL, VIOLATION_TOL
 from usvx.control.nmpc import COLD_ROUNDS, DEFECT_TOL, Nmpc
 from usvx.errors import FieldError
-from usvx.fmi.controller import check_exportable, kind_header
-from usvx.fmi.export import TEMPLATES
+from usvx.export.controller import check_exportable, kind_header
+from usvx.export.plant import TEMPLATES
 from usvx.spec.scenario import Controller, Scenario
 
 

@@ -81,3 +81,144 @@ def test_nothing_cites_a_file_outside_the_repository():
         if re.search(r"\bMETHOD\.md\b|\.\./shared/", text):
             offenders.append(name)
     assert not offenders, f"files citing METHOD.md or ../shared: {offenders}"
+
+
+# ------------------------------------------------------------------ the layers (README "Layout")
+# Bottom to top; a module may import only from its own layer or below. Layers on one line share a
+# rank: exporters and sweeps do not import each other.
+LAYERS = [("errors", "proc"), ("model",), ("control",), ("fmi",), ("plant",), ("spec",), ("experiment",), ("io",),
+          ("export", "sweep"), ("studies",), ("cli",)]
+RANK = {name: k for k, names in enumerate(LAYERS) for name in names}
+
+
+def _module(path: Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _layer(module: str) -> str:
+    return module.split(".")[1] if module.count(".") else "usvx"
+
+
+KNOWN = {_module(p) for p in MODULES}
+
+
+def _imports_by_place(path: Path) -> tuple[set[str], set[str], set[str]]:
+    """The usvx modules path imports: at the top, inside a function, and inside a function on a line
+    that says why it waits (`# lazy: ...`). `from PKG import mod` counts the module mod, not PKG."""
+    text = path.read_text()
+    lines = text.splitlines()
+    tree = ast.parse(text)
+    package = path.relative_to(ROOT).with_suffix("").parts[:-1]
+    top, inner, lazy = set(), set(), set()
+
+    def names(node) -> set[str]:
+        if isinstance(node, ast.Import):
+            return {a.name for a in node.names}
+        base = list(package[:len(package) - node.level + 1]) if node.level else []
+        mod = ".".join(base + ([node.module] if node.module else []))
+        subs = {f"{mod}.{a.name}" for a in node.names}
+        return (subs & KNOWN) | ({mod} if subs - KNOWN else set())
+
+    def visit(node, in_function: bool) -> None:
+        for child in ast.iter_child_nodes(node):
+            inside = in_function or isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
+            if isinstance(child, (ast.Import, ast.ImportFrom)):
+                found = {n for n in names(child) if n in KNOWN}
+                said = any("# lazy: " in ln for ln in lines[child.lineno - 1:child.end_lineno])
+                (top if not in_function else lazy if said else inner).update(found)
+            visit(child, inside)
+
+    visit(tree, False)
+    return top, inner, lazy
+
+
+def _graph() -> dict[str, set[str]]:
+    graph = {}
+    for path in MODULES:
+        top, inner, lazy = _imports_by_place(path)
+        graph[_module(path)] = top | inner | lazy
+    return graph
+
+
+def test_every_package_has_a_layer():
+    missing = sorted({_layer(_module(p)) for p in MODULES} - set(RANK) - {"usvx"})
+    assert not missing, f"packages without a layer in LAYERS (and the README): {missing}"
+
+
+def test_every_import_goes_down_the_layers():
+    up = [f"{m} imports {d}" for m, deps in _graph().items() for d in deps
+          if m != "usvx" and RANK.get(_layer(d), -1) > RANK[_layer(m)]]
+    same_rank = [f"{m} imports {d}" for m, deps in _graph().items() for d in deps
+                 if m != "usvx" and _layer(d) != _layer(m) and RANK.get(_layer(d)) == RANK[_layer(m)]]
+    assert not up and not same_rank, "imports against the layer order:\n" + "\n".join(up + same_rank)
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components with more than one node (Tarjan, iterative)."""
+    index, low, on, stack, out, counter = {}, {}, set(), [], [], [0]
+    for root in graph:
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph.get(root, ()))))]
+        index[root] = low[root] = counter[0]
+        counter[0] += 1
+        stack.append(root)
+        on.add(root)
+        while work:
+            node, it = work[-1]
+            for nxt in it:
+                if nxt not in index:
+                    index[nxt] = low[nxt] = counter[0]
+                    counter[0] += 1
+                    stack.append(nxt)
+                    on.add(nxt)
+                    work.append((nxt, iter(sorted(graph.get(nxt, ())))))
+                    break
+                if nxt in on:
+                    low[node] = min(low[node], index[nxt])
+            else:
+                work.pop()
+                if work:
+                    low[work[-1][0]] = min(low[work[-1][0]], low[node])
+                if low[node] == index[node]:
+                    comp = []
+                    while True:
+                        x = stack.pop()
+                        on.discard(x)
+                        comp.append(x)
+                        if x == node:
+                            break
+                    if len(comp) > 1:
+                        out.append(sorted(comp))
+    return out
+
+
+def test_no_import_cycles_between_modules_or_packages():
+    graph = _graph()
+    packages: dict[str, set[str]] = {}
+    for m, deps in graph.items():
+        packages.setdefault(_layer(m), set()).update(_layer(d) for d in deps if _layer(d) != _layer(m))
+    assert _cycles(graph) == [] and _cycles(packages) == []
+
+
+def test_the_cycle_finder_finds_cycles():
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert _cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_no_usvx_import_inside_a_function_but_the_clis():
+    """A lazy import hides a cycle; only the CLI imports its commands' modules on first use (so that
+    `usvx --help` starts fast, as its module docstring says), and elsewhere an import that says on its
+    line why it waits (`# lazy: ...`: the FMU's process and sweep workers stay free of casadi, fmpy or
+    matplotlib they do not use). Lazy or not, every import counts in the layer and cycle checks."""
+    inner = {_module(p): _imports_by_place(p)[1] for p in MODULES}
+    bad = sorted(f"{m}: {sorted(d)}" for m, d in inner.items() if d and m != "usvx.cli")
+    assert not bad, "imports inside functions:\n" + "\n".join(bad)
+    assert "imported by the commands that use them" in (PACKAGE / "cli.py").read_text()
+
+
+def test_the_layer_checks_see_an_upward_import():
+    fake = {"usvx.control.x": {"usvx.experiment.build"}, "usvx.experiment.build": {"usvx.control.x"}}
+    assert _cycles(fake) == [["usvx.control.x", "usvx.experiment.build"]]
+    assert RANK[_layer("usvx.experiment.build")] > RANK[_layer("usvx.control.x")]

@@ -28,7 +28,7 @@ if shutil.which("gcc") is None:
     unavailable("gcc is not on PATH: the slow FMU of this test is compiled from usvx's exported C", True)
 
 from usvx import experiment  # noqa: E402
-from usvx.fmi.export import PLATFORM, c_sources, compile_c, export_fmu, zip_fmu  # noqa: E402
+from usvx.export.plant import PLATFORM, c_sources, compile_c, export_fmu, zip_fmu  # noqa: E402
 from usvx.spec.loader import load_model  # noqa: E402
 from usvx.spec.scenario import Scenario  # noqa: E402
 
@@ -46,7 +46,7 @@ def _slow_fmu(good: Path, out: Path) -> Path:
             z.extractall(root)
         src = root / "sources" / "fmi2.c"
         text = src.read_text()
-        assert text.count(ANCHOR) == 1, "fmi2DoStep of usvx/fmi/c/fmi2.c changed: update ANCHOR"
+        assert text.count(ANCHOR) == 1, "fmi2DoStep of usvx/export/c/fmi2.c changed: update ANCHOR"
         ns = int(SLEEP_S * 1e9)
         slow = (f"\n    if (currentCommunicationPoint >= 0.9995 && currentCommunicationPoint < 0.9995 + {SLOW} * 0.01) "
                 f"{{ struct timespec ts = {{0, {ns}L}}; nanosleep(&ts, NULL); }}")

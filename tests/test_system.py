@@ -248,7 +248,7 @@ def own(tmp_path_factory):
         pytest.skip("gcc is not on PATH: usvx's exported FMU is compiled from C")
     from test_fmu_isolation import FAULTS, _build_fmu
 
-    from usvx.fmi.export import export_fmu
+    from usvx.export.plant import export_fmu
     from usvx.spec.loader import load_model
     from usvx.spec.scenario import Scenario
 

@@ -342,7 +342,7 @@ def bench(
     import os
 
     from .control.qp import CHOICES
-    from .experiment.bench import bench_controller, bench_run
+    from .studies.bench import bench_controller, bench_run
 
     modes = [m for m, on in (("--build", build_time), ("--whole", whole), ("--sweep", sweep_points is not None)) if on]
     if plant is not None and modes:
@@ -397,7 +397,7 @@ def bench(
 def _bench_modes(file, sc, lines, build_time, whole, n_sweep, workers, vary):
     """`usvx bench --build / --whole / --sweep N`: one table each, in that order (the build first, so
     its cold figure is the process's first build)."""
-    from .experiment import bench as b
+    from .studies import bench as b
 
     w = max(8, len(sc.name))
     field = b.vary_field(sc, vary) if (build_time or n_sweep is not None) else None
@@ -565,7 +565,7 @@ def calibrate(
     The bound is empirical (it holds on the runs it came from): verify it with a Monte-Carlo sweep
     over other seeds.
     """
-    from .experiment.calibrate import calibrate as run_calibration
+    from .studies.calibrate import calibrate as run_calibration
     from .io.atomic import atomic_write_text
     from .io.outputs import calibrated_text
 
@@ -608,7 +608,7 @@ def identify(
     """Estimate the velocity loop's M and D from step responses of the plant (docs/method.md section 6.6):
     one experiment with zero force and one force step per body axis, each on a fresh plant; prints
     (or writes to --out) the M and D to paste into plant.velocity_loop, with the fit error."""
-    from .experiment.identify import IdentifyFailed, identify as run_identify, snippet
+    from .studies.identify import IdentifyFailed, identify as run_identify, snippet
     from .io.atomic import atomic_write_text
 
     if out is not None and out.is_dir():
@@ -718,7 +718,7 @@ def export_fmu_cmd(
 ):
     """Export the plant (eq. 1 with the scenario's disturbance model as parameters) as a native FMU."""
     _check_fmi(fmi)
-    from .fmi.export import export_fmu
+    from .export.plant import export_fmu
 
     sc, _ = load_scenario(file)
     _check_out_file(out, file, sc, fmu=True)
@@ -730,7 +730,7 @@ def _export_build(file: Path):
     """Load, check and build a scenario for an export (no first-step check: the controller exports whatever
     it plans); exit 2 on bad input."""
     from . import experiment
-    from .fmi.controller import check_exportable
+    from .export.controller import check_exportable
 
     sc, lines = load_scenario(file)
     check_exportable(sc)
@@ -745,7 +745,7 @@ def export_controller_cmd(
 ):
     """Export the scenario's tube MPC as a native Co-Simulation FMU: pose in, velocity command out."""
     _check_fmi(fmi)
-    from .fmi.controller import export_controller
+    from .export.controller import export_controller
 
     exp, _ = _export_build(file)
     try:
@@ -764,7 +764,7 @@ def export_system_cmd(
     out: Path = typer.Option(..., "--out", help="Folder to write the FMUs, OspSystemStructure.xml and system.ssp into."),
 ):
     """Export the closed loop (controller FMU, plant FMU, OspSystemStructure.xml, system.ssp) for other masters."""
-    from .fmi.system_export import export_system
+    from .export.system import export_system
 
     if out.exists() and not out.is_dir():
         _fail(f"--out: {out} exists and is not a folder")

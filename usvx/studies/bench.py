@@ -15,9 +15,14 @@ import numpy as np
 
 from ..errors import InputError
 from ..sweep.grid import get_path, seed_paths
-from .build import build
-from .checks import first_step
-from .run import run
+from ..experiment.build import build
+from ..experiment.checks import first_step
+from ..experiment.run import run
+from ..spec.loader import validate
+from ..spec.scenario import Scenario
+from ..spec.sweep import SweepFile
+from ..sweep import execute, grid
+from ..sweep.grid import set_path
 
 WARM_BUILDS = 7  # builds after the cold one (--build)
 WHOLE_REPEATS = 7  # build + run repeats (--whole)
@@ -120,10 +125,6 @@ def varied_values(sc, field: str, n: int) -> list:
 
 def varied(sc, field: str, value, path: str = "bench"):
     """A copy of scenario `sc` with `field` set to `value`, validated as a sweep point is (InputError)."""
-    from ..spec.loader import validate
-    from ..spec.scenario import Scenario
-    from ..sweep.grid import set_path
-
     data = sc.model_dump(mode="json")
     set_path(data, field, value)
     return validate(path, Scenario, data, None, context=f"--vary {field} = {value!r}: ")
@@ -182,9 +183,6 @@ def bench_sweep(sc, field: str, n: int, workers: int, path: str = "bench") -> di
     (usvx.sweep.grid.expand, usvx.sweep.execute.run_local) on `workers` local processes; nothing is
     written. Returns the wall time from the first submission to the last result, points per second
     and each point's result (as usvx.sweep.execute.run_point returns it), in finishing order."""
-    from ..spec.sweep import SweepFile
-    from ..sweep import execute, grid
-
     sw = SweepFile(name="bench", base=str(path), axes={field: varied_values(sc, field, n)})
     points = grid.expand(sw, sc.model_dump(mode="json"), path, max_points=max(n, 1))
     results = []

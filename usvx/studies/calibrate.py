@@ -21,6 +21,9 @@ import numpy as np
 from ..control.kinds import KINDS, named
 from ..errors import InputError
 from ..spec.scenario import Scenario
+from ..spec.sweep import SweepFile
+from ..sweep.execute import run_local, run_point, tasks_for
+from ..sweep.grid import expand
 
 
 @dataclass
@@ -51,8 +54,6 @@ class Calibration:
 
 def calibration_points(data: dict, path: str | Path = "scenario"):
     """The calibration runs of the scenario data (plain, as loaded): sweep points over it."""
-    from ..spec.sweep import SweepFile
-    from ..sweep.grid import expand
 
     cal = data.get("calibration") or {}
     base = copy.deepcopy(data)
@@ -90,7 +91,6 @@ def _within(shape: str, w_max, axes: np.ndarray, norm: float) -> bool:
 def calibrate(sc: Scenario, data: dict, path: str | Path = "scenario", workers: int = 1,
               on_round: Callable[[int, Round], None] | None = None) -> Calibration:
     """Run the rounds (data: the scenario file's plain data; sc: its validated, resolved form)."""
-    from ..sweep.execute import run_local, run_point, tasks_for
 
     if sc.calibration is None:
         raise InputError(f"{path}: calibration: missing: `usvx calibrate` needs a calibration section naming "

@@ -1,8 +1,8 @@
 """Export a scenario's closed loop (docs/method.md section 7.3): the controller FMU, the plant FMU and the
 files that connect them, for co-simulation masters that own time.
 
-    DIR/controller.fmu         usvx.fmi.controller: pose in, velocity command out
-    DIR/<plant>.fmu            the built-in plant exported by usvx.fmi.export, or a copy of the scenario's FMU
+    DIR/controller.fmu         usvx.export.controller: pose in, velocity command out
+    DIR/<plant>.fmu            the built-in plant exported by usvx.export.plant, or a copy of the scenario's FMU
     DIR/OspSystemStructure.xml libcosim (OSP): both FMUs, the connections, the base step dt / substeps
     DIR/system.ssp             SSP 1.0 (SystemStructure.ssd and the FMUs in resources/): libcosim, ecos
 
@@ -24,10 +24,10 @@ from lxml import etree as lxml_etree
 from ..errors import FieldError
 from ..io.atomic import atomic_write
 from .controller import check_exportable, export_controller, velocity_inputs
-from .export import export_fmu
-from .session import read
-from .system import load_structure
-from .variables import interfaces
+from ..fmi.session import read
+from ..fmi.system import load_structure
+from ..fmi.variables import interfaces
+from .plant import export_fmu
 
 __all__ = ["export_system", "OSP_NS", "SSD_NS", "SSC_NS"]
 

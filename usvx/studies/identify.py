@@ -23,7 +23,7 @@ from ..control.velocity_loop import VelocityLoop
 from ..errors import Failure, FieldError
 from ..model.vessel import rotation
 from ..spec.scenario import Scenario
-from .build import make_plant
+from ..experiment.build import make_plant
 
 FIELD = "plant.velocity_loop.identify"
 AXES = ("X", "Y", "N")
