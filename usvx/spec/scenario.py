@@ -131,11 +131,11 @@ class Constraints(Strict):
 
 
 # ---------------------------------------------------------------------- disturbance
-class NoDisturbance(Strict):
+class NoDisturbanceSpec(Strict):
     kind: Literal["none"] = "none"
 
 
-class Sinusoid(Strict):
+class SinusoidSpec(Strict):
     """d_i(t) = amplitude_i sin(frequency_i t + phase_i), earth frame (the paper's w)."""
 
     kind: Literal["sinusoid"] = "sinusoid"
@@ -145,7 +145,7 @@ class Sinusoid(Strict):
     phase: Vec3 = Field(default=[0.0, 0.0, 0.0], description="Phase per axis, rad.")
 
 
-class Current(Strict):
+class CurrentSpec(Strict):
     """Constant current: earth-frame drift [Vc cos beta, Vc sin beta, 0]."""
 
     kind: Literal["current"] = "current"
@@ -153,7 +153,7 @@ class Current(Strict):
     direction: Angle = Field(default=0.0, description="Direction beta the current flows towards, rad (earth frame).")
 
 
-class RandomBounded(Strict):
+class RandomBoundedSpec(Strict):
     """Seeded random disturbance, |d_i| <= amplitude_i: uniform values at knots every
     `interval` seconds, linearly interpolated in between."""
 
@@ -163,20 +163,20 @@ class RandomBounded(Strict):
     seed: Int = Field(default=0, ge=0, description="Seed of the random generator.")
 
 
-class SumOf(Strict):
+class SumOfSpec(Strict):
     """The sum of several disturbance terms."""
 
     kind: Literal["sum"] = "sum"
-    terms: list[Annotated[Union[NoDisturbance, Sinusoid, Current, RandomBounded], Field(discriminator="kind")]] = Field(
+    terms: list[Annotated[Union[NoDisturbanceSpec, SinusoidSpec, CurrentSpec, RandomBoundedSpec], Field(discriminator="kind")]] = Field(
         min_length=1
     )
 
 
-Disturbance = Annotated[Union[NoDisturbance, Sinusoid, Current, RandomBounded, SumOf], Field(discriminator="kind")]
+Disturbance = Annotated[Union[NoDisturbanceSpec, SinusoidSpec, CurrentSpec, RandomBoundedSpec, SumOfSpec], Field(discriminator="kind")]
 
 
 # -------------------------------------------------------------------------- command
-class Setpoint(Strict):
+class SetpointSpec(Strict):
     """Constant set point eta_com."""
 
     kind: Literal["setpoint"] = "setpoint"
@@ -188,7 +188,7 @@ class ScheduleItem(Strict):
     pose: Vec3 = Field(description="[x m, y m, psi rad] from time t on.")
 
 
-class Schedule(Strict):
+class ScheduleSpec(Strict):
     """Piecewise-constant set points, each from its time t on (the first must start at 0)."""
 
     kind: Literal["schedule"] = "schedule"
@@ -204,7 +204,7 @@ class Schedule(Strict):
         return self
 
 
-class Waypoints(Strict):
+class WaypointsSpec(Strict):
     """Straight legs between points at constant speed; heading along each leg."""
 
     kind: Literal["waypoints"] = "waypoints"
@@ -221,7 +221,7 @@ class Waypoints(Strict):
         return self
 
 
-class Line(Strict):
+class LineSpec(Strict):
     """Straight line from `start` along `heading` at `speed`."""
 
     kind: Literal["line"] = "line"
@@ -230,7 +230,7 @@ class Line(Strict):
     speed: Speed = Field(default=1.0, description="m/s (at most 1000).")
 
 
-class Circle(Strict):
+class CircleSpec(Strict):
     """Circle of `radius` about `center` at `speed`; heading tangent to the path."""
 
     kind: Literal["circle"] = "circle"
@@ -241,7 +241,7 @@ class Circle(Strict):
     clockwise: bool = Field(default=False, description="Direction of travel.")
 
 
-class Lemniscate(Strict):
+class LemniscateSpec(Strict):
     """Figure-eight (lemniscate of Gerono): x = a sin(w t), y = a sin(w t) cos(w t), w = 2 pi / period."""
 
     kind: Literal["lemniscate"] = "lemniscate"
@@ -250,7 +250,7 @@ class Lemniscate(Strict):
     period: Float = Field(default=40.0, ge=1e-6, le=POSITION_MAX, description="Time for one figure-eight, s (1e-6 to 1e8).")
 
 
-Command = Annotated[Union[Setpoint, Schedule, Waypoints, Line, Circle, Lemniscate], Field(discriminator="kind")]
+Command = Annotated[Union[SetpointSpec, ScheduleSpec, WaypointsSpec, LineSpec, CircleSpec, LemniscateSpec], Field(discriminator="kind")]
 
 
 # ---------------------------------------------------------------- filter and gains
@@ -409,7 +409,7 @@ class Mpc(Strict):
     )
 
 
-class Controller(Strict):
+class ControllerSpec(Strict):
     kind: Literal["tube", "offset_free", "nominal", "nmpc", "feedback"] = Field(
         default="tube",
         description="'tube': the paper's tube MPC; 'offset_free': the tube MPC with a disturbance observer whose "
@@ -432,7 +432,7 @@ class ObserverGains(Strict):
     L2: _vec(3, ge=-1e6, le=1e6) = Field(description="Gain on the pose innovation in d_hat_dot [1/s^2] (each within +-1e6).")
 
 
-class Observer(Strict):
+class ObserverSpec(Strict):
     """The disturbance observer of controller.kind: offset_free (docs/method.md section 5.6)."""
 
     bandwidth: BandwidthVec = Field(default=4.0, description="Observer bandwidth wo, rad/s (a number or per axis, "
@@ -476,7 +476,7 @@ class Identify(Strict):
     duration: num(gt=0, le=1e5) = Field(default=60.0, description="Length of each step experiment, s.")
 
 
-class VelocityLoop(Strict):
+class VelocityLoopSpec(Strict):
     """usvx's velocity loop for a force-driven plant (docs/method.md section 6.4): the MPC's velocity command
     nu_c becomes a force tau = M nu_c_dot + D nu_c + Kp e + Ki int(e) + Kd e_dot, e = nu_c - nu, saturated at
     force_max with anti-windup (the integrator is frozen while it would push further into saturation)."""
@@ -509,7 +509,7 @@ class VelocityLoop(Strict):
     identify: Union[Identify, None] = Field(default=None, description="Step experiments for `usvx identify`.")
 
 
-class Plant(Strict):
+class PlantSpec(Strict):
     """The plant: usvx's built-in kinematics (eq. 1), an FMU stepped through fmpy at dt / substeps, or a
     system of FMUs (an OSP system structure) stepped by libcosim."""
 
@@ -523,7 +523,7 @@ class Plant(Strict):
     fmu_dir: Union[str, None] = Field(
         default=None, description="kind: system: the folder the structure's FMU sources are found in (instead of the "
         "structure's own folder); relative to the scenario file; ${NAME} takes the environment variable NAME, ${NAME:-default} falls back to default.")
-    velocity_loop: Union[VelocityLoop, None] = Field(
+    velocity_loop: Union[VelocityLoopSpec, None] = Field(
         default=None, description="For a plant whose inputs are forces: usvx's velocity loop turns the velocity "
         "command into forces (plant.inputs is then unused).")
     fmi_version: Literal["auto", "1", "2", "3"] = Field(
@@ -584,7 +584,7 @@ class Plant(Strict):
         return self
 
 
-class Calibration(Strict):
+class CalibrationSpec(Strict):
     """The runs of `usvx calibrate` (docs/method.md section 4.5): the scenario over seeds, drawn fields and axes
     (the form of a sweep file's repeat, seed, random, axes and combine), on its own plant."""
 
@@ -638,17 +638,17 @@ class Scenario(Strict):
     description: str = Field(default="", description="Free text.")
     vessel: Vessel = Vessel()
     constraints: Constraints = Constraints()
-    disturbance: Disturbance = Field(default_factory=Sinusoid)
-    command: Command = Field(default_factory=Setpoint)
+    disturbance: Disturbance = Field(default_factory=SinusoidSpec)
+    command: Command = Field(default_factory=SetpointSpec)
     filter: Filter = Filter()
     gains: Gains = Gains()
     tube: Tube = Tube()
     mpc: Mpc = Mpc()
-    controller: Controller = Controller()
-    observer: Observer = Observer()
+    controller: ControllerSpec = ControllerSpec()
+    observer: ObserverSpec = ObserverSpec()
     simulation: Simulation = Simulation()
-    plant: Plant = Plant()
-    calibration: Union[Calibration, None] = Field(default=None, description="The runs `usvx calibrate` sizes the "
+    plant: PlantSpec = PlantSpec()
+    calibration: Union[CalibrationSpec, None] = Field(default=None, description="The runs `usvx calibrate` sizes the "
                                                    "tube from (docs/method.md section 4.5).")
     output: Output = Output()
 
