@@ -690,7 +690,7 @@ def _check_out_file(out: Path, file: Path, sc=None, fmu: bool = False) -> None:
 
     if out.parent.exists() and not out.parent.is_dir():
         _fail(f"--out: {out.parent} is a file, not a folder (nothing was written)")
-    inputs = [file] + ([Path(p) for p in (sc.plant.fmu, sc.plant.structure) if p] if sc is not None else [])
+    inputs = [file] + ([Path(p) for p in (getattr(sc.plant, "fmu", None), getattr(sc.plant, "structure", None)) if p] if sc is not None else [])
     for p in inputs:
         try:
             same = out.exists() and p.exists() and out.samefile(p)

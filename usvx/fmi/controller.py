@@ -228,7 +228,8 @@ def export_controller(exp, out: Path, fmi_version: int = 2, model_name: str | No
     # DAQP: the QP plugin whose generated C is linked here
     mpc = (Nmpc(exp.problem, "daqp", sc.mpc.nmpc_iterations) if sc.controller.kind == "nmpc"
            else TubeMpc(exp.problem, "daqp"))
-    loop = velocity_loop_design(sc.plant.velocity_loop) if sc.plant.velocity_loop is not None else None
+    vl = getattr(sc.plant, "velocity_loop", None)  # the built-in plant has none
+    loop = velocity_loop_design(vl) if vl is not None else None
     vars_ = variables(sc.vessel.initial_pose, exp.problem.dt, loop)
     step = exp.problem.dt / sc.simulation.substeps
     description = (f"usvx {sc.controller.kind} MPC of scenario '{sc.name}' (N = {exp.problem.horizon}, "

@@ -291,16 +291,22 @@ def load_model(path, model_cls):
 def _data_loc(data, err: dict) -> tuple:
     """Error location reduced to keys that exist in the data (drops union tag segments).
 
-    The last segment of a 'missing' error is kept: it names the absent key.
+    The last segment of a 'missing' error is kept: it names the absent key. A segment equal to the
+    dict's `kind` is the tag of its discriminated union (it comes first, before any field), even where
+    a key has the same name (plant kind: fmu has a field fmu).
     """
-    loc, out, cur = err["loc"], [], data
+    loc, out, cur, tagged = err["loc"], [], data, False
     for i, seg in enumerate(loc):
-        if isinstance(cur, dict) and seg in cur:
+        if isinstance(cur, dict) and not tagged and seg == cur.get("kind"):
+            tagged = True  # the tag: the next segment is this dict's field
+        elif isinstance(cur, dict) and seg in cur:
+            tagged = False
             out.append(seg)
             cur = cur[seg]
         elif isinstance(cur, list) and type(seg) is int and 0 <= seg < len(cur):
             out.append(seg)
             cur = cur[seg]
+            tagged = False
         elif i == len(loc) - 1 and err["type"] == "missing" and isinstance(cur, dict):
             out.append(seg)
     if err["type"] == "union_tag_invalid" and isinstance(cur, dict):
@@ -385,7 +391,7 @@ def _matches(member, value, disc: str | None) -> bool:
         return True
     field = member.model_fields.get(disc)
     return (field is not None and isinstance(value, dict)
-            and value.get(field.alias or disc) in get_args(field.annotation))
+            and value.get(field.alias or disc, field.default) in get_args(field.annotation))
 
 
 def _model_at(model_cls, data, loc: tuple):

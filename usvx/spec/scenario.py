@@ -509,30 +509,17 @@ class VelocityLoopSpec(Strict):
     identify: Union[Identify, None] = Field(default=None, description="Step experiments for `usvx identify`.")
 
 
-class PlantSpec(Strict):
-    """The plant: usvx's built-in kinematics (eq. 1), an FMU stepped through fmpy at dt / substeps, or a
-    system of FMUs (an OSP system structure) stepped by libcosim."""
+class _MappedPlantSpec(Strict):
+    """What an FMU plant and a system plant share: the mapping of usvx's signals to the plant's variables,
+    its parameters, the FMI version and the isolation (docs/method.md sections 6.2-6.5)."""
 
-    kind: Literal["builtin", "fmu", "system"] = Field(
-        default="builtin", description="'builtin' (eq. 1), 'fmu' (one FMU, fmpy) or 'system' (an "
-        "OspSystemStructure.xml run by libcosim; variables are named 'instance.variable').")
-    fmu: Union[str, None] = Field(default=None, description="FMU file (relative to the scenario file), for kind: fmu.")
-    structure: Union[str, None] = Field(
-        default=None, description="kind: system: the OspSystemStructure.xml file, relative to the scenario file (SSP "
-        "files are not read yet).")
-    fmu_dir: Union[str, None] = Field(
-        default=None, description="kind: system: the folder the structure's FMU sources are found in (instead of the "
-        "structure's own folder); relative to the scenario file; ${NAME} takes the environment variable NAME, ${NAME:-default} falls back to default.")
+    kind: Literal["fmu", "system"]  # each kind's own Literal below; declared here to come first
     velocity_loop: Union[VelocityLoopSpec, None] = Field(
         default=None, description="For a plant whose inputs are forces: usvx's velocity loop turns the velocity "
         "command into forces (plant.inputs is then unused).")
     fmi_version: Literal["auto", "1", "2", "3"] = Field(
         default="auto", description="FMI version the FMU must implement: '1' (1.0), '2' (2.0), '3' (3.x) or 'auto' "
         "(whichever it has; usvx runs all three)."
-    )
-    interface: Literal["auto", "cs", "me"] = Field(
-        default="auto", description="'cs' (Co-Simulation), 'me' (Model Exchange, integrated by usvx with me_solver) or 'auto' "
-        "(CS if present). An FMI 1.0 FMU has one of the two (CS and ME are separate archives)."
     )
     inputs: dict[Literal["u", "v", "r"], str] = Field(
         default={"u": "u", "v": "v", "r": "r"}, description="usvx's velocity commands -> FMU input names."
@@ -547,11 +534,6 @@ class PlantSpec(Strict):
     pose_parameters: Union[dict[Literal["x", "y", "psi"], str], None] = Field(
         default=None, description="FMU parameters that take vessel.initial_pose (e.g. {x: x0, y: y0, psi: psi0})."
     )
-    me_solver: Literal["cvode", "rk4"] = Field(
-        default="cvode", description="Model Exchange integrator: fmpy's CVode (rtol me_rtol) or RK4 (me_substeps per step)."
-    )
-    me_rtol: float = Field(default=1e-8, gt=0, lt=1, description="Model Exchange with CVode: relative tolerance.")
-    me_substeps: int = Field(default=4, ge=1, le=1000, description="Model Exchange with RK4: steps per communication step.")
     isolation: Literal["process", "none"] = Field(
         default="process", description="'process': the FMU (or the system's libcosim execution) runs in a child "
         "process, so a crash, an exit() or a hang of an FMU ends the run with its partial results (exit 1); 'none': "
@@ -564,14 +546,7 @@ class PlantSpec(Strict):
     )
 
     @model_validator(mode="after")
-    def _check(self):
-        if self.kind == "fmu" and not self.fmu:
-            raise ValueError("kind: fmu needs the FMU file in plant.fmu")
-        if self.kind == "system" and not self.structure:
-            raise ValueError("kind: system needs the system structure file in plant.structure")
-        if self.velocity_loop is not None and self.kind == "builtin":
-            raise field_error("velocity_loop", "the built-in plant takes velocities (eq. 1): a velocity loop "
-                              "needs a force-driven plant (kind: fmu or system)")
+    def _check_mapping(self):
         if self.velocity_loop is not None:
             for group, keys in (("forces", ("X", "Y", "N")), ("velocity", "uvr")):
                 missing = [k for k in keys if k not in getattr(self.velocity_loop, group)]
@@ -582,6 +557,83 @@ class PlantSpec(Strict):
             if missing:
                 raise ValueError(f"plant.{group} must map {', '.join(missing)} as well")
         return self
+
+
+class BuiltinPlantSpec(Strict):
+    """usvx's built-in kinematics (eq. 1, docs/method.md section 6.1): nothing to set."""
+
+    kind: Literal["builtin"] = Field(default="builtin", description="'builtin' (eq. 1), 'fmu' (one FMU, fmpy) or "
+                                     "'system' (an OspSystemStructure.xml run by libcosim; variables are named "
+                                     "'instance.variable').")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_velocity_loop(cls, data):
+        if isinstance(data, dict) and data.get("velocity_loop") is not None:
+            raise field_error("velocity_loop", "the built-in plant takes velocities (eq. 1): a velocity loop "
+                              "needs a force-driven plant (kind: fmu or system)")
+        return data
+
+
+class FmuPlantSpec(_MappedPlantSpec):
+    """One FMU stepped through fmpy at dt / substeps (docs/method.md section 6.2)."""
+
+    kind: Literal["fmu"]
+    fmu: Union[str, None] = Field(default=None, description="FMU file (relative to the scenario file), for kind: fmu.")
+    interface: Literal["auto", "cs", "me"] = Field(
+        default="auto", description="'cs' (Co-Simulation), 'me' (Model Exchange, integrated by usvx with me_solver) or 'auto' "
+        "(CS if present). An FMI 1.0 FMU has one of the two (CS and ME are separate archives)."
+    )
+    me_solver: Literal["cvode", "rk4"] = Field(
+        default="cvode", description="Model Exchange integrator: fmpy's CVode (rtol me_rtol) or RK4 (me_substeps per step)."
+    )
+    me_rtol: float = Field(default=1e-8, gt=0, lt=1, description="Model Exchange with CVode: relative tolerance.")
+    me_substeps: int = Field(default=4, ge=1, le=1000, description="Model Exchange with RK4: steps per communication step.")
+
+    @model_validator(mode="after")
+    def _check(self):
+        if not self.fmu:
+            raise ValueError("kind: fmu needs the FMU file in plant.fmu")
+        return self
+
+
+class SystemPlantSpec(_MappedPlantSpec):
+    """A system of FMUs (an OSP system structure) stepped by libcosim (docs/method.md section 6.5)."""
+
+    kind: Literal["system"]
+    structure: Union[str, None] = Field(
+        default=None, description="kind: system: the OspSystemStructure.xml file, relative to the scenario file (SSP "
+        "files are not read yet).")
+    fmu_dir: Union[str, None] = Field(
+        default=None, description="kind: system: the folder the structure's FMU sources are found in (instead of the "
+        "structure's own folder); relative to the scenario file; ${NAME} takes the environment variable NAME, ${NAME:-default} falls back to default.")
+    interface: Literal["auto", "cs"] = Field(
+        default="auto", description="libcosim runs the system's FMUs as Co-Simulation slaves: 'auto' or 'cs'.")
+
+    @field_validator("interface", mode="before")
+    @classmethod
+    def _co_simulation(cls, v):
+        if v == "me":
+            raise ValueError("libcosim runs the FMUs of a system as Co-Simulation slaves: use plant.interface: auto "
+                             "or cs")
+        return v
+
+    @model_validator(mode="after")
+    def _check(self):
+        if not self.structure:
+            raise ValueError("kind: system needs the system structure file in plant.structure")
+        return self
+
+
+def _builtin_by_default(data):
+    """A plant section without `kind` is the built-in plant (kind's default)."""
+    return {**data, "kind": "builtin"} if isinstance(data, dict) and "kind" not in data else data
+
+
+# The plant: usvx's built-in kinematics (eq. 1), an FMU stepped through fmpy at dt / substeps, or a system of
+# FMUs (an OSP system structure) stepped by libcosim; chosen by `kind` (default 'builtin').
+PlantSpec = Annotated[Union[BuiltinPlantSpec, FmuPlantSpec, SystemPlantSpec], Field(discriminator="kind"),
+                      BeforeValidator(_builtin_by_default)]
 
 
 class CalibrationSpec(Strict):
@@ -647,7 +699,7 @@ class Scenario(Strict):
     controller: ControllerSpec = ControllerSpec()
     observer: ObserverSpec = ObserverSpec()
     simulation: Simulation = Simulation()
-    plant: PlantSpec = PlantSpec()
+    plant: PlantSpec = Field(default_factory=BuiltinPlantSpec)
     calibration: Union[CalibrationSpec, None] = Field(default=None, description="The runs `usvx calibrate` sizes the "
                                                    "tube from (docs/method.md section 4.5).")
     output: Output = Output()
@@ -690,7 +742,7 @@ def with_paths_from(sc: Scenario, folder) -> Scenario:
     """Resolve the scenario's relative file paths (plant.fmu, plant.structure, plant.fmu_dir) against the
     scenario file's folder; plant.fmu_dir's ${NAME} takes the environment variable NAME."""
     for name in ("fmu", "structure", "fmu_dir"):
-        value = getattr(sc.plant, name)
+        value = getattr(sc.plant, name, None)  # only the plant kinds that have the field
         if not value:
             continue
         if name == "fmu_dir":
