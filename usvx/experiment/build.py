@@ -22,7 +22,10 @@ from ..control.velocity_loop import VelocityLoopDesign
 from ..errors import FieldError
 from ..model import commands as cm, disturbances as dm
 from ..plant import Plant
-from ..spec.scenario import MAX_GRID_POINTS, Scenario, as_matrix
+from ..plant.builtin import BuiltinPlant
+from ..plant.fmu import FmuOptions, FmuPlant, VelocityLoopOptions
+from ..plant.system import SystemOptions, SystemPlant
+from ..spec.scenario import MAX_GRID_POINTS, FmuPlantSpec, Scenario, SystemPlantSpec, as_matrix
 from . import checks
 from .checks import numeric
 
@@ -220,24 +223,34 @@ def make_plant(sc: Scenario, Lambda, observer: Observer | None = None, identify:
     libcosim; with plant.velocity_loop, through usvx's velocity loop (identify: M and D may be missing)."""
     m, S = sc.mpc, sc.simulation.substeps
     if sc.plant.kind == "builtin":
-        from ..plant.builtin import BuiltinPlant
-
         return BuiltinPlant(Lambda, m.dt, S, observer, sc.vessel.initial_pose)
     if observer is not None:
         raise FieldError("controller.kind", "offset_free runs on the built-in plant only (plant.kind: builtin): the "
                          "FMU plant does not integrate the disturbance observer yet")
-    from ..plant.fmu import FmuPlant
-
-    options = sc.plant.model_dump(exclude={"kind", "fmu", "structure", "fmu_dir", "velocity_loop"})
-    vl = sc.plant.velocity_loop
-    if vl is not None:
-        options.update(loop=velocity_loop_design(vl, identify), forces=vl.forces, velocity=vl.velocity)
+    run = dict(initial_pose=sc.vessel.initial_pose, Lambda=Lambda, dt=m.dt, substeps=S)
     if sc.plant.kind == "system":
-        from ..plant.system import SystemPlant
+        return SystemPlant(system_options(sc.plant, identify), **run)
+    return FmuPlant(fmu_options(sc.plant, identify), **run)
 
-        return SystemPlant(sc.plant.structure, fmu_dir=sc.plant.fmu_dir, initial_pose=sc.vessel.initial_pose,
-                           Lambda=Lambda, dt=m.dt, substeps=S, **options)
-    return FmuPlant(sc.plant.fmu, initial_pose=sc.vessel.initial_pose, Lambda=Lambda, dt=m.dt, substeps=S, **options)
+
+def _shared_options(p, identify: bool) -> dict:
+    """The PlantOptions fields of an FMU or system plant section (FmuPlantSpec, SystemPlantSpec)."""
+    vl = p.velocity_loop
+    loop = None if vl is None else VelocityLoopOptions(velocity_loop_design(vl, identify), vl.forces, vl.velocity)
+    return dict(inputs=p.inputs, outputs=p.outputs, extra_outputs=tuple(p.extra_outputs), parameters=p.parameters,
+                pose_parameters=p.pose_parameters, fmi_version=p.fmi_version, isolation=p.isolation,
+                step_timeout=p.step_timeout, velocity_loop=loop)
+
+
+def fmu_options(p: FmuPlantSpec, identify: bool = False) -> FmuOptions:
+    """plant (kind: fmu) -> FmuOptions."""
+    return FmuOptions(fmu=p.fmu, interface=p.interface, me_solver=p.me_solver, me_rtol=p.me_rtol,
+                      me_substeps=p.me_substeps, **_shared_options(p, identify))
+
+
+def system_options(p: SystemPlantSpec, identify: bool = False) -> SystemOptions:
+    """plant (kind: system) -> SystemOptions."""
+    return SystemOptions(structure=p.structure, fmu_dir=p.fmu_dir, **_shared_options(p, identify))
 
 
 def velocity_loop_design(vl, identify: bool = False) -> VelocityLoopDesign:

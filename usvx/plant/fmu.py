@@ -18,11 +18,13 @@ the run raises an FmuError naming the FMU file and the simulation time.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..control.linearization import A_matrix, K_matrix
+from ..control.velocity_loop import VelocityLoopDesign
 from ..errors import FieldError
 from ..fmi.interval import IntervalRequest
 from ..fmi.isolated import FmuError
@@ -54,53 +56,86 @@ def _pose_values(pose_parameters, initial_pose) -> dict:
     return {pose_parameters[k]: float(initial_pose[i]) for i, k in enumerate(("x", "y", "psi"))}
 
 
+@dataclass(frozen=True)
+class VelocityLoopOptions:
+    """The velocity loop of a force-driven plant (docs/method.md section 6.4)."""
+
+    design: VelocityLoopDesign  # gains, saturation and frames
+    forces: dict  # {X, Y, N} -> the plant's force inputs (N, N, N m)
+    velocity: dict  # {u, v, r} -> its velocity outputs (m/s, m/s, rad/s, or earth-frame rates)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlantOptions:
+    """What an FMU plant and a system plant share (the scenario's plant section)."""
+
+    inputs: dict  # {u, v, r} -> input names of the velocity command (unused with a velocity loop)
+    outputs: dict  # {x, y, psi} -> output names of the pose (m, m, rad)
+    extra_outputs: tuple  # further outputs to log
+    parameters: dict  # values set before initialization
+    pose_parameters: dict | None  # {x, y, psi} -> parameters that take the initial pose
+    fmi_version: str  # 'auto', '1', '2' or '3'
+    isolation: str  # 'process' (a child process) or 'none'
+    step_timeout: float  # isolation process: s a call may take before the child is killed
+    velocity_loop: VelocityLoopOptions | None  # a force-driven plant's loop, or None
+
+
+@dataclass(frozen=True, kw_only=True)
+class FmuOptions(PlantOptions):
+    """The options of one FMU (plant.kind: fmu)."""
+
+    fmu: str  # the FMU file
+    interface: str  # 'auto', 'cs' or 'me'
+    me_solver: str  # Model Exchange: 'cvode' or 'rk4'
+    me_rtol: float  # CVode's relative tolerance
+    me_substeps: int  # RK4 steps per communication step
+
+
 class FmuPlant:
     """An FMU plant for one run (a Plant). Raises FieldError before anything runs."""
 
     label_kind, field = "FMU", "plant.fmu"  # in messages: 'the FMU <path>'; the field of load failures
 
-    def __init__(self, fmu, *, initial_pose, Lambda, dt: float, substeps: int, inputs: dict, outputs: dict,
-                 extra_outputs=(), parameters=None, pose_parameters=None, interface: str = "auto",
-                 fmi_version: str = "auto", me_solver: str = "cvode", me_rtol: float = 1e-8, me_substeps: int = 4,
-                 isolation: str = "process", step_timeout: float = 30.0, loop=None, forces=None, velocity=None):
-        """fmu: path; inputs {u, v, r} and outputs {x, y, psi} -> FMU variable names; parameters: values set
-        before initialization; pose_parameters {x, y, psi} -> FMU parameters that take initial_pose;
-        isolation 'process' (a child process, watchdog step_timeout s per call) or 'none'; loop: a
-        VelocityLoopDesign for a force-driven FMU, with forces {X, Y, N} (its inputs) and velocity
-        {u, v, r} (its velocity outputs) -> FMU variable names."""
-        path = Path(fmu)
+    def __init__(self, options: FmuOptions, *, initial_pose, Lambda, dt: float, substeps: int):
+        """options: the plant section; initial_pose [x m, y m, psi rad]; Lambda: the diagonal of A + B K (1/s);
+        the communication step is dt / substeps (s). With isolation 'process' the FMU runs in a child process,
+        with a watchdog of step_timeout s per call."""
+        o = options
+        path = Path(o.fmu)
         self.path = path
         md = read(path)
-        if fmi_version != "auto" and not md.fmiVersion.startswith(fmi_version):
+        if o.fmi_version != "auto" and not md.fmiVersion.startswith(o.fmi_version):
             raise FieldError("plant.fmi_version", f"{path}: the FMU implements FMI {md.fmiVersion}, "
-                             f"not FMI {fmi_version}")
-        values = {**(parameters or {}), **_pose_values(pose_parameters, initial_pose)}
-        interface = check_mapping(md, path, interface, inputs, outputs, extra_outputs, values, forces if loop else None,
-                                  velocity if loop else None)
-        self._map(Lambda, dt, substeps, inputs, outputs, extra_outputs, loop, forces, velocity)
-        options = dict(me_substeps=me_substeps, me_solver=me_solver, me_rtol=me_rtol)
+                             f"not FMI {o.fmi_version}")
+        values = {**o.parameters, **_pose_values(o.pose_parameters, initial_pose)}
+        vl = o.velocity_loop
+        interface = check_mapping(md, path, o.interface, o.inputs, o.outputs, o.extra_outputs, values,
+                                  vl.forces if vl else None, vl.velocity if vl else None)
+        self._map(o, Lambda, dt, substeps)
+        me = dict(me_substeps=o.me_substeps, me_solver=o.me_solver, me_rtol=o.me_rtol)
         try:
-            if isolation == "process":
+            if o.isolation == "process":
                 from ..fmi.isolated import IsolatedSession
 
-                self.session = IsolatedSession(path, md, interface, step_timeout=step_timeout, **options)
+                self.session = IsolatedSession(path, md, interface, step_timeout=o.step_timeout, **me)
             else:
-                self.session = FmuSession(path, md, interface, **options)
+                self.session = FmuSession(path, md, interface, **me)
         except FieldError:
             raise
         except FmuError as err:
             raise FieldError("plant.fmu", f"cannot load the FMU: {err}") from None
         except Exception as err:  # fmpy: a missing symbol, a binary that does not load, instantiate failing
             raise FieldError("plant.fmu", f"{path}: cannot load the FMU ({type(err).__name__}: {err})") from None
-        self._start(values, initial_pose, loop, dt, substeps)
+        self._start(values, initial_pose, self.loop, dt, substeps)
 
-    def _map(self, Lambda, dt, substeps, inputs, outputs, extra_outputs, loop, forces, velocity) -> None:
+    def _map(self, o: PlantOptions, Lambda, dt, substeps) -> None:
         """The mapping's variable names and the communication step (after the mapping checks)."""
-        self.loop = loop
-        self.inputs = [forces[k] for k in ("X", "Y", "N")] if loop else [inputs[k] for k in ("u", "v", "r")]
-        self.velocity = [velocity[k] for k in ("u", "v", "r")] if loop else []
-        self.outputs = [outputs[k] for k in ("x", "y", "psi")]
-        self.extra = list(extra_outputs)
+        vl = o.velocity_loop
+        self.loop = vl.design if vl else None
+        self.inputs = [vl.forces[k] for k in ("X", "Y", "N")] if vl else [o.inputs[k] for k in ("u", "v", "r")]
+        self.velocity = [vl.velocity[k] for k in ("u", "v", "r")] if vl else []
+        self.outputs = [o.outputs[k] for k in ("x", "y", "psi")]
+        self.extra = list(o.extra_outputs)
         self.Lambda = np.asarray(Lambda, float)
         self.h = dt / substeps
         self.S = substeps

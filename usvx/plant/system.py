@@ -15,12 +15,21 @@ file, the simulation time and libcosim's message (which names the failing instan
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import FieldError
 from ..fmi.isolated import FmuError
 from ..fmi.system import SystemSession, check_step, check_system_mapping, load_structure
-from .fmu import FmuPlant, _pose_values
+from .fmu import FmuPlant, PlantOptions, _pose_values
+
+
+@dataclass(frozen=True, kw_only=True)
+class SystemOptions(PlantOptions):
+    """The options of a system of FMUs (plant.kind: system); the mapping's names are 'instance.variable'."""
+
+    structure: str  # the OspSystemStructure.xml file
+    fmu_dir: str | None  # the folder of its relative FMU sources (None: the structure's folder)
 
 
 class SystemPlant(FmuPlant):
@@ -28,34 +37,29 @@ class SystemPlant(FmuPlant):
 
     label_kind, field = "system", "plant.structure"
 
-    def __init__(self, structure, *, fmu_dir=None, initial_pose, Lambda, dt: float, substeps: int, inputs: dict,
-                 outputs: dict, extra_outputs=(), parameters=None, pose_parameters=None, interface: str = "auto",
-                 fmi_version: str = "auto", isolation: str = "process", step_timeout: float = 30.0, loop=None,
-                 forces=None, velocity=None, **_me_options):
-        """structure: the OspSystemStructure.xml; fmu_dir: the folder of its relative FMU sources (None: the
-        structure's folder); the mapping's names are 'instance.variable'; the rest as for FmuPlant
-        (the me_* options do not apply: libcosim runs Co-Simulation FMUs)."""
-        path = Path(structure)
+    def __init__(self, options: SystemOptions, *, initial_pose, Lambda, dt: float, substeps: int):
+        """options: the plant section; the rest as for FmuPlant (libcosim runs Co-Simulation FMUs: no
+        interface or Model Exchange options)."""
+        o = options
+        path = Path(o.structure)
         self.path = path
-        s = load_structure(path, fmu_dir)
-        if interface == "me":
-            raise FieldError("plant.interface", f"{path}: libcosim runs the FMUs of a system as Co-Simulation "
-                             "slaves: use plant.interface: auto or cs")
-        if fmi_version != "auto":
+        s = load_structure(path, o.fmu_dir)
+        if o.fmi_version != "auto":
             for name, md in s.mds.items():
-                if not md.fmiVersion.startswith(fmi_version):
+                if not md.fmiVersion.startswith(o.fmi_version):
                     raise FieldError("plant.fmi_version", f"{path}: instance {name!r} ({s.instances[name]}) "
-                                     f"implements FMI {md.fmiVersion}, not FMI {fmi_version}")
-        values = {**(parameters or {}), **_pose_values(pose_parameters, initial_pose)}
-        check_system_mapping(s, inputs, outputs, extra_outputs, values, forces if loop else None,
-                             velocity if loop else None)
+                                     f"implements FMI {md.fmiVersion}, not FMI {o.fmi_version}")
+        values = {**o.parameters, **_pose_values(o.pose_parameters, initial_pose)}
+        vl = o.velocity_loop
+        check_system_mapping(s, o.inputs, o.outputs, o.extra_outputs, values, vl.forces if vl else None,
+                             vl.velocity if vl else None)
         check_step(s, dt / substeps, dt, substeps)
-        self._map(Lambda, dt, substeps, inputs, outputs, extra_outputs, loop, forces, velocity)
+        self._map(o, Lambda, dt, substeps)
         try:
-            if isolation == "process":
+            if o.isolation == "process":
                 from ..fmi.isolated import IsolatedSession
 
-                self.session = IsolatedSession(path, None, "cs", step_timeout=step_timeout, system=s)
+                self.session = IsolatedSession(path, None, "cs", step_timeout=o.step_timeout, system=s)
             else:
                 self.session = SystemSession(s)
         except FieldError:
@@ -64,7 +68,7 @@ class SystemPlant(FmuPlant):
             raise FieldError("plant.structure", f"cannot load the system: {_reason(err)}") from None
         except Exception as err:  # libcosim refusing the file, an FMU failing to load
             raise FieldError("plant.structure", f"{path}: cannot load the system ({_reason(err)})") from None
-        self._start(values, initial_pose, loop, dt, substeps)
+        self._start(values, initial_pose, self.loop, dt, substeps)
 
 
 def _reason(err: Exception) -> str:
