@@ -7,6 +7,7 @@ from typing import Annotated, Literal, Optional, Union
 import pytest
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from usvx.spec import scenario as schema
 from usvx.spec.loader import InputError, LineMap, load_model, load_yaml, validate
 
 
@@ -296,3 +297,22 @@ def test_unknown_tag_is_input_error(tmp_path):
     with pytest.raises(InputError) as info:
         load_yaml(path)
     assert str(info.value).startswith(f"{path}:1:7: invalid YAML:")
+
+
+# ------------------------------------------- the plant union: a tag named like a field
+LOOP = "  velocity_loop: {forces: {X: a}, velocity: {u: u, v: v, r: r}, force_max: [1, 1, 1]}\n"
+
+
+@pytest.mark.parametrize("plant,where", [
+    ("  kind: fmu\n  fmu: a.fmu\n  step_timeout: -1.0\n", "plant.step_timeout: "),  # the tag 'fmu' is not the field
+    ("  kind: fmu\n  fmu: a.fmu\n" + LOOP, "plant.velocity_loop.forces: must map Y, N"),
+    ("  kind: fmu\n  fmu: 3\n", "plant.fmu: "),
+    ("  kind: fmu\n", "plant: kind: fmu needs the FMU file in plant.fmu"),
+    ("  kind: system\n  structure: s.xml\n  interface: me\n", "plant.interface: libcosim runs"),
+    ("  kind: builtin\n" + LOOP, "plant.velocity_loop: the built-in plant takes velocities"),
+    ("  bogus: 1\n", "plant.bogus: unknown field (allowed: kind)"),  # no kind: the built-in plant
+    ("  kind: bogus\n", "plant.kind: "),
+])
+def test_plant_errors_name_the_field(tmp_path, plant, where):
+    path = write(tmp_path, "plant:\n" + plant)
+    assert f": {where}" in error_of(path, schema.Scenario)
