@@ -111,7 +111,8 @@ class FmuPlant:
         vl = o.velocity_loop
         interface = check_mapping(md, path, o.interface, o.inputs, o.outputs, o.extra_outputs, values,
                                   vl.forces if vl else None, vl.velocity if vl else None)
-        self._map(o, Lambda, dt, substeps)
+        self._map(Lambda, dt, substeps, o.inputs, o.outputs, o.extra_outputs, vl.design if vl else None,
+                  vl.forces if vl else None, vl.velocity if vl else None)
         me = dict(me_substeps=o.me_substeps, me_solver=o.me_solver, me_rtol=o.me_rtol)
         try:
             if o.isolation == "process":
@@ -128,14 +129,13 @@ class FmuPlant:
             raise FieldError("plant.fmu", f"{path}: cannot load the FMU ({type(err).__name__}: {err})") from None
         self._start(values, initial_pose, self.loop, dt, substeps)
 
-    def _map(self, o: PlantOptions, Lambda, dt, substeps) -> None:
+    def _map(self, Lambda, dt, substeps, inputs, outputs, extra_outputs, loop, forces, velocity) -> None:
         """The mapping's variable names and the communication step (after the mapping checks)."""
-        vl = o.velocity_loop
-        self.loop = vl.design if vl else None
-        self.inputs = [vl.forces[k] for k in ("X", "Y", "N")] if vl else [o.inputs[k] for k in ("u", "v", "r")]
-        self.velocity = [vl.velocity[k] for k in ("u", "v", "r")] if vl else []
-        self.outputs = [o.outputs[k] for k in ("x", "y", "psi")]
-        self.extra = list(o.extra_outputs)
+        self.loop = loop
+        self.inputs = [forces[k] for k in ("X", "Y", "N")] if loop else [inputs[k] for k in ("u", "v", "r")]
+        self.velocity = [velocity[k] for k in ("u", "v", "r")] if loop else []
+        self.outputs = [outputs[k] for k in ("x", "y", "psi")]
+        self.extra = list(extra_outputs)
         self.Lambda = np.asarray(Lambda, float)
         self.h = dt / substeps
         self.S = substeps

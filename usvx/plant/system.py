@@ -54,7 +54,8 @@ class SystemPlant(FmuPlant):
         check_system_mapping(s, o.inputs, o.outputs, o.extra_outputs, values, vl.forces if vl else None,
                              vl.velocity if vl else None)
         check_step(s, dt / substeps, dt, substeps)
-        self._map(o, Lambda, dt, substeps)
+        self._map(Lambda, dt, substeps, o.inputs, o.outputs, o.extra_outputs, vl.design if vl else None,
+                  vl.forces if vl else None, vl.velocity if vl else None)
         try:
             if o.isolation == "process":
                 from ..fmi.isolated import IsolatedSession
