@@ -132,11 +132,11 @@ class Constraints(Strict):
 
 
 # ---------------------------------------------------------------------- disturbance
-class NoDisturbance(Strict):
+class NoDisturbanceSpec(Strict):
     kind: Literal["none"] = "none"
 
 
-class Sinusoid(Strict):
+class SinusoidSpec(Strict):
     """d_i(t) = amplitude_i sin(frequency_i t + phase_i), earth frame (the paper's w)."""
 
     kind: Literal["sinusoid"] = "sinusoid"
@@ -146,7 +146,7 @@ class Sinusoid(Strict):
     phase: Vec3 = Field(default=[0.0, 0.0, 0.0], description="Phase per axis, rad.")
 
 
-class Current(Strict):
+class CurrentSpec(Strict):
     """Constant current: earth-frame drift [Vc cos beta, Vc sin beta, 0]."""
 
     kind: Literal["current"] = "current"
@@ -154,7 +154,7 @@ class Current(Strict):
     direction: Angle = Field(default=0.0, description="Direction beta the current flows towards, rad (earth frame).")
 
 
-class RandomBounded(Strict):
+class RandomBoundedSpec(Strict):
     """Seeded random disturbance, |d_i| <= amplitude_i: uniform values at knots every
     `interval` seconds, linearly interpolated in between."""
 
@@ -164,20 +164,20 @@ class RandomBounded(Strict):
     seed: Int = Field(default=0, ge=0, description="Seed of the random generator.")
 
 
-class SumOf(Strict):
+class SumOfSpec(Strict):
     """The sum of several disturbance terms."""
 
     kind: Literal["sum"] = "sum"
-    terms: list[Annotated[Union[NoDisturbance, Sinusoid, Current, RandomBounded], Field(discriminator="kind")]] = Field(
+    terms: list[Annotated[Union[NoDisturbanceSpec, SinusoidSpec, CurrentSpec, RandomBoundedSpec], Field(discriminator="kind")]] = Field(
         min_length=1
     )
 
 
-Disturbance = Annotated[Union[NoDisturbance, Sinusoid, Current, RandomBounded, SumOf], Field(discriminator="kind")]
+Disturbance = Annotated[Union[NoDisturbanceSpec, SinusoidSpec, CurrentSpec, RandomBoundedSpec, SumOfSpec], Field(discriminator="kind")]
 
 
 # -------------------------------------------------------------------------- command
-class Setpoint(Strict):
+class SetpointSpec(Strict):
     """Constant set point eta_com."""
 
     kind: Literal["setpoint"] = "setpoint"
@@ -189,7 +189,7 @@ class ScheduleItem(Strict):
     pose: Vec3 = Field(description="[x m, y m, psi rad] from time t on.")
 
 
-class Schedule(Strict):
+class ScheduleSpec(Strict):
     """Piecewise-constant set points, each from its time t on (the first must start at 0)."""
 
     kind: Literal["schedule"] = "schedule"
@@ -205,7 +205,7 @@ class Schedule(Strict):
         return self
 
 
-class Waypoints(Strict):
+class WaypointsSpec(Strict):
     """Straight legs between points at constant speed; heading along each leg."""
 
     kind: Literal["waypoints"] = "waypoints"
@@ -222,7 +222,7 @@ class Waypoints(Strict):
         return self
 
 
-class Line(Strict):
+class LineSpec(Strict):
     """Straight line from `start` along `heading` at `speed`."""
 
     kind: Literal["line"] = "line"
@@ -231,7 +231,7 @@ class Line(Strict):
     speed: Speed = Field(default=1.0, description="m/s (at most 1000).")
 
 
-class Circle(Strict):
+class CircleSpec(Strict):
     """Circle of `radius` about `center` at `speed`; heading tangent to the path."""
 
     kind: Literal["circle"] = "circle"
@@ -242,7 +242,7 @@ class Circle(Strict):
     clockwise: bool = Field(default=False, description="Direction of travel.")
 
 
-class Lemniscate(Strict):
+class LemniscateSpec(Strict):
     """Figure-eight (lemniscate of Gerono): x = a sin(w t), y = a sin(w t) cos(w t), w = 2 pi / period."""
 
     kind: Literal["lemniscate"] = "lemniscate"
@@ -251,7 +251,7 @@ class Lemniscate(Strict):
     period: Float = Field(default=40.0, ge=1e-6, le=POSITION_MAX, description="Time for one figure-eight, s (1e-6 to 1e8).")
 
 
-Command = Annotated[Union[Setpoint, Schedule, Waypoints, Line, Circle, Lemniscate], Field(discriminator="kind")]
+Command = Annotated[Union[SetpointSpec, ScheduleSpec, WaypointsSpec, LineSpec, CircleSpec, LemniscateSpec], Field(discriminator="kind")]
 
 
 # ---------------------------------------------------------------- filter and gains
@@ -410,7 +410,7 @@ class Mpc(Strict):
     )
 
 
-class Controller(Strict):
+class ControllerSpec(Strict):
     kind: Literal[tuple(KINDS)] = Field(default="tube", description=described())
 
 
@@ -427,7 +427,7 @@ class ObserverGains(Strict):
     L2: _vec(3, ge=-1e6, le=1e6) = Field(description="Gain on the pose innovation in d_hat_dot [1/s^2] (each within +-1e6).")
 
 
-class Observer(Strict):
+class ObserverSpec(Strict):
     """The disturbance observer of controller.kind: offset_free (docs/method.md section 5.6)."""
 
     bandwidth: BandwidthVec = Field(default=4.0, description="Observer bandwidth wo, rad/s (a number or per axis, "
@@ -471,7 +471,7 @@ class Identify(Strict):
     duration: num(gt=0, le=1e5) = Field(default=60.0, description="Length of each step experiment, s.")
 
 
-class VelocityLoop(Strict):
+class VelocityLoopSpec(Strict):
     """usvx's velocity loop for a force-driven plant (docs/method.md section 6.4): the MPC's velocity command
     nu_c becomes a force tau = M nu_c_dot + D nu_c + Kp e + Ki int(e) + Kd e_dot, e = nu_c - nu, saturated at
     force_max with anti-windup (the integrator is frozen while it would push further into saturation)."""
@@ -504,30 +504,17 @@ class VelocityLoop(Strict):
     identify: Union[Identify, None] = Field(default=None, description="Step experiments for `usvx identify`.")
 
 
-class Plant(Strict):
-    """The plant: usvx's built-in kinematics (eq. 1), an FMU stepped through fmpy at dt / substeps, or a
-    system of FMUs (an OSP system structure) stepped by libcosim."""
+class _MappedPlantSpec(Strict):
+    """What an FMU plant and a system plant share: the mapping of usvx's signals to the plant's variables,
+    its parameters, the FMI version and the isolation (docs/method.md sections 6.2-6.5)."""
 
-    kind: Literal["builtin", "fmu", "system"] = Field(
-        default="builtin", description="'builtin' (eq. 1), 'fmu' (one FMU, fmpy) or 'system' (an "
-        "OspSystemStructure.xml run by libcosim; variables are named 'instance.variable').")
-    fmu: Union[str, None] = Field(default=None, description="FMU file (relative to the scenario file), for kind: fmu.")
-    structure: Union[str, None] = Field(
-        default=None, description="kind: system: the OspSystemStructure.xml file, relative to the scenario file (SSP "
-        "files are not read yet).")
-    fmu_dir: Union[str, None] = Field(
-        default=None, description="kind: system: the folder the structure's FMU sources are found in (instead of the "
-        "structure's own folder); relative to the scenario file; ${NAME} takes the environment variable NAME, ${NAME:-default} falls back to default.")
-    velocity_loop: Union[VelocityLoop, None] = Field(
+    kind: Literal["fmu", "system"]  # each kind's own Literal below; declared here to come first
+    velocity_loop: Union[VelocityLoopSpec, None] = Field(
         default=None, description="For a plant whose inputs are forces: usvx's velocity loop turns the velocity "
         "command into forces (plant.inputs is then unused).")
     fmi_version: Literal["auto", "1", "2", "3"] = Field(
         default="auto", description="FMI version the FMU must implement: '1' (1.0), '2' (2.0), '3' (3.x) or 'auto' "
         "(whichever it has; usvx runs all three)."
-    )
-    interface: Literal["auto", "cs", "me"] = Field(
-        default="auto", description="'cs' (Co-Simulation), 'me' (Model Exchange, integrated by usvx with me_solver) or 'auto' "
-        "(CS if present). An FMI 1.0 FMU has one of the two (CS and ME are separate archives)."
     )
     inputs: dict[Literal["u", "v", "r"], str] = Field(
         default={"u": "u", "v": "v", "r": "r"}, description="usvx's velocity commands -> FMU input names."
@@ -542,11 +529,6 @@ class Plant(Strict):
     pose_parameters: Union[dict[Literal["x", "y", "psi"], str], None] = Field(
         default=None, description="FMU parameters that take vessel.initial_pose (e.g. {x: x0, y: y0, psi: psi0})."
     )
-    me_solver: Literal["cvode", "rk4"] = Field(
-        default="cvode", description="Model Exchange integrator: fmpy's CVode (rtol me_rtol) or RK4 (me_substeps per step)."
-    )
-    me_rtol: float = Field(default=1e-8, gt=0, lt=1, description="Model Exchange with CVode: relative tolerance.")
-    me_substeps: int = Field(default=4, ge=1, le=1000, description="Model Exchange with RK4: steps per communication step.")
     isolation: Literal["process", "none"] = Field(
         default="process", description="'process': the FMU (or the system's libcosim execution) runs in a child "
         "process, so a crash, an exit() or a hang of an FMU ends the run with its partial results (exit 1); 'none': "
@@ -559,14 +541,7 @@ class Plant(Strict):
     )
 
     @model_validator(mode="after")
-    def _check(self):
-        if self.kind == "fmu" and not self.fmu:
-            raise ValueError("kind: fmu needs the FMU file in plant.fmu")
-        if self.kind == "system" and not self.structure:
-            raise ValueError("kind: system needs the system structure file in plant.structure")
-        if self.velocity_loop is not None and self.kind == "builtin":
-            raise field_error("velocity_loop", "the built-in plant takes velocities (eq. 1): a velocity loop "
-                              "needs a force-driven plant (kind: fmu or system)")
+    def _check_mapping(self):
         if self.velocity_loop is not None:
             for group, keys in (("forces", ("X", "Y", "N")), ("velocity", "uvr")):
                 missing = [k for k in keys if k not in getattr(self.velocity_loop, group)]
@@ -579,7 +554,84 @@ class Plant(Strict):
         return self
 
 
-class Calibration(Strict):
+class BuiltinPlantSpec(Strict):
+    """usvx's built-in kinematics (eq. 1, docs/method.md section 6.1): nothing to set."""
+
+    kind: Literal["builtin"] = Field(default="builtin", description="'builtin' (eq. 1), 'fmu' (one FMU, fmpy) or "
+                                     "'system' (an OspSystemStructure.xml run by libcosim; variables are named "
+                                     "'instance.variable').")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_velocity_loop(cls, data):
+        if isinstance(data, dict) and data.get("velocity_loop") is not None:
+            raise field_error("velocity_loop", "the built-in plant takes velocities (eq. 1): a velocity loop "
+                              "needs a force-driven plant (kind: fmu or system)")
+        return data
+
+
+class FmuPlantSpec(_MappedPlantSpec):
+    """One FMU stepped through fmpy at dt / substeps (docs/method.md section 6.2)."""
+
+    kind: Literal["fmu"]
+    fmu: Union[str, None] = Field(default=None, description="FMU file (relative to the scenario file), for kind: fmu.")
+    interface: Literal["auto", "cs", "me"] = Field(
+        default="auto", description="'cs' (Co-Simulation), 'me' (Model Exchange, integrated by usvx with me_solver) or 'auto' "
+        "(CS if present). An FMI 1.0 FMU has one of the two (CS and ME are separate archives)."
+    )
+    me_solver: Literal["cvode", "rk4"] = Field(
+        default="cvode", description="Model Exchange integrator: fmpy's CVode (rtol me_rtol) or RK4 (me_substeps per step)."
+    )
+    me_rtol: float = Field(default=1e-8, gt=0, lt=1, description="Model Exchange with CVode: relative tolerance.")
+    me_substeps: int = Field(default=4, ge=1, le=1000, description="Model Exchange with RK4: steps per communication step.")
+
+    @model_validator(mode="after")
+    def _check(self):
+        if not self.fmu:
+            raise ValueError("kind: fmu needs the FMU file in plant.fmu")
+        return self
+
+
+class SystemPlantSpec(_MappedPlantSpec):
+    """A system of FMUs (an OSP system structure) stepped by libcosim (docs/method.md section 6.5)."""
+
+    kind: Literal["system"]
+    structure: Union[str, None] = Field(
+        default=None, description="kind: system: the OspSystemStructure.xml file, relative to the scenario file (SSP "
+        "files are not read yet).")
+    fmu_dir: Union[str, None] = Field(
+        default=None, description="kind: system: the folder the structure's FMU sources are found in (instead of the "
+        "structure's own folder); relative to the scenario file; ${NAME} takes the environment variable NAME, ${NAME:-default} falls back to default.")
+    interface: Literal["auto", "cs"] = Field(
+        default="auto", description="libcosim runs the system's FMUs as Co-Simulation slaves: 'auto' or 'cs'.")
+
+    @field_validator("interface", mode="before")
+    @classmethod
+    def _co_simulation(cls, v):
+        if v == "me":
+            raise ValueError("libcosim runs the FMUs of a system as Co-Simulation slaves: use plant.interface: auto "
+                             "or cs")
+        return v
+
+    @model_validator(mode="after")
+    def _check(self):
+        if not self.structure:
+            raise ValueError("kind: system needs the system structure file in plant.structure")
+        return self
+
+
+def _builtin_by_default(data):
+    """A plant section without `kind` is the built-in plant (kind's default)."""
+    return {**data, "kind": "builtin"} if isinstance(data, dict) and "kind" not in data else data
+
+
+# The plant: usvx's built-in kinematics (eq. 1), an FMU stepped through fmpy at dt / substeps, or a system of
+# FMUs (an OSP system structure) stepped by libcosim; chosen by `kind` (default 'builtin').
+PlantSpec = Annotated[Union[BuiltinPlantSpec, FmuPlantSpec, SystemPlantSpec], Field(discriminator="kind"),
+                      BeforeValidator(_builtin_by_default)]
+
+
+class CalibrationSpec(Strict):
     """The runs of `usvx calibrate` (docs/method.md section 4.5): the scenario over seeds, drawn fields and axes
     (the form of a sweep file's repeat, seed, random, axes and combine), on its own plant."""
 
@@ -633,17 +685,17 @@ class Scenario(Strict):
     description: str = Field(default="", description="Free text.")
     vessel: Vessel = Vessel()
     constraints: Constraints = Constraints()
-    disturbance: Disturbance = Field(default_factory=Sinusoid)
-    command: Command = Field(default_factory=Setpoint)
+    disturbance: Disturbance = Field(default_factory=SinusoidSpec)
+    command: Command = Field(default_factory=SetpointSpec)
     filter: Filter = Filter()
     gains: Gains = Gains()
     tube: Tube = Tube()
     mpc: Mpc = Mpc()
-    controller: Controller = Controller()
-    observer: Observer = Observer()
+    controller: ControllerSpec = ControllerSpec()
+    observer: ObserverSpec = ObserverSpec()
     simulation: Simulation = Simulation()
-    plant: Plant = Plant()
-    calibration: Union[Calibration, None] = Field(default=None, description="The runs `usvx calibrate` sizes the "
+    plant: PlantSpec = Field(default_factory=BuiltinPlantSpec)
+    calibration: Union[CalibrationSpec, None] = Field(default=None, description="The runs `usvx calibrate` sizes the "
                                                    "tube from (docs/method.md section 4.5).")
     output: Output = Output()
 
@@ -685,7 +737,7 @@ def with_paths_from(sc: Scenario, folder) -> Scenario:
     """Resolve the scenario's relative file paths (plant.fmu, plant.structure, plant.fmu_dir) against the
     scenario file's folder; plant.fmu_dir's ${NAME} takes the environment variable NAME."""
     for name in ("fmu", "structure", "fmu_dir"):
-        value = getattr(sc.plant, name)
+        value = getattr(sc.plant, name, None)  # only the plant kinds that have the field
         if not value:
             continue
         if name == "fmu_dir":
