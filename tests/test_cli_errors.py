@@ -125,3 +125,25 @@ def test_a_long_legal_out_an_empty_out_and_a_home_relative_output_dir(tmp_path):
     res = _usvx("run", tmp_path / "h.yaml", "-q", cwd=tmp_path, env={**os.environ, "HOME": str(home)})
     assert res.returncode == 0, res.stderr
     assert (home / "from-home" / "metrics.json").is_file() and not (tmp_path / "~").exists()
+
+
+def test_every_usvx_exception_is_a_usvx_error():
+    """One base (usvx.errors.UsvxError, with its exit code) for every error class usvx defines; the
+    stop signal (errors.Stopped) is a KeyboardInterrupt, as Ctrl-C is."""
+    import importlib
+    import inspect
+    import pkgutil
+
+    import usvx
+    from usvx.errors import Stopped, UsvxError
+
+    found = []
+    for info in pkgutil.walk_packages(usvx.__path__, "usvx."):
+        module = importlib.import_module(info.name)
+        for name, obj in vars(module).items():
+            if inspect.isclass(obj) and issubclass(obj, BaseException) and obj.__module__ == info.name:
+                found.append(obj)
+    assert len(found) >= 10, found
+    bad = [f"{c.__module__}.{c.__name__}" for c in found if not issubclass(c, UsvxError) and c is not Stopped]
+    assert not bad, bad
+    assert all(isinstance(c.exit_code, int) for c in found if issubclass(c, UsvxError))

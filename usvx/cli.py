@@ -474,7 +474,7 @@ def sweep(
 _DASK_ADDRESS = __import__("re").compile(r"^((tcp|tls|ws|wss|ucx|inproc)://)?\[?[A-Za-z0-9_.:-]+\]?(:\d{1,5})?$")
 
 
-class StoreFailed(Exception):
+class StoreFailed(UsvxError):
     """A finished point could not be stored in OUT (its OSError is the cause)."""
 
 

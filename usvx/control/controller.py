@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import Failure
 from .kinds import KINDS
 from .linearization import K_matrix
 from .mpc import Plan, TubeMpc
@@ -61,5 +62,5 @@ class Controller:
         return Decision(e_bar0, omega, f"fallback:{reason}", np.nan, plan.solve_time_us)
 
 
-class InfeasibleStart(RuntimeError):
+class InfeasibleStart(Failure, RuntimeError):
     """The QP at t = 0 has no solution: there is no feasible plan to fall back on."""

@@ -29,12 +29,13 @@ from typing import Protocol
 import numpy as np
 
 from ..control.law import ancillary as ancillary_law
+from ..errors import Failure
 
 _REQUEST = struct.Struct("<IIII")  # len(in_refs), len(out_refs), len(extra_refs), S
 _REPLY = struct.Struct("<III")  # S, len(extra), 1 with a velocity loop (tau0, nu_meas), else 0
 
 
-class MessageError(ValueError):
+class MessageError(Failure, ValueError):
     """Bytes that are not a packed IntervalRequest or IntervalReply (a wrong size for their header)."""
 
 

@@ -35,6 +35,7 @@ import time
 import weakref
 from pathlib import Path
 
+from ..errors import Failure
 from .interval import OPERATIONS, IntervalReply, IntervalRequest
 
 START_TIMEOUT = 120.0  # s: starting the child, loading the binary and instantiating the FMU
@@ -45,7 +46,7 @@ CALLS = tuple(op for op in OPERATIONS if op not in ("interval", "close"))
 _OPENERS = ("open", "open_system")  # the child's first request: the session it hosts
 
 
-class FmuError(RuntimeError):
+class FmuError(Failure, RuntimeError):
     """An FMU call failed; the message names the FMU file, the simulation time and the call."""
 
 
