@@ -21,15 +21,15 @@ from usvx.control.nmpc import COLD_ROUNDS, DEFECT_TOL, Nmpc
 from usvx.errors import FieldError
 from usvx.export.controller import check_exportable, kind_header
 from usvx.export.plant import TEMPLATES
-from usvx.spec.scenario import Controller, Scenario
+from usvx.spec.scenario import ControllerSpec, Scenario
 
 
 def test_the_schema_allows_exactly_the_tables_kinds():
-    assert typing.get_args(Controller.model_fields["kind"].annotation) == tuple(KINDS)
-    prop = Scenario.model_json_schema()["$defs"]["Controller"]["properties"]["kind"]
+    assert typing.get_args(ControllerSpec.model_fields["kind"].annotation) == tuple(KINDS)
+    prop = Scenario.model_json_schema()["$defs"]["ControllerSpec"]["properties"]["kind"]
     assert prop["enum"] == list(KINDS)
     assert prop["description"] == described() and all(f"'{name}': " in prop["description"] for name in KINDS)
-    assert Controller().kind == next(iter(KINDS))  # the default is the table's first row, the paper's tube MPC
+    assert ControllerSpec().kind == next(iter(KINDS))  # the default is the table's first row, the paper's tube MPC
 
 
 def _short(paper, kind: str) -> Scenario:
