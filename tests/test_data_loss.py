@@ -88,7 +88,7 @@ def test_a_file_size_limit_during_a_rerun_keeps_the_earlier_run(tmp_path):
     sc = _scenario(tmp_path, duration=1.0)
     out = tmp_path / "X"
     before = _finished_run(tmp_path, out, sc)
-    big = _scenario(tmp_path, "big.yaml", duration=300.0)  # its timeseries is far above the limit
+    big = _scenario(tmp_path, "big.yaml", duration=60.0)  # its timeseries (600 rows) is above the limit
 
     def limit():
         resource.setrlimit(resource.RLIMIT_FSIZE, (40 * 1024, 40 * 1024))
