@@ -66,13 +66,15 @@ def campaigns(draw):
 @example(campaign=(3, 2, [[[0.3, 0.02, 0.01], [0.01, 0.25, 0.01], [0.01, 0.01, 0.001]]] * 2), shape="box", margin=1.0)
 @example(campaign=(3, 1, [[[0.3, 0.3, 0.1], [0.01, 0.01, 0.01], [0.02, 0.01, 0.01]]]), shape="ball", margin=1.2)
 def test_the_calibrated_bound_covers_every_run_of_its_round(campaign, shape, margin):
+    import usvx.studies.calibrate as calibrate_mod
     import usvx.sweep.execute as execute
 
     repeat, rounds, w = campaign
     sc, data = _scenario(shape, repeat, rounds, margin)
     fake = FakeRuns(w, repeat)
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(execute, "run_point", fake)
+        mp.setattr(execute, "run_point", fake)  # for the workers' pool
+        mp.setattr(calibrate_mod, "run_point", fake)  # what calibrate calls in process
         cal = calibrate(sc, data, "s.yaml", workers=1)
     assert fake.calls, "calibrate ran no runs"
     last = max(r for r, *_ in fake.calls)

@@ -526,4 +526,4 @@ def test_what_an_isolated_fmu_writes_into_its_working_folder_never_reaches_the_u
     p = subprocess.run(_usvx() + ["run", str(path), "-q"], capture_output=True, text=True, env=env, cwd=work,
                        timeout=240)
     assert p.returncode == 0, p.stderr
-    assert list(work.iterdir()) == [] and list((tmp_path / "tmp").iterdir()) == []
+    assert list(work.iterdir()) == [] and list((tmp_path / "tmp").iterdir()) == []  # nor in TMPDIR

@@ -957,7 +957,7 @@ def test_a_point_record_interrupted_mid_write_leaves_the_previous_one_intact(tmp
     assert proc.stdout.strip() == f"save failed: {errno.EFBIG}"  # the write really failed part-way
     points = tmp_path / "points"
     assert [p.name for p in points.iterdir()] == ["p0.json"]  # nor is a temporary file left behind
-    first = {"index": 0, "values": {"mpc.horizon": 10}, "repeat": 0, "seed": None, "status": "failed", "error": None,
-             "metrics": None, "note": "first"}
+    first = {"index": 0, "id": "p0", "values": {"mpc.horizon": 10}, "repeat": 0, "seed": None, "status": "failed",
+             "error": None, "metrics": None, "note": "first"}
     assert json.loads((points / "p0.json").read_text()) == first
     assert Store(tmp_path).done() == {"p0": first}

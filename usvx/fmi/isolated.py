@@ -141,8 +141,9 @@ class IsolatedSession:
             self._state["rx"] = Connection(to_parent, writable=False)
             env = dict(os.environ)
             (root / "work").mkdir()  # the child's working folder: what an FMU writes there goes with the folder
-            (root / "tmp").mkdir(exist_ok=True)
-            env["TMPDIR"] = str(root / "tmp")  # libcosim unpacks the FMUs there; an FMU's own temporary files
+            if system is not None:
+                (root / "tmp").mkdir()
+                env["TMPDIR"] = str(root / "tmp")  # libcosim unpacks the FMUs there: removed with the folder
             package = str(Path(__file__).resolve().parents[2])  # the folder holding the usvx package
             env["PYTHONPATH"] = package + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
             try:

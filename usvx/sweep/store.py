@@ -141,7 +141,8 @@ class Store:
         elif result.get("metrics") is not None:
             write_metrics(self.out / "runs" / point.id, result["metrics"])
         self.points_dir.mkdir(parents=True, exist_ok=True)
-        record = {"index": point.index, "values": point.values, "repeat": point.repeat, "seed": point.seed, **result}
+        record = {"index": point.index, "id": point.id, "values": point.values, "repeat": point.repeat, "seed": point.seed,
+                  **result}
         atomic_write_text(self.points_dir / f"{point.id}.json", json.dumps(record, default=_jsonable))
 
     def write_manifest(self, sweep_path: str, sw, points: list[Point]) -> None:
