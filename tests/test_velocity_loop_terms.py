@@ -16,19 +16,9 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
+from test_velocity_loop import D_DIAG, D_FULL, M_DIAG, M_FULL, _zoh  # the plant data and its exact one-step map
 from usvx.control.velocity_loop import VelocityLoop, VelocityLoopDesign
 
-M_DIAG = np.array([25.8, 33.8, 2.76])
-D_DIAG = np.array([0.7225, 0.8612, 1.9])
-M_FULL = np.array([[25.8, 0.0, 0.0], [0.0, 33.8, 1.0948], [0.0, 1.0948, 2.76]])
-D_FULL = np.array([[0.7225, 0.0, 0.0], [0.0, 0.8612, 0.1079], [0.0, -0.1052, 1.9]])
-
-
-def _zoh(M, D, h):
-    """Exact one-step map of M nu_dot + D nu = f with f held over h: nu+ = Phi nu + Gamma f."""
-    A, Minv = -np.linalg.solve(M, D), np.linalg.inv(M)
-    E = expm(np.block([[A * h, Minv * h], [np.zeros((3, 6))]]))
-    return E[:3, :3], E[:3, 3:]
 
 
 def _rotation(psi: float) -> np.ndarray:
