@@ -12,6 +12,7 @@ import contextlib
 import functools
 import json
 import os
+import re
 import sys
 from pathlib import Path
 from typing import Optional
@@ -471,7 +472,7 @@ def sweep(
         _fail(f"interrupted (the finished points are kept in {dest})", stop_exit_code(err))
 
 
-_DASK_ADDRESS = __import__("re").compile(r"^((tcp|tls|ws|wss|ucx|inproc)://)?\[?[A-Za-z0-9_.:-]+\]?(:\d{1,5})?$")
+_DASK_ADDRESS = re.compile(r"^((tcp|tls|ws|wss|ucx|inproc)://)?\[?[A-Za-z0-9_.:-]+\]?(:\d{1,5})?$")
 
 
 class StoreFailed(UsvxError):
