@@ -147,3 +147,57 @@ def test_every_usvx_exception_is_a_usvx_error():
     bad = [f"{c.__module__}.{c.__name__}" for c in found if not issubclass(c, UsvxError) and c is not Stopped]
     assert not bad, bad
     assert all(isinstance(c.exit_code, int) for c in found if issubclass(c, UsvxError))
+
+
+BAD = """name: bad
+gains:
+  Lambda: [-1000, -1, -1]
+tube:
+  w_max: [5, 5, 5]
+"""
+
+
+def test_validate_reports_every_problem_and_run_the_first(tmp_path):
+    """Four independent faults (a gain too fast for the step, a tube wider than E, the input set and the
+    terminal set it empties): validate names all four, by line, the absent sections without a line;
+    run stops at the first and writes nothing."""
+    f = tmp_path / "bad.yaml"
+    f.write_text(BAD)
+    r = _usvx("validate", f)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert all(line.startswith("error: ") for line in lines), r.stderr
+    fields = [line.split(": ")[2] for line in lines]
+    assert sorted(fields) == ["constraints.velocity_min", "gains.Lambda.0", "gains.terminal_level", "tube.w_max"]
+    where = {line.split(": ")[2]: line.split(": ")[1] for line in lines}
+    assert where == {"constraints.velocity_min": str(f), "gains.terminal_level": f"{f}:2",
+                     "gains.Lambda.0": f"{f}:3", "tube.w_max": f"{f}:5"}
+    assert "Traceback" not in r.stderr
+    run = _usvx("run", f, "--out", tmp_path / "out")
+    assert run.returncode == 2
+    assert run.stderr.count("error: ") == 1 and "gains.Lambda.0" in run.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_validate_of_a_sound_scenario_says_ok_once():
+    r = _usvx("validate", PAPER)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.count(": ok (") == 1
+
+
+def test_findings_strict_raises_the_first_and_collecting_keeps_all():
+    from usvx.errors import FieldError, Problems
+    from usvx.experiment.checks import Findings
+
+    def bad(field):
+        raise FieldError(field, "no")
+
+    with pytest.raises(FieldError) as first:
+        Findings().check(bad, "a")
+    assert first.value.field == "a"
+    found = Findings(collect=True)
+    assert found.check(bad, "a") is None and found.check(lambda: 3) == 3 and found.check(bad, "b") is None
+    with pytest.raises(Problems) as every:
+        found.done()
+    assert [e.field for e in every.value.errors] == ["a", "b"]
+    Findings(collect=True).done()  # nothing found: no error

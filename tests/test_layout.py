@@ -207,13 +207,17 @@ def test_the_cycle_finder_finds_cycles():
     assert _cycles({"a": {"b"}, "b": set()}) == []
 
 
-def test_no_usvx_import_inside_a_function_but_the_clis():
+def test_no_usvx_import_inside_a_function_but_the_clis_each_with_its_reason():
     """A lazy import hides a cycle; only the CLI imports its commands' modules on first use (so that
-    `usvx --help` starts fast, as its module docstring says), and elsewhere an import that says on its
-    line why it waits (`# lazy: ...`: the FMU's process and sweep workers stay free of casadi, fmpy or
-    matplotlib they do not use). Lazy or not, every import counts in the layer and cycle checks."""
-    inner = {_module(p): _imports_by_place(p)[1] for p in MODULES}
-    bad = sorted(f"{m}: {sorted(d)}" for m, d in inner.items() if d and m != "usvx.cli")
+    `usvx --help` starts fast, as its module docstring says), each on a line that says why it waits
+    (`# lazy: ...`, what the module pulls in). Lazy or not, every import counts in the layer and cycle
+    checks."""
+    places = {_module(p): _imports_by_place(p) for p in MODULES}
+    unsaid = sorted(places["usvx.cli"][1])
+    assert not unsaid, f"usvx.cli imports these inside a function without a '# lazy: reason': {unsaid}"
+    assert places["usvx.cli"][2], "the CLI imports its commands' modules on first use"
+    bad = sorted(f"{m}: {sorted(inner | lazy)}" for m, (_, inner, lazy) in places.items()
+                 if (inner or lazy) and m != "usvx.cli")
     assert not bad, "imports inside functions:\n" + "\n".join(bad)
     assert "imported by the commands that use them" in (PACKAGE / "cli.py").read_text()
 

@@ -19,7 +19,10 @@ from typing import Optional
 
 import typer
 
-from .errors import STOP_EXIT, FieldError, InputError, UsvxError, stop_exit_code, stop_on_signals
+from .errors import STOP_EXIT, FieldError, InputError, Problems, UsvxError, stop_exit_code, stop_on_signals
+from .io import outputs
+from .io.atomic import LockedError, atomic_write_text
+from .io.outputs import calibrated_text
 
 # The schema (pydantic, numpy, yaml) and everything heavier (casadi, scipy, pandas, matplotlib, dask,
 # fmpy, libcosimpy) are imported by the commands that use them, so `usvx --help` starts fast.
@@ -30,7 +33,7 @@ _SOURCE: dict = {}  # the scenario file this command read, and its LineMap: Fiel
 
 def load_scenario(path):
     """usvx.spec.scenario.load_scenario, imported on first use; the file is remembered for messages."""
-    from .spec.scenario import load_scenario as load
+    from .spec.scenario import load_scenario as load  # lazy: pydantic and numpy
 
     sc, lines = load(path)
     _SOURCE.update(path=path, lines=lines)
@@ -39,7 +42,7 @@ def load_scenario(path):
 
 def load_yaml(path):
     """usvx.spec.loader.load_yaml, imported on first use."""
-    from .spec.loader import load_yaml as load
+    from .spec.loader import load_yaml as load  # lazy: yaml
 
     return load(path)
 
@@ -74,7 +77,12 @@ def _debugging() -> bool:
 
 def _message(err: UsvxError) -> str:
     """The error's line: a FieldError located in the scenario file this command read; an error about
-    that file as a whole (about_file) prefixed with its name."""
+    that file as a whole (about_file) prefixed with its name; Problems one such line each, by line."""
+    if isinstance(err, Problems):
+        located = [_message(e) for e in err.errors]
+        if _SOURCE:
+            located.sort(key=lambda m: _line_of(m))
+        return "\nerror: ".join(dict.fromkeys(located))
     if isinstance(err, FieldError):
         if _SOURCE:
             return _design_message(_SOURCE["path"], _SOURCE["lines"], err)
@@ -153,21 +161,28 @@ def _fail(message: str, code: int = 2):
     raise typer.Exit(code)
 
 
+def _line_of(message: str) -> int:
+    """The line number a located message starts with (FILE:LINE: ...), else 0."""
+    head = message.split(": ", 1)[0]
+    number = head.rsplit(":", 1)[-1]
+    return int(number) if ":" in head and number.isdigit() else 0
+
+
 def _design_message(path: Path, lines, err) -> str:
-    loc = tuple(err.field.split("."))
-    line = lines.line(loc)
+    line = lines.within(tuple(err.field.split(".")))
     where = f"{path}:{line}" if line else str(path)
     return f"{where}: {err.field}: {err}"
 
 
-def _build(path: Path, solver: Optional[str] = None):
-    """Load, validate and build; exit 2 with a short message on any bad input."""
-    from . import experiment
+def _build(path: Path, solver: Optional[str] = None, collect: bool = False):
+    """Load, validate and build; exit 2 with a short message on any bad input (with `collect`, every
+    problem the consistency checks find; the first QP is tried once they all pass)."""
+    from . import experiment  # lazy: casadi
 
     exp = None
     try:
         sc, _ = load_scenario(path)
-        exp = experiment.build(sc, solver)
+        exp = experiment.build(sc, solver, collect)
         experiment.first_step(exp)
     except BaseException as err:
         if exp is not None:
@@ -185,8 +200,12 @@ def _warnings(exp) -> list[str]:
 
 @command()
 def validate(file: Path = typer.Argument(..., help="Scenario YAML file.")):
-    """Check a scenario: schema, consistency (tube, terminal set, first QP) and terminal conditions 20-22."""
-    exp = _build(file)
+    """Check a scenario: schema, consistency (tube, terminal set, first QP) and terminal conditions 20-22.
+
+    Every problem found is reported, one line each (FILE:LINE: field: message), as fmpy's validation
+    does; the first MPC problem is tried once the other checks pass.
+    """
+    exp = _build(file, collect=True)
     exp.close()
     for w in _warnings(exp):
         typer.echo(w, err=True)
@@ -198,7 +217,7 @@ def validate(file: Path = typer.Argument(..., help="Scenario YAML file.")):
 @command()
 def schema():
     """Print the JSON Schema of scenario files."""
-    from .spec.scenario import Scenario
+    from .spec.scenario import Scenario  # lazy: pydantic and numpy
 
     typer.echo(json.dumps(Scenario.model_json_schema(), indent=2))
 
@@ -243,9 +262,7 @@ def run(
     are completely written (the run successful, failed or interrupted), replacing an earlier run
     folder as a whole; if writing fails, the earlier folder stays as it was.
     """
-    from .control.qp import CHOICES
-    from .io import outputs
-    from .io.atomic import LockedError
+    from .control.qp import CHOICES  # lazy: casadi
 
     if solver is not None and solver not in CHOICES:
         _fail(f"--solver: {solver!r} is not one of {', '.join(CHOICES)}")
@@ -290,7 +307,7 @@ def run(
 def _run_into(exp, dest: Path, where: str, csv: bool, plots: bool):
     """The run proper, holding dest's lock: run and write, then the plots; exit 130 / 2 / 1 naming
     where the results are when a stop signal or a write failure ends it."""
-    from .io.runner import NotSaved, draw_plots, run_and_write
+    from .io.runner import NotSaved, run_and_write  # lazy: casadi, pandas
 
     try:
         m, res = run_and_write(exp, dest, csv)
@@ -309,6 +326,8 @@ def _run_into(exp, dest: Path, where: str, csv: bool, plots: bool):
     except KeyboardInterrupt as err:
         _fail(f"interrupted; the partial timeseries and metrics are in {dest}", stop_exit_code(err))
     if plots:
+        from .io.plots import draw_plots  # lazy: matplotlib, only when plots are drawn
+
         try:
             draw_plots(exp, res, dest)
         except KeyboardInterrupt as err:
@@ -342,8 +361,8 @@ def bench(
     With --build, --whole and/or --sweep N: those figures instead, for FILE as written (its own horizon and solver)."""
     import os
 
-    from .control.qp import CHOICES
-    from .studies.bench import bench_controller, bench_run
+    from .control.qp import CHOICES  # lazy: casadi
+    from .studies.bench import bench_controller, bench_run  # lazy: casadi, scipy
 
     modes = [m for m, on in (("--build", build_time), ("--whole", whole), ("--sweep", sweep_points is not None)) if on]
     if plant is not None and modes:
@@ -398,7 +417,7 @@ def bench(
 def _bench_modes(file, sc, lines, build_time, whole, n_sweep, workers, vary):
     """`usvx bench --build / --whole / --sweep N`: one table each, in that order (the build first, so
     its cold figure is the process's first build)."""
-    from .studies import bench as b
+    from .studies import bench as b  # lazy: casadi, scipy
 
     w = max(8, len(sc.name))
     field = b.vary_field(sc, vary) if (build_time or n_sweep is not None) else None
@@ -441,8 +460,8 @@ def sweep(
                                    "(default: exit 2 naming its PID)."),
 ):
     """Run a parameter grid or Monte-Carlo sweep; resumable: finished points are never recomputed."""
-    from .sweep import grid
-    from .sweep.store import LockedError, Store
+    from .sweep import grid  # lazy: dask, pandas
+    from .sweep.store import LockedError, Store  # lazy: dask, pandas
 
     if scheduler is not None and not _DASK_ADDRESS.match(scheduler):
         _fail(f"--scheduler: {scheduler!r} is not the address of a Dask scheduler (e.g. tcp://127.0.0.1:8786)")
@@ -483,7 +502,7 @@ def _sweep_locked(file, sw, points, dest, store, workers, scheduler, keep_runs, 
     """The sweep proper, while this process holds OUT's lock."""
     import os
 
-    from .sweep import execute, report
+    from .sweep import execute, report  # lazy: dask, pandas
 
     store.write_manifest(str(file), sw, points)
     done = store.done()
@@ -566,9 +585,7 @@ def calibrate(
     The bound is empirical (it holds on the runs it came from): verify it with a Monte-Carlo sweep
     over other seeds.
     """
-    from .studies.calibrate import calibrate as run_calibration
-    from .io.atomic import atomic_write_text
-    from .io.outputs import calibrated_text
+    from .studies.calibrate import calibrate as run_calibration  # lazy: casadi, scipy
 
     exp = _build(file)  # every check of `usvx run` first: nothing runs on a bad scenario
     sc = exp.scenario
@@ -609,8 +626,7 @@ def identify(
     """Estimate the velocity loop's M and D from step responses of the plant (docs/method.md section 6.6):
     one experiment with zero force and one force step per body axis, each on a fresh plant; prints
     (or writes to --out) the M and D to paste into plant.velocity_loop, with the fit error."""
-    from .studies.identify import IdentifyFailed, identify as run_identify, snippet
-    from .io.atomic import atomic_write_text
+    from .studies.identify import IdentifyFailed, identify as run_identify, snippet  # lazy: casadi, scipy
 
     if out is not None and out.is_dir():
         _fail(f"--out: {out} is a directory; give the file name for M and D")
@@ -643,7 +659,7 @@ def report(
                                           "these summary columns (comma-separated), as a Markdown table."),
 ):
     """Re-print the table and re-draw the plots of a finished sweep."""
-    from .sweep import report as rep
+    from .sweep import report as rep  # lazy: dask, pandas
 
     summary = out / "summary.parquet"
     meta, df = rep.load(out)
@@ -668,8 +684,8 @@ def report(
 @command()
 def inspect(fmu: Path = typer.Argument(..., help="FMU file.")):
     """Print an FMU's interfaces and variables (name, causality, type, unit, start) to write a plant mapping."""
-    from .fmi.session import read
-    from .fmi.variables import describe, interfaces
+    from .fmi.session import read  # lazy: fmpy
+    from .fmi.variables import describe, interfaces  # lazy: fmpy
 
     try:
         md = read(fmu, field="FMU")  # FMI 1.0, 2.0 or 3.0
@@ -719,7 +735,7 @@ def export_fmu_cmd(
 ):
     """Export the plant (eq. 1 with the scenario's disturbance model as parameters) as a native FMU."""
     _check_fmi(fmi)
-    from .export.plant import export_fmu
+    from .export.plant import export_fmu  # lazy: casadi, fmpy, lxml
 
     sc, _ = load_scenario(file)
     _check_out_file(out, file, sc, fmu=True)
@@ -730,8 +746,8 @@ def export_fmu_cmd(
 def _export_build(file: Path):
     """Load, check and build a scenario for an export (no first-step check: the controller exports whatever
     it plans); exit 2 on bad input."""
-    from . import experiment
-    from .export.controller import check_exportable
+    from . import experiment  # lazy: casadi
+    from .export.controller import check_exportable  # lazy: casadi, fmpy, lxml
 
     sc, lines = load_scenario(file)
     check_exportable(sc)
@@ -746,7 +762,7 @@ def export_controller_cmd(
 ):
     """Export the scenario's tube MPC as a native Co-Simulation FMU: pose in, velocity command out."""
     _check_fmi(fmi)
-    from .export.controller import export_controller
+    from .export.controller import export_controller  # lazy: casadi, fmpy, lxml
 
     exp, _ = _export_build(file)
     try:
@@ -765,7 +781,7 @@ def export_system_cmd(
     out: Path = typer.Option(..., "--out", help="Folder to write the FMUs, OspSystemStructure.xml and system.ssp into."),
 ):
     """Export the closed loop (controller FMU, plant FMU, OspSystemStructure.xml, system.ssp) for other masters."""
-    from .export.system import export_system
+    from .export.system import export_system  # lazy: casadi, fmpy, lxml
 
     if out.exists() and not out.is_dir():
         _fail(f"--out: {out} exists and is not a folder")

@@ -8,6 +8,7 @@ The consistency conditions behind FieldError are those of docs/method.md section
 - FieldError (exit 2): a value that is valid on its own but cannot work (a tube too large for the
   constraints, an FMU without the mapped variable, ...); `field` is the dotted scenario path,
   so the CLI can add the file and the line.
+- Problems (exit 2): every FieldError of one scenario, for `usvx validate`, which reports them all.
 - Failure (exit 1): valid input whose computation failed (an FMU that crashed, a fit that failed).
 - Stopped: a stop signal (SIGINT, SIGTERM, SIGHUP) ended the work; exit 128 + the signal's number.
 """
@@ -30,6 +31,14 @@ class FieldError(UsvxError, ValueError):
     def __init__(self, field: str, message: str):
         super().__init__(message)
         self.field = field
+
+
+class Problems(UsvxError):
+    """Every FieldError one check of a scenario found (`usvx validate`): `errors`, in the order found."""
+
+    def __init__(self, errors: list[FieldError]):
+        super().__init__("; ".join(f"{e.field}: {e}" for e in errors))
+        self.errors = list(errors)
 
 
 class Failure(UsvxError):

@@ -96,8 +96,11 @@ def disturbance_model(spec):
 
 
 # ----------------------------------------------------------------------------- build
-def build(sc: Scenario, solver: str | None = None) -> Experiment:
-    """Resolve the scenario into its pipeline. Raises FieldError on inconsistent settings."""
+def build(sc: Scenario, solver: str | None = None, collect: bool = False) -> Experiment:
+    """Resolve the scenario into its pipeline. Raises FieldError on the first inconsistent setting, or
+    with `collect` Problems holding every check's FieldError (a check whose result later stages need,
+    such as sizing the tube, still stops the build at its error)."""
+    found = checks.Findings(collect)
     m, S = sc.mpc, sc.simulation.substeps
     n_steps = int(round(sc.simulation.duration / m.dt))
     G = (n_steps + m.horizon) * 2 * S + 1
@@ -119,6 +122,7 @@ def build(sc: Scenario, solver: str | None = None) -> Experiment:
         observer, w_tilde, compensation = numeric("observer.bandwidth", "the observer's error bound", _observer, sc,
                                                   disturbance)
         d_bound = (w_tilde, float(np.linalg.norm(w_tilde)))
+    found.check(checks.resolved_by_the_step, sc, observer)
     if sc.tube.w_max == "auto":
         speed = float(np.linalg.norm(ref.nu_bar[:, :2], axis=1).max())
         extra = float(np.linalg.norm(compensation[:2])) if observed else 0.0
@@ -136,14 +140,14 @@ def build(sc: Scenario, solver: str | None = None) -> Experiment:
         tube = numeric("tube.w_max", "sizing the tube", tube_stage.design, sc.tube.shape, Lambda, w_axes, w_norm,
                        sc.tube.epsilon)
     if is_tube:
-        checks.tube_fits(tube, error_max, "observer.rate_bound" if observed and sc.tube.w_max == "auto"
-                         else "tube.w_max")
+        found.check(checks.tube_fits, tube, error_max,
+                    "observer.rate_bound" if observed and sc.tube.w_max == "auto" else "tube.w_max")
     c = sc.constraints
     vmin, vmax = np.asarray(c.velocity_min, float), np.asarray(c.velocity_max, float)
     half_nodes = np.arange(2 * (n_steps + m.horizon) + 1) * S  # the QP's nodes: samples and mid-intervals
     tightening = tube if is_tube else tube_stage.design("box", Lambda, np.zeros(3), 0.0)
-    lo, hi = checks.input_set(tightening, ref, Lambda, vmin, vmax, c.velocity_bounds_on, half_nodes, m.dt,
-                              compensation, sc.filter.wn, sc.command.kind in ("setpoint", "schedule"))
+    bounds = found.check(checks.input_set, tightening, ref, Lambda, vmin, vmax, c.velocity_bounds_on, half_nodes,
+                         m.dt, compensation, sc.filter.wn, sc.command.kind in ("setpoint", "schedule"))
 
     Q, R = as_matrix(sc.gains.Q), as_matrix(sc.gains.R)
     ref3 = np.column_stack([ref.eta_bar[half_nodes, 2], ref.nu_bar[half_nodes, :2]])
@@ -157,15 +161,20 @@ def build(sc: Scenario, solver: str | None = None) -> Experiment:
     problem = MpcProblem(m.horizon, m.dt, Q, R, P, Lambda, error_max, vmin, vmax, c.velocity_bounds_on,
                          tube if is_tube else None, box, m.discretization, compensation)
     if is_tube:
-        numeric("gains.P", "the terminal set's extent", checks.terminal_set_fits, P, sc.gains.terminal_level,
+        found.check(numeric, "gains.P", "the terminal set's extent", checks.terminal_set_fits, P, sc.gains.terminal_level,
                 problem.state_bound)
-    found = numeric("gains.P", "checking the terminal conditions 20-22 (gains.P, gains.Q, gains.R, gains.Lambda)",
-                    terminal.check, P, Q, R, Lambda, sc.gains.terminal_level, ref3, m.dt, m.discretization,
-                    problem.state_bound, lo, hi)
+    conditions = [] if bounds is None else numeric(
+        "gains.P", "checking the terminal conditions 20-22 (gains.P, gains.Q, gains.R, gains.Lambda)",
+        terminal.check, P, Q, R, Lambda, sc.gains.terminal_level, ref3, m.dt, m.discretization, problem.state_bound,
+        *bounds)
     solver = qp_solvers.resolve(solver or m.qp_solver, m.horizon)
     controller = Controller(sc.controller.kind, kind.make_mpc(problem, solver, m.nmpc_iterations), Lambda)
-    return Experiment(sc, t, ref, d, tube, problem, P, controller, make_plant(sc, Lambda, observer), n_steps, found,
-                      observer, w_tilde, solver)
+    plant = found.check(make_plant, sc, Lambda, observer)
+    if found.errors and plant is not None:
+        plant.close()
+    found.done()
+    return Experiment(sc, t, ref, d, tube, problem, P, controller, plant, n_steps, conditions, observer, w_tilde,
+                      solver)
 
 
 _REFERENCES: dict = {}  # (command, filter, start pose, grid) -> (t, Reference), arrays read-only

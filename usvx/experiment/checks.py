@@ -8,6 +8,9 @@ FieldError naming the scenario field to change.
 - the QP at t = 0 is feasible (first_step); if not, the message names the cause it can find: a reference
   faster than absolute velocity limits, or weights Q, R, P the QP solver cannot handle.
 
+Findings decides what a failed check does: strict (usvx run) raises the first; collecting (usvx
+validate) keeps every check's FieldError and raises them together as one Problems.
+
 `numeric` runs one numerical stage of the build and turns a LinAlgError, OverflowError,
 FloatingPointError or a non-finite result into a FieldError naming the field that feeds it.
 """
@@ -21,10 +24,35 @@ import numpy as np
 from ..control.linearization import K_matrix
 from ..control.mpc import TubeMpc
 from ..control.nmpc import Nmpc
-from ..errors import FieldError
+from ..errors import FieldError, Problems
 from ..model.vessel import UNITS
 
 NUMERICAL_ERRORS = (np.linalg.LinAlgError, OverflowError, FloatingPointError, ZeroDivisionError)
+
+
+class Findings:
+    """The consistency problems of one build. Strict (the default, `usvx run`) raises the first;
+    collecting (`usvx validate`) keeps each FieldError of a check whose result the build can do
+    without, goes on, and raises them all as one Problems at the end (done())."""
+
+    def __init__(self, collect: bool = False):
+        self.collect = collect
+        self.errors: list[FieldError] = []
+
+    def check(self, fn, *args, **kwargs):
+        """fn(*args, **kwargs); its FieldError is raised (strict) or kept, and None returned."""
+        try:
+            return fn(*args, **kwargs)
+        except FieldError as err:
+            if not self.collect:
+                raise
+            self.errors.append(err)
+            return None
+
+    def done(self) -> None:
+        """Raise Problems with every kept FieldError, if any."""
+        if self.errors:
+            raise Problems(self.errors)
 
 
 def _finite(value) -> bool:
@@ -184,13 +212,12 @@ def _weights_message(exp) -> FieldError | None:
 STEP_LIMIT = 2.0  # |lambda| h above which a mode sampled (or integrated by RK4) every h seconds is not resolved
 
 
-def resolved_by_the_step(exp) -> None:
+def resolved_by_the_step(sc, observer) -> None:
     """Raise FieldError if a closed-loop mode is too fast for the step h = dt / substeps at which the
     law of eq. 27 is applied and the built-in plant (and its observer) are integrated: |lambda| h must
     stay at most STEP_LIMIT (a sampled feedback e_{k+1} = (1 + lambda h) e_k is unstable beyond 2;
     RK4's real stability bound is 2.79). Without it, values the schema accepts (gains.Lambda = -1000,
-    observer gains of 1e6) overflow mid-run."""
-    sc = exp.scenario
+    observer gains of 1e6) overflow mid-run. `observer`: the built Observer, or None."""
     h = sc.mpc.dt / sc.simulation.substeps
     lam = np.abs(np.asarray(sc.gains.Lambda, float))
     if lam.max() * h > STEP_LIMIT:
@@ -198,21 +225,19 @@ def resolved_by_the_step(exp) -> None:
         raise FieldError(f"gains.Lambda.{i}", f"|Lambda_{i}{i}| = {lam[i]:g} 1/s is too fast for the step "
                          f"h = mpc.dt / simulation.substeps = {h:g} s (|Lambda| h = {lam[i] * h:.3g} > {STEP_LIMIT:g}): "
                          f"keep |Lambda_ii| <= {STEP_LIMIT / h:g} 1/s, or raise simulation.substeps")
-    if exp.observer is not None:
-        fastest = [max(abs(r) for r in np.roots([1.0, a, b])) for a, b in zip(exp.observer.L1, exp.observer.L2)]
+    if observer is not None:
+        fastest = [max(abs(r) for r in np.roots([1.0, a, b])) for a, b in zip(observer.L1, observer.L2)]
         i = int(np.argmax(fastest))
         if fastest[i] * h > STEP_LIMIT:
             field = "observer.gains" if sc.observer.gains is not None else "observer.bandwidth"
             raise FieldError(field, f"the observer's fastest pole on axis {i} ({fastest[i]:.4g} rad/s, from L1 = "
-                             f"{exp.observer.L1[i]:g}, L2 = {exp.observer.L2[i]:g}) is too fast for the step h = "
+                             f"{observer.L1[i]:g}, L2 = {observer.L2[i]:g}) is too fast for the step h = "
                              f"mpc.dt / simulation.substeps = {h:g} s (|s| h = {fastest[i] * h:.3g} > {STEP_LIMIT:g}): "
                              f"keep its poles within {STEP_LIMIT / h:g} rad/s, or raise simulation.substeps")
 
 
 def first_step(exp) -> None:
-    """Raise FieldError if a closed-loop mode is too fast for the integration step
-    (resolved_by_the_step) or the QP at t = 0 is infeasible, naming the cause where it can tell."""
-    resolved_by_the_step(exp)
+    """Raise FieldError if the QP at t = 0 is infeasible, naming the cause where it can tell."""
     if exp.controller.mpc is None:
         return
     e0 = np.asarray(exp.scenario.vessel.initial_pose) - exp.ref.eta_bar[0]

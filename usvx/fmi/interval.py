@@ -29,6 +29,7 @@ from typing import Protocol
 import numpy as np
 
 from ..control.law import ancillary as ancillary_law
+from ..control.velocity_loop import VelocityLoop, VelocityLoopDesign
 from ..errors import Failure
 
 _REQUEST = struct.Struct("<IIII")  # len(in_refs), len(out_refs), len(extra_refs), S
@@ -275,8 +276,6 @@ class IntervalRunner:
         """Drive force inputs through usvx's velocity loop (usvx.control.velocity_loop): design as
         VelocityLoopDesign.as_dict(), vel_refs the velocity outputs read at every communication point.
         Call after initialize()."""
-        from ..control.velocity_loop import VelocityLoop, VelocityLoopDesign  # lazy: casadi, for a velocity loop only
-
         self.loop = None if design is None else VelocityLoop(VelocityLoopDesign.from_dict(design))
         self.vel_refs = list(vel_refs)
         self.vel0 = self.get_real(self.vel_refs) if self.vel_refs else np.zeros(0)  # after initialize()

@@ -37,6 +37,8 @@ from pathlib import Path
 
 from ..errors import Failure
 from .interval import OPERATIONS, IntervalReply, IntervalRequest
+from .session import FmuSession, extract
+from .system import SystemSession, write_resolved
 
 START_TIMEOUT = 120.0  # s: starting the child, loading the binary and instantiating the FMU
 CLOSE_TIMEOUT = 5.0  # s: terminate/freeInstance and the child's exit, before it is killed
@@ -108,8 +110,6 @@ class IsolatedSession:
         (the child's TMPDIR) are in the folder this session removes."""
         from multiprocessing.connection import Connection
 
-        from .session import extract  # lazy: the FMU's process imports only the driver it runs
-
         self.path, self.md, self.interface = Path(path), md, interface
         self.label = f"the {'system' if system is not None else 'FMU'} {self.path}"
         self.vars = {v.name: v for v in md.modelVariables} if system is None else None
@@ -127,8 +127,6 @@ class IsolatedSession:
                 opening = ("open", str(root / "fmu"), str(root / "progress"), interface, instance, me_substeps,
                            me_solver, me_rtol)
             else:
-                from .system import write_resolved  # lazy: the FMU's process imports only the driver it runs
-
                 opening = ("open_system", str(self.path.resolve()), str(write_resolved(system, root / "fmu")),
                            str(root / "progress"))
             with open(root / "progress", "w+b") as f:  # the time of the child's current step, float64
@@ -328,14 +326,10 @@ def _open(op: str, *args):
     if op == "open":
         from fmpy import read_model_description
 
-        from .session import FmuSession  # lazy: the FMU's process imports only the driver it runs
-
         folder, _, interface, instance, me_substeps, me_solver, me_rtol = args
         md = read_model_description(os.path.join(folder, "modelDescription.xml"), validate=False)
         return FmuSession(folder, md, interface, instance=instance, me_substeps=me_substeps, me_solver=me_solver,
                           me_rtol=me_rtol, unzip_dir=folder), progress
-    from .system import SystemSession  # lazy: the FMU's process imports only the driver it runs
-
     structure, resolved, _ = args
     return SystemSession(structure, resolved=resolved), progress
 

@@ -1,3 +1,3 @@
-"""I/O of a run (its quantities: docs/method.md section 6): timeseries columns (columns.py, their only owner), atomic writes (atomic.py),
+"""I/O of a run (its quantities: docs/method.md section 6): atomic writes (atomic.py),
 output files (outputs.py), metrics (metrics.py), plots (plots.py), and runner.py, the code path
 from a built experiment to its files shared by `usvx run` and sweeps."""

@@ -1,7 +1,7 @@
 """Figures of one tube-MPC run (after Wang, Sun, Yu 2016; docs/method.md sections 4-6).
 
-The only public function is :func:`write_plots`, which draws the run's
-figures as PNG files:
+:func:`write_plots` draws the run's figures as PNG files (:func:`draw_plots`: those of a
+run's Experiment and RunResult, once its folder is in place):
 
 * ``fig1_error.png``    -- tracking error e = eta - eta_bar, the nominal error
   e_bar*, the tube around it and the state limits (paper Fig. 1);
@@ -30,8 +30,9 @@ from matplotlib.patches import Circle, Rectangle  # noqa: E402
 from matplotlib.transforms import blended_transform_factory  # noqa: E402
 
 from ..model.vessel import UNITS  # noqa: E402
+from . import metrics as metrics_mod  # noqa: E402
 
-__all__ = ["write_plots"]
+__all__ = ["write_plots", "draw_plots"]
 
 _DPI = 120
 _MAX_TUBE_PATCHES = 400
@@ -360,3 +361,9 @@ def write_plots(ts: "pandas.DataFrame", info: dict, out_dir) -> list[pathlib.Pat
                _fig_solve_time):
         paths.append(fn(ts, info, out_dir, title))
     return paths
+
+
+def draw_plots(exp, res, dest: pathlib.Path) -> list[pathlib.Path]:
+    """A run's figures (exp: the Experiment, res: its RunResult) into dest/plots, drawn once the
+    results are safe in dest."""
+    return write_plots(res.timeseries, metrics_mod.plot_info(exp), pathlib.Path(dest) / "plots")

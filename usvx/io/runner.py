@@ -14,9 +14,9 @@ class NotSaved(UsvxError):
     The destination holds what it held before, unless `kept` is the destination itself (there was
     nothing to replace); `kept` is where what was written is, or None if nothing was."""
 
-    def __init__(self, cause: BaseException, dest: Path, kept: Path | None):
+    def __init__(self, cause: BaseException, kept: Path | None):
         super().__init__(str(cause))
-        self.cause, self.dest, self.kept = cause, dest, kept
+        self.cause, self.kept = cause, kept
 
 
 def run_only(exp: experiment.Experiment):
@@ -47,14 +47,7 @@ def run_and_write(exp: experiment.Experiment, dest: Path, csv: bool = False):
                 break
             except KeyboardInterrupt:
                 continue
-        raise NotSaved(err, Path(dest), kept) from err
+        raise NotSaved(err, kept) from err
     if res.interrupted:
         raise Stopped(res.stopped_by or "SIGINT")
     return m, res
-
-
-def draw_plots(exp: experiment.Experiment, res, dest: Path) -> list[Path]:
-    """The run's figures into dest/plots, drawn once the results are safe in dest."""
-    from .plots import write_plots  # lazy: matplotlib, only when plots are drawn
-
-    return write_plots(res.timeseries, metrics_mod.plot_info(exp), Path(dest) / "plots")

@@ -56,6 +56,12 @@ class LineMap:
             loc = loc[:-1]
         return self._lines.get(loc)
 
+    def within(self, loc: tuple) -> int | None:
+        """Line of the node at `loc`, else of its deepest existing parent below the document's root;
+        None if even its top-level section is absent from the file."""
+        loc = tuple(loc)
+        return self.line(loc) if loc[:1] in self._lines else None
+
 
 # --------------------------------------------------------------------------- YAML
 
