@@ -245,3 +245,51 @@ def test_every_stop_signal_keeps_the_partial_run_marked_with_the_signal(tmp_path
     assert len(quiet) == len(ts)
     for col in ("x", "y", "psi", "u", "v", "r"):  # u, v, r: NaN in the final row of both
         np.testing.assert_allclose(ts[col].to_numpy(), quiet[col].to_numpy(), rtol=0, atol=1e-12, err_msg=col)
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_a_stop_sent_to_the_process_group_leaves_the_isolated_fmu_child_to_usvx(tmp_path, sig, code):
+    """`timeout`, systemd, Slurm and a terminal's Ctrl-C signal the whole process group: the isolated
+    FMU child (plant.isolation: process) ignores the stop signals and usvx ends the run as for a stop
+    sent to it alone: exit 128 + n, the partial run in place marked with the signal, no crash of the
+    FMU reported, nothing left in TMPDIR. The signal is sent once the child has stepped past t = 1 s
+    (its progress file says so)."""
+    import shutil
+
+    import yaml
+
+    from conftest import ROOT
+    from usvx.export.plant import export_fmu
+    from usvx.spec.loader import load_model
+    from usvx.spec.scenario import Scenario
+
+    if shutil.which("gcc") is None:
+        pytest.skip("gcc is not on PATH: usvx's exported FMU is compiled from C")
+    fmu = export_fmu(load_model(ROOT / "scenarios" / "paper.yaml", Scenario), tmp_path / "plant.fmu", fmi_version=2)
+    data = yaml.safe_load((ROOT / "scenarios" / "paper_fmu.yaml").read_text())
+    data.update(name="long", simulation={"duration": 2000.0})
+    data["plant"]["fmu"] = str(fmu)
+    sc = tmp_path / "long.yaml"
+    sc.write_text(yaml.safe_dump(data, sort_keys=False))
+    scratch, out = tmp_path / "tmp", tmp_path / "X"
+    scratch.mkdir()
+    proc = subprocess.Popen(_usvx("run", sc, "--out", out, "--no-plots", "-q"), cwd=tmp_path, start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, TMPDIR=str(scratch)))
+    try:
+        deadline = time.monotonic() + 180
+        while not any(np.fromfile(p, "<f8", count=1)[0] > 1.0 for p in scratch.glob("usvx-fmu-*/progress")
+                      if p.stat().st_size == 8):
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.01)
+        os.killpg(proc.pid, sig)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == code and "Traceback" not in err and "FmuCrash" not in err, err
+    assert err.strip() == f"error: interrupted; the partial timeseries and metrics are in {out}", err
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["completed"] is False and m["stopped_by"] == signal.Signals(sig).name and m["steps"] >= 10, m
+    assert list(scratch.iterdir()) == [] and _hidden(tmp_path) == []

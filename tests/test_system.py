@@ -323,3 +323,50 @@ def test_a_system_failing_mid_run_keeps_its_partial_timeseries(own, own_good, tm
     for col in ("x", "y", "psi", "u", "v", "r"):
         assert np.allclose(ts[col].to_numpy()[:10], ts_good[col].to_numpy()[:10], rtol=0, atol=1e-12), col
     assert list((tmp_path / "tmp").iterdir()) == []
+
+
+def test_dp_ship_move_north_stopped_by_timeout_keeps_every_sample_it_computed(dp_ship, tmp_path):
+    """`timeout -s TERM 30 usvx run scenarios/dp_ship_move_north.yaml` (the shipped file, as a user runs
+    it, its compiled Functions cached first by `usvx validate`): a complete run folder marked stopped
+    by SIGTERM, and every sample computed before the signal equal to an uninterrupted run
+    of the same samples to 1e-12 (every column but the solver's timing)."""
+    import shutil
+
+    from usvx import experiment
+    from usvx.spec.scenario import load_scenario
+
+    if shutil.which("timeout") is None:
+        pytest.skip("coreutils' timeout is not on PATH")
+    shipped = ROOT / "scenarios" / "dp_ship_move_north.yaml"
+    env_dir = tmp_path / "tmp"
+    assert _cli(["validate", shipped], env_dir).returncode == 0
+    out = tmp_path / "north"
+    r = subprocess.run(["timeout", "-s", "TERM", "30"] + _usvx() + ["run", str(shipped), "--out", str(out), "--no-plots",
+                                                                    "-q"],
+                       capture_output=True, text=True, timeout=300, env=dict(os.environ, TMPDIR=str(env_dir),
+                                                                              MPLBACKEND="Agg"))
+    # timeout's own exit code is 124; it sends SIGTERM to its whole process group (usvx and the
+    # system's child process, which leaves the stop to usvx)
+    assert r.returncode == 124 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.strip() == f"error: interrupted; the partial timeseries and metrics are in {out}", r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["north", "tmp"]  # no hidden folder, no lock left
+    assert list(env_dir.iterdir()) == []
+    m = json.loads((out / "metrics.json").read_text())
+    ts = pd.read_parquet(out / "timeseries.parquet")
+    assert m["completed"] is False and m["stopped_by"] == "SIGTERM", m
+    assert ts.qp_status.iloc[-1] == "end" and m["steps"] == len(ts) - 1 >= 5, m["steps"]
+    sc, _ = load_scenario(shipped)
+    sc.simulation.duration = m["steps"] * sc.mpc.dt
+    exp = experiment.build(sc)
+    try:
+        quiet = experiment.run(exp).timeseries
+    finally:
+        exp.close()
+    assert list(quiet.columns) == list(ts.columns) and len(quiet) == len(ts)
+    for col in ts.columns:
+        if col == "solve_time_us":
+            continue
+        if not pd.api.types.is_numeric_dtype(ts[col]):
+            assert ts[col].tolist() == quiet[col].tolist(), col
+        else:
+            np.testing.assert_allclose(ts[col].to_numpy(), quiet[col].to_numpy(), rtol=0, atol=1e-12, err_msg=col)

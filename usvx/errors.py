@@ -14,6 +14,8 @@ The consistency conditions behind FieldError are those of docs/method.md section
 """
 from __future__ import annotations
 
+import signal
+
 
 class UsvxError(Exception):
     """An error usvx reports to a user: str(err) is the message, exit_code the CLI's exit code."""
@@ -69,6 +71,7 @@ def env_limit(name: str, default: float, unit: str) -> float:
 
 # ------------------------------------------------------------- stop signals (README "Reliability")
 STOP_EXIT = {"SIGINT": 130, "SIGTERM": 143, "SIGHUP": 129}  # exit code of a run each stop signal ended (128 + n)
+STOP_SIGNALS = tuple(getattr(signal, name) for name in STOP_EXIT)  # their numbers
 
 
 class Stopped(KeyboardInterrupt):
@@ -89,8 +92,6 @@ def stop_on_signals() -> None:
     """Make SIGTERM and SIGHUP raise Stopped, as SIGINT raises KeyboardInterrupt, in the main thread,
     so that what `timeout`, systemd, a batch system or a closed terminal sends ends the work the way
     Ctrl-C does (instead of killing the process outright)."""
-    import signal
-
     def raise_stopped(signum, frame):
         raise Stopped(signal.Signals(signum).name)
 

@@ -17,7 +17,9 @@ What the parent guarantees:
   simulation time, the call and the signal, exit code or timeout; an FMI call that fails in the
   child (fmi2Error, ...) raises FmuError;
 - the child is always killed and reaped: at close(), after a failure, on KeyboardInterrupt; it
-  ignores SIGINT (the parent handles Ctrl-C) and exits by itself when its parent dies.
+  ignores the stop signals SIGINT, SIGTERM and SIGHUP (the parent handles them, also when they are
+  sent to the whole process group, as a terminal's Ctrl-C, `timeout`, systemd and Slurm do) and
+  exits by itself when its parent dies.
 """
 from __future__ import annotations
 
@@ -35,7 +37,7 @@ import time
 import weakref
 from pathlib import Path
 
-from ..errors import Failure
+from ..errors import STOP_SIGNALS, Failure
 from .interval import OPERATIONS, IntervalReply, IntervalRequest
 from .session import FmuSession, extract
 from .system import SystemSession, write_resolved
@@ -363,7 +365,8 @@ def _pickled(obj) -> bytes:
 
 def main(argv: list[str]) -> int:
     """The child: host one session and answer the parent's requests until "close" or the pipe closes."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    for sig in STOP_SIGNALS:  # a stop is the parent's to handle, also when sent to the whole process group
+        signal.signal(sig, signal.SIG_IGN)  # (a terminal's Ctrl-C, timeout, systemd, Slurm): it closes this child
     rfd, wfd, ppid = (int(a) for a in argv)
     if os.getppid() != ppid:
         return 3

@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import multiprocessing
 import os
+import signal
 import time
 import uuid
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -20,7 +21,7 @@ from typing import Callable, Iterable
 
 from .. import experiment, proc
 from ..control import compiled
-from ..errors import Failure, FieldError, InputError, env_limit
+from ..errors import STOP_SIGNALS, Failure, FieldError, InputError, env_limit
 from ..io.outputs import run_files
 from ..io.runner import run_only
 from ..spec.scenario import Scenario
@@ -52,10 +53,14 @@ def run_point(task: dict) -> dict:
 
 
 def die_with_parent(driver_pid: int, start_method: str = "fork") -> None:
-    """Worker initializer: SIGKILL this process when its parent ends (Linux; a no-op elsewhere).
+    """Worker initializer: ignore the stop signals (a stop sent to the whole process group, as a
+    terminal's Ctrl-C, `timeout` and systemd do, is the driver's to handle: it kills its workers), and
+    SIGKILL this process when its parent ends (Linux; a no-op elsewhere).
 
     The death signal is armed first, then the parent is checked: had the driver died before that
     (between the fork and here), no signal would ever come, so the worker ends itself."""
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
     if not proc.die_with_parent():
         return  # not Linux, or not allowed here (a sandbox): the worker simply lives as before
     # the kernel's parent is the driver for fork and spawn; for forkserver it is the fork server,
