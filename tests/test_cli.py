@@ -381,21 +381,21 @@ def test_bad_fixtures_exist():
 
 
 @pytest.mark.parametrize("case", BAD_CASES, ids=[c.id for c in BAD_CASES])
-def test_bad_input_exits_2_with_one_short_message(case, bad_results):
+def test_bad_input_exits_2_with_short_messages(case, bad_results):
     res, cwd = bad_results[case.id]
     f = _bad_path(case)
     assert res.rc == 2, (res.rc, res.stdout, res.stderr)
     assert "Traceback" not in res.stderr and "Traceback" not in res.stdout
     assert res.stdout == ""
     lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1, res.stderr
-    msg = lines[0]
-    assert msg.startswith("error: "), msg
-    assert len(msg) < 400, msg
+    if case.args[0] != "validate":  # validate reports every problem of the file, one line each
+        assert len(lines) == 1, res.stderr
+    assert all(line.startswith("error: ") and len(line) < 400 for line in lines), res.stderr
+    prefixes = [w.replace("{f}", f) for w in case.where]
+    msg = next((line for line in lines if any(line.startswith("error: " + p) for p in prefixes)), None)
+    assert msg is not None, (res.stderr, prefixes)
     if f:
         assert f in msg
-    prefixes = [w.replace("{f}", f) for w in case.where]
-    assert any(msg.startswith("error: " + p) for p in prefixes), (msg, prefixes)
     for frag in case.fragments:
         assert frag in msg, (frag, msg)
     if case.args[0] == "run":
