@@ -1,20 +1,23 @@
-"""Golden runs: every shipped scenario gives the results recorded before the layout change.
+"""Golden runs: every shipped single-run scenario that needs no third-party files (and an nmpc run of
+paper.yaml, which no shipped single run covers) gives the results recorded in tests/golden/.
 
-The references in tests/golden/ were recorded by tests/golden/record.py on main at commit 28117a7
-(before issue 7 moved any code). Every recorded column of the timeseries and every recorded metric
-must agree to 1e-10 (absolute, see ATOL; offset_start 1e-6, see TOLERANCE), except the timings (solve_time_us, wall_time_s); columns and
-metrics added later are not compared. The FMU scenarios build their
-FMUs first (usvx's exporter, pythonfmu for CyberShip II).
+tests/golden/record.py says which golden runs which scenario file, which files have none and why, and
+which commit recorded which reference: the first eight on main at commit 28117a7 (before issue 7 moved
+any code), kept as recorded; the metrics added since and the other goldens at 3280965. Every column of
+the timeseries and every metric must agree to 1e-10 (absolute, see ATOL; offset_start 1e-6, see
+TOLERANCE), except the timings (record.TIMINGS); a column or metric that no reference holds, or one
+that the run no longer writes, fails. The FMU scenarios build their FMUs first (usvx's exporter,
+pythonfmu for CyberShip II).
 """
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+import yaml
 
 sys.path.insert(0, str(Path(__file__).parent / "golden"))
 import record  # noqa: E402
@@ -54,15 +57,20 @@ def _assert_close(a, b, where: str, atol: float = ATOL):
 @pytest.mark.parametrize("name", record.SCENARIOS)
 def test_scenario_reproduces_its_golden_run(name, work):
     out = record.run(name, work)
-    golden = json.loads((GOLDEN / name / "metrics.json").read_text())
+    golden, old = record.reference(name)
     fresh = record.comparable_metrics(out)
-    # metrics added since the recording are not compared; every recorded one must be unchanged
+    hint = "record it: python tests/golden/record.py"
+    assert not fresh.keys() - golden.keys(), f"{name}: metrics no reference holds: {sorted(fresh.keys() - golden.keys())}; {hint}"
+    assert not golden.keys() - fresh.keys(), f"{name}: metrics gone: {sorted(golden.keys() - fresh.keys())}"
     atol = TOLERANCE.get(name, ATOL)
-    _assert_close({k: fresh[k] for k in golden if k in fresh}, golden, name, atol)
-    assert golden.keys() <= fresh.keys(), f"{name}: metrics gone: {sorted(golden.keys() - fresh.keys())}"
-    new = pd.read_parquet(out / "timeseries.parquet").drop(columns=list(record.IGNORED & {"solve_time_us"}))
-    old = pd.read_parquet(GOLDEN / name / "timeseries.parquet").drop(columns=["solve_time_us"])
-    assert list(new.columns[:len(old.columns)]) == list(old.columns)  # new columns may follow the recorded ones
+    _assert_close(fresh, golden, name, atol)
+    new = record.comparable_timeseries(out)
+    assert not set(new.columns) - set(old.columns), \
+        f"{name}: columns no reference holds: {[c for c in new.columns if c not in old.columns]}; {hint}"
+    assert not set(old.columns) - set(new.columns), f"{name}: columns gone: {[c for c in old.columns if c not in new.columns]}"
+    first = [c for c in pd.read_parquet(GOLDEN / name / record.FIRST[0]).columns if c not in record.TIMINGS]
+    assert [c for c in new.columns if c in first] == first, f"{name}: the recorded columns in another order"
+    assert len(new) == len(old), f"{name}: {len(new)} rows, recorded {len(old)}"
     for col in old.columns:
         if not pd.api.types.is_numeric_dtype(old[col]):
             assert new[col].tolist() == old[col].tolist(), f"{name}: column {col}"
@@ -71,3 +79,28 @@ def test_scenario_reproduces_its_golden_run(name, work):
             assert np.array_equal(np.isnan(a), np.isnan(b)), f"{name}: NaNs in column {col}"
             diff = np.nanmax(np.abs(a - b), initial=0.0)
             assert diff <= atol, f"{name}: column {col} differs by {diff:.3g}"
+
+
+def test_every_scenario_file_has_a_golden_or_a_reason():
+    """A file added to scenarios/ fails here until it gets a golden (record.GOLDENS) or a reason to have
+    none (record.EXCLUDED); neither list names a file that is not there, and every golden has its files."""
+    files = {p.name for p in record.SCENARIO_DIR.iterdir() if p.is_file()}
+    goldens = {g.scenario for g in record.GOLDENS.values()}
+    assert not goldens & record.EXCLUDED.keys(), f"both a golden and excluded: {sorted(goldens & record.EXCLUDED.keys())}"
+    assert not files - goldens - record.EXCLUDED.keys(), \
+        f"scenarios without a golden (add one in tests/golden/record.py, or a reason in its EXCLUDED): " \
+        f"{sorted(files - goldens - record.EXCLUDED.keys())}"
+    assert not (goldens | record.EXCLUDED.keys()) - files, f"not in scenarios/: {sorted((goldens | record.EXCLUDED.keys()) - files)}"
+    assert all(reason.strip() for reason in record.EXCLUDED.values())
+    for name, g in record.GOLDENS.items():
+        assert bool(g.overrides) == bool(g.why.strip()), f"{name}: overrides need a reason, and a reason overrides"
+    folders = {p.name for p in record.HERE.iterdir() if p.is_dir() and not p.name.startswith((".", "__"))}
+    assert folders == record.GOLDENS.keys(), f"folders {sorted(folders ^ record.GOLDENS.keys())}: not matching GOLDENS"
+    for name in record.GOLDENS:
+        assert all((record.HERE / name / f).exists() for f in record.FIRST), f"{name}: not recorded"
+    # the reason given for the sweeps: each base scenario has a golden
+    for sweep, reason in record.EXCLUDED.items():
+        if reason == record._SWEEP:
+            base = yaml.safe_load((record.SCENARIO_DIR / sweep).read_text())["base"]
+            for b in [base] if isinstance(base, str) else base:
+                assert Path(b).name in goldens, f"{sweep}: its base {b} has no golden"

@@ -1,30 +1,108 @@
 #!/usr/bin/env python3
-"""Golden runs: every shipped scenario through `usvx run`, kept as reference results.
+"""Golden runs: every shipped single-run scenario that needs no third-party files, through `usvx run`,
+kept as reference results (tests/test_golden.py runs them again and compares).
 
-    python tests/golden/record.py          # (re)record tests/golden/<scenario>/
+    python tests/golden/record.py                  # record what is missing; never overwrites a recorded value
+    python tests/golden/record.py --rerecord NAME  # replace NAME's references (after an intended change of results)
 
-Recorded on main before the layout change of issue 7 (commit 28117a7); tests/test_golden.py
-runs the same scenarios again and compares. The FMU scenarios get their FMUs built first
-(usvx export-fmu for paper_fmu, fmu/build.py for the CyberShip II scenarios) in a temporary
-folder; the scenario is copied there with plant.fmu pointing at it.
+A golden's folder tests/golden/<name>/ holds its references: `timeseries.parquet` and `metrics.json`
+(its first recording) and, once columns or metrics were added to usvx's outputs after that,
+`timeseries_added.parquet` and `metrics_added.json` with only those. The test compares the union of
+them with a fresh run: every column of the timeseries and every metric, but the timings (TIMINGS), and
+a fresh column or metric that no reference holds fails it until recorded here.
+
+Who recorded what:
+
+- commit 28117a7 (main before the layout change of issue 7): `timeseries.parquet` and `metrics.json`
+  of paper, circle_current, lemniscate_current, offset_start, paper_random, paper_fmu,
+  cosim_vessel_paper and cosim_vessel_circle. They are the safety net and are kept byte for byte as
+  recorded (snappy Parquet, with a solve_time_us column the test drops).
+- commit 3280965 (main; branch gold adds only tests): `metrics_added.json` of those eight (stopped_by,
+  w_tilde_max_seen, w_tilde_norm_max_seen, steady_error_xy, steady_window_s: metrics added since;
+  their timeseries have no column added since, so no `timeseries_added.parquet`), and both files of
+  paper_random_offset_free, cosim_vessel_forces, cosim_vessel_forces_calibrated and paper_nmpc.
+
+Files written here are Parquet with zstd (level 22) and byte-stream-split floats, without the
+timings, every sample kept (no decimation).
+
+The FMU scenarios get their FMUs built first (usvx export-fmu for paper_fmu, fmu/build.py for the
+CyberShip II scenarios) in a temporary folder; the scenario is copied there with plant.fmu pointing at it.
 """
 from __future__ import annotations
 
+import argparse
+import io
 import json
 import shutil
 import subprocess
 import sys
 import tempfile
+from dataclasses import dataclass, field
 from pathlib import Path
 
+import pandas as pd
 import yaml
 
 ROOT = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
-SCENARIOS = ["paper", "circle_current", "lemniscate_current", "offset_start", "paper_random",
-             "paper_fmu", "cosim_vessel_paper", "cosim_vessel_circle"]
-FMU_OF = {"paper_fmu": "paper_fmi2.fmu", "cosim_vessel_paper": "Vessel3DOF.fmu", "cosim_vessel_circle": "Vessel3DOF.fmu"}
-IGNORED = {"wall_time_s", "solve_time_us"}  # timings: never equal between runs
+SCENARIO_DIR = ROOT / "scenarios"
+
+# The wall-clock fields, the only outputs not compared (never equal between runs): timeseries columns
+# and metrics by name (the metric solve_time_us is the dict of their median, p95 and max).
+TIMINGS = frozenset({"solve_time_us", "wall_time_s"})
+IGNORED = TIMINGS  # the name tests used before
+
+
+@dataclass(frozen=True)
+class Golden:
+    scenario: str                 # file in scenarios/
+    fmu: str | None = None        # the FMU its plant needs (built by build_fmu)
+    overrides: dict = field(default_factory=dict)  # fields changed in the golden run (merged into the file's)
+    why: str = ""                 # why the overrides, if any
+
+
+VESSEL = "Vessel3DOF.fmu"
+GOLDENS = {
+    "paper": Golden("paper.yaml"),
+    "circle_current": Golden("circle_current.yaml"),
+    "lemniscate_current": Golden("lemniscate_current.yaml"),
+    "offset_start": Golden("offset_start.yaml"),
+    "paper_random": Golden("paper_random.yaml"),
+    "paper_fmu": Golden("paper_fmu.yaml", fmu="paper_fmi2.fmu"),
+    "cosim_vessel_paper": Golden("cosim_vessel_paper.yaml", fmu=VESSEL),
+    "cosim_vessel_circle": Golden("cosim_vessel_circle.yaml", fmu=VESSEL),
+    "paper_random_offset_free": Golden("paper_random_offset_free.yaml"),  # controller.kind offset_free
+    "cosim_vessel_forces": Golden("cosim_vessel_forces.yaml", fmu=VESSEL),  # force-driven: plant.velocity_loop
+    "cosim_vessel_forces_calibrated": Golden("cosim_vessel_forces_calibrated.yaml", fmu=VESSEL),
+    "paper_nmpc": Golden("paper.yaml", overrides={"name": "paper_nmpc", "controller": {"kind": "nmpc"}},
+                         why="controller.kind nmpc: no shipped single-run scenario uses it (sweep_controllers.yaml "
+                             "runs it on paper.yaml among 15 points)"),
+}
+# No golden shortens simulation.duration: the longest new one (a force-driven 30 s run) takes ~5 s.
+SCENARIOS = list(GOLDENS)
+
+# Every other file in scenarios/, and why it has no golden (tests/test_golden.py checks that every file
+# is in one of the two lists).
+_DP_SHIP = "needs the third-party OSP DP-ship FMUs ($USVX_DP_SHIP), which the repository does not hold"
+_SWEEP = "a sweep: its points are its base scenario(s) with fields changed, and each base has a golden"
+EXCLUDED = {
+    "dp_ship_hold.yaml": _DP_SHIP,
+    "dp_ship_move_north.yaml": _DP_SHIP,
+    "dp_ship_box.yaml": _DP_SHIP,
+    "dp_ship_calibration.yaml": _DP_SHIP,
+    "dp_ship_calibrated.yaml": _DP_SHIP,
+    "sweep_bench100.yaml": _SWEEP,
+    "sweep_controllers.yaml": _SWEEP,
+    "sweep_cosim_forces_mc.yaml": _SWEEP,
+    "sweep_montecarlo.yaml": _SWEEP,
+    "sweep_montecarlo_10k.yaml": _SWEEP,
+    "sweep_montecarlo_offset_free.yaml": _SWEEP,
+    "sweep_paper_grid.yaml": _SWEEP,
+}
+
+# a golden's reference files: (timeseries, metrics) of the first recording, then of the additions
+FIRST = ("timeseries.parquet", "metrics.json")
+ADDED = ("timeseries_added.parquet", "metrics_added.json")
 
 
 def usvx() -> list[str]:
@@ -38,19 +116,28 @@ def build_fmu(name: str, folder: Path) -> Path:
     if target.exists():
         return target
     if name == "paper_fmi2.fmu":
-        cmd = usvx() + ["export-fmu", str(ROOT / "scenarios" / "paper.yaml"), "--out", str(target), "--fmi", "2"]
+        cmd = usvx() + ["export-fmu", str(SCENARIO_DIR / "paper.yaml"), "--out", str(target), "--fmi", "2"]
     else:
         cmd = [sys.executable, str(ROOT / "fmu" / "build.py"), str(folder)]
     subprocess.run(cmd, check=True, capture_output=True, text=True)
     return target
 
 
+def _merge(data: dict, overrides: dict) -> dict:
+    for key, value in overrides.items():
+        if isinstance(value, dict) and isinstance(data.get(key), dict):
+            _merge(data[key], value)
+        else:
+            data[key] = value
+    return data
+
+
 def run(name: str, work: Path) -> Path:
-    """Run scenario `name` (its FMU built into work/) into work/<name>/; return that folder."""
-    src = ROOT / "scenarios" / f"{name}.yaml"
-    data = yaml.safe_load(src.read_text())
-    if name in FMU_OF:
-        data["plant"]["fmu"] = str(build_fmu(FMU_OF[name], work))
+    """Run golden `name` (its FMU built into work/) into work/<name>/; return that folder."""
+    g = GOLDENS[name]
+    data = _merge(yaml.safe_load((SCENARIO_DIR / g.scenario).read_text()), g.overrides)
+    if g.fmu:
+        data["plant"]["fmu"] = str(build_fmu(g.fmu, work))
     path = work / f"{name}.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     out = work / name
@@ -63,18 +150,88 @@ def run(name: str, work: Path) -> Path:
 
 def comparable_metrics(folder: Path) -> dict:
     m = json.loads((folder / "metrics.json").read_text())
-    return {k: v for k, v in m.items() if k not in IGNORED}
+    return {k: v for k, v in m.items() if k not in TIMINGS}
+
+
+def comparable_timeseries(folder: Path) -> pd.DataFrame:
+    ts = pd.read_parquet(folder / "timeseries.parquet")
+    return ts.drop(columns=[c for c in ts.columns if c in TIMINGS])
+
+
+def reference(name: str) -> tuple[dict, pd.DataFrame]:
+    """Golden `name`'s recorded metrics and timeseries (its first recording and the additions, joined),
+    without the timings."""
+    folder = HERE / name
+    metrics, ts = {}, None
+    for ts_file, m_file in (FIRST, ADDED):
+        if (folder / m_file).exists():
+            m = json.loads((folder / m_file).read_text())
+            assert not m.keys() & metrics.keys(), f"{name}: {m_file} repeats {sorted(m.keys() & metrics.keys())}"
+            metrics.update(m)
+        if (folder / ts_file).exists():
+            part = pd.read_parquet(folder / ts_file)
+            part = part.drop(columns=[c for c in part.columns if c in TIMINGS])
+            if ts is None:
+                ts = part
+            else:
+                assert len(part) == len(ts) and not set(part.columns) & set(ts.columns), f"{name}: {ts_file}"
+                ts = pd.concat([ts, part], axis=1)
+    return {k: v for k, v in metrics.items() if k not in TIMINGS}, ts
+
+
+def write_parquet(df: pd.DataFrame, path: Path) -> None:
+    floats = [c for c in df.columns if pd.api.types.is_float_dtype(df[c])]
+    buf = io.BytesIO()
+    df.to_parquet(buf, index=False, compression="zstd", compression_level=22,
+                  use_dictionary=[c for c in df.columns if c not in floats], use_byte_stream_split=floats or False)
+    path.write_bytes(buf.getvalue())
+
+
+def write_json(data: dict, path: Path) -> None:
+    path.write_text(json.dumps(data, indent=1) + "\n")
+
+
+def record(name: str, out: Path, rerecord: bool) -> str:
+    """Store the run in out/ as golden `name`'s references: all of it if it has none (or rerecord),
+    else only the columns and metrics its references lack. Returns what was done."""
+    dest = HERE / name
+    fresh_m, fresh_ts = comparable_metrics(out), comparable_timeseries(out)
+    if rerecord or not (dest / FIRST[1]).exists():
+        shutil.rmtree(dest, ignore_errors=True)
+        dest.mkdir()
+        write_parquet(fresh_ts, dest / FIRST[0])
+        write_json(fresh_m, dest / FIRST[1])
+        return "recorded"
+    old_m, old_ts = reference(name)
+    new_m = {k: v for k, v in fresh_m.items() if k not in old_m}
+    new_cols = [c for c in fresh_ts.columns if c not in old_ts.columns]
+    if not new_m and not new_cols:
+        return "nothing missing"
+    if new_m:
+        added = json.loads((dest / ADDED[1]).read_text()) if (dest / ADDED[1]).exists() else {}
+        write_json({**added, **new_m}, dest / ADDED[1])
+    if new_cols:
+        if len(fresh_ts) != len(old_ts):
+            raise RuntimeError(f"{name}: {len(fresh_ts)} rows, its references {len(old_ts)}: rerecord it")
+        part = fresh_ts[new_cols]
+        if (dest / ADDED[0]).exists():
+            part = pd.concat([pd.read_parquet(dest / ADDED[0]), part], axis=1)
+        write_parquet(part, dest / ADDED[0])
+    return f"added metrics {sorted(new_m)}, columns {new_cols} (name the commit in this module's docstring)"
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rerecord", nargs="+", default=[], metavar="NAME", help="replace these goldens' references")
+    ap.add_argument("names", nargs="*", help="goldens to record (default: all)")
+    args = ap.parse_args()
+    names = list(dict.fromkeys(args.names + args.rerecord)) or SCENARIOS
+    unknown = set(names) - GOLDENS.keys()
+    if unknown:
+        ap.error(f"unknown goldens {sorted(unknown)} (known: {', '.join(SCENARIOS)})")
     with tempfile.TemporaryDirectory() as tmp:
-        for name in SCENARIOS:
-            out = run(name, Path(tmp))
-            dest = HERE / name
-            dest.mkdir(exist_ok=True)
-            shutil.copy(out / "timeseries.parquet", dest / "timeseries.parquet")
-            (dest / "metrics.json").write_text(json.dumps(comparable_metrics(out), indent=1) + "\n")
-            print(f"recorded {name}")
+        for name in names:
+            print(f"{name}: {record(name, run(name, Path(tmp)), name in args.rerecord)}")
 
 
 if __name__ == "__main__":
