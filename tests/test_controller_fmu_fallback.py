@@ -1,8 +1,8 @@
 """The controller FMU's fallback (usvx/export/c/usvx_controller.c, Theorem 1 of docs/method.md section 5.5),
 checked by the command it applies.
 
-When the QP at sample k + j fails (a pose 50 m off: infeasible, status 1) or cannot be posed (a NaN pose:
-status 2), the controller applies the last successful plan, shifted: omega_bar*_{k+j} = omega_bar_j of the plan
+When the QP at sample k + j fails (a pose 3 m behind the reference, outside error_max: infeasible, status 1)
+or cannot be posed (a NaN pose: status 2), the controller applies the last successful plan, shifted: omega_bar*_{k+j} = omega_bar_j of the plan
 computed at sample k, from the nominal state it carried over (e_bar*(t_{k+j}), the end of the last interval's
 e_bar*). The reference here is that plan solved in Python by usvx's TubeMpc (the same QP, a separate solve)
 and the law of eq. 27 written out with usvx's reference and K(t):
@@ -35,6 +35,9 @@ from usvx.spec.scenario import Scenario  # noqa: E402
 POSE, COMMAND, EBAR = ("x", "y", "psi"), ("u", "v", "r"), ("ebar_x", "ebar_y", "ebar_psi")
 OFFSET = np.array([0.3, -0.25, 0.15])  # the pose at t = 0 off the reference: a plan that moves
 FALLBACKS = 3  # samples 1..3 fall back on the plan of sample 0
+# outside error_max (2.5 m), so the QP is infeasible, and near enough that the command stays within the velocity
+# limits, where the FMU would saturate it (a pose 50 m off is: tests/test_controller_fmu_saturation.py)
+FAR = np.array([-3.0, 0.0, 0.0])
 
 
 @pytest.fixture(scope="module")
@@ -84,6 +87,7 @@ def test_the_fallback_applies_the_plan_of_the_last_good_sample_shifted_one_inter
     pose0 = ref.eta_bar[0] + OFFSET
     plan = exp.controller.mpc.solve(pose0 - ref.eta_bar[0], exp.window(0))  # the QP of sample 0, in Python
     assert plan.status == "ok"
+    assert abs(FAR[0]) > exp.problem.error_max[0]
     # the plan's inputs differ from one interval to the next by far more than the tolerances below
     assert np.abs(np.diff(plan.omega_bar[:FALLBACKS + 1], axis=0)).min(axis=1).max() > 1e-3
 
@@ -95,7 +99,7 @@ def test_the_fallback_applies_the_plan_of_the_last_good_sample_shifted_one_inter
             for i in range((k - 1) * S, k * S):  # the interval before sample k, on the pose at sample k - 1
                 c.s.doStep(i * h, h)
             node = 2 * k * S  # sample k on the reference's grid (half-substep spacing)
-            pose = ref.eta_bar[node] + (np.array([50.0, 0.0, 0.0]) if bad == "far" else [np.nan, 0.0, 0.0])
+            pose = ref.eta_bar[node] + (FAR if bad == "far" else [np.nan, 0.0, 0.0])
             c.set_pose(pose)
             status, command, e_bar = c.get("status")[0], c.get(*COMMAND), c.get(*EBAR)
             assert status == (1.0 if bad == "far" else 2.0)

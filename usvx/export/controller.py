@@ -11,6 +11,10 @@ ebar_y, ebar_psi, ref_x, ref_y, ref_psi, status, solve_time, cost; the fixed par
 plant.velocity_loop (a force-driven plant, docs/method.md section 6.4) the FMU holds the loop too: further
 inputs, the measured velocity (x_dot, y_dot, psi_dot in the earth frame or u_meas, v_meas, r_meas in the
 body frame), and outputs tau_X, tau_Y, tau_N (the force demand, in the loop's force frame).
+
+The command is saturated at the scenario's velocity limits (on nu - nu_bar, or on nu itself with
+velocity_bounds_on: absolute), and a tracking error outside constraints.error_max is logged once per excursion;
+both take their numbers from usvx_config.h (write_config), generated from the experiment's MpcProblem.
 """
 from __future__ import annotations
 
@@ -62,14 +66,15 @@ def variables(pose0, dt: float, loop=None) -> list[Var]:
         *(Var(a, "input", "continuous", un, f"Measured {q} {a}, earth frame", float(p))
           for a, un, q, p in zip(AXES, ax_units, ("position", "position", "heading"), pose0)),
         *vel,
-        *(Var(n, "output", "continuous", un, f"Velocity command {n}, body frame: nu_bar + omega_bar + K (e - e_bar)")
+        *(Var(n, "output", "continuous", un, f"Velocity command {n}, body frame: nu_bar + omega_bar + K (e - e_bar), "
+              "saturated at the scenario's velocity limits")
           for n, un in zip(("u", "v", "r"), nu_units)),
         *(Var(f"ebar_{a}", "output", "continuous", un, f"Nominal error e_bar*(t) on {a}, earth frame")
           for a, un in zip(AXES, ax_units)),
         *(Var(f"ref_{a}", "output", "continuous", un, f"Reference eta_bar on {a} (the command filter), earth frame")
           for a, un in zip(AXES, ax_units)),
         Var("status", "output", "discrete", "", "0 ok, 1 fallback (the QP failed: the shifted previous plan), "
-            "2 failed (a non-finite pose, or no plan to fall back on)"),
+            "2 failed (a non-finite pose or feedback, or no plan to fall back on)"),
         Var("solve_time", "output", "discrete", "s", "Wall time of the last QP (data and DAQP)"),
         Var("cost", "output", "discrete", "", "Optimal cost of the last QP (NaN when it failed)"),
         *forces,
@@ -121,7 +126,8 @@ def model_description(vars_: list[Var], fmi_version: int, model_name: str, ident
     unit_definitions(root, vars_)
     cats = ET.SubElement(root, "LogCategories")
     ET.SubElement(cats, "Category", name="logStatusError", description="Errors")
-    ET.SubElement(cats, "Category", name="logStatusWarning", description="Bad inputs and QP fallbacks")
+    ET.SubElement(cats, "Category", name="logStatusWarning",
+                  description="Bad inputs, QP fallbacks and a tracking error outside error_max (once per excursion)")
     ET.SubElement(root, "DefaultExperiment", startTime="0", stopTime=repr(stop_time), stepSize=repr(step))
     mv = ET.SubElement(root, "ModelVariables")
     for vr, v in enumerate(vars_):
@@ -177,8 +183,16 @@ def generate_c(exp, mpc: TubeMpc | Nmpc, loop, fmi_version: int, dest: Path) -> 
     copy_fmi_headers(fmi_version, dest)
 
 
+def vec(values) -> str:
+    """A C initializer of doubles, exact (hexadecimal floats)."""
+    return "{" + ", ".join(float(x).hex() for x in values) + "}"
+
+
 def write_config(exp, mpc: TubeMpc | Nmpc, loop, vars_: list[Var], identifier: str, token: str, dest: Path) -> None:
-    """dest/usvx_config.h: the FMU's identity, sizes, value references and constants."""
+    """dest/usvx_config.h: the FMU's identity, sizes, value references and constants, among them the
+    scenario's limits as usvx.control.mpc.MpcProblem holds them: the velocity limits and what they bound
+    (UC_VMIN, UC_VMAX, UC_BOUNDS_ABSOLUTE: the command's saturation) and error_max (UC_ERROR_MAX: the tube's
+    reach, whose excursions are logged)."""
     sc, pb = exp.scenario, exp.problem
     S = sc.simulation.substeps
     vr = {v.name: i for i, v in enumerate(vars_)}
@@ -191,7 +205,9 @@ def write_config(exp, mpc: TubeMpc | Nmpc, loop, vars_: list[Var], identifier: s
         f"#define UC_N {pb.horizon}", f"#define UC_S {S}", f"#define UC_NV {mpc.nv}",
         f"#define UC_N_SAMPLES {exp.n_steps}L", f"#define UC_N_NODES {len(exp.ref.eta_bar)}",
         f"#define UC_DT {float(pb.dt).hex()}",
-        "#define UC_POSE0 {" + ", ".join(float(p).hex() for p in sc.vessel.initial_pose) + "}",
+        f"#define UC_POSE0 {vec(sc.vessel.initial_pose)}",
+        f"#define UC_VMIN {vec(pb.velocity_min)}", f"#define UC_VMAX {vec(pb.velocity_max)}",
+        f"#define UC_BOUNDS_ABSOLUTE {int(pb.bounds_on == 'absolute')}", f"#define UC_ERROR_MAX {vec(pb.error_max)}",
         f"#define UC_VR_TIME {vr['time']}", f"#define UC_VR_POSE {vr['x']}", f"#define UC_VR_OUT {vr['u']}",
         f"#define UC_N_OUT {n_out}", f"#define UC_VR_DT {vr['dt']}", f"#define UC_LOOP {int(loop is not None)}",
         *([f"#define UC_VR_VEL {vr[velocity_inputs(loop)[0]]}", f"#define UC_OUT_TAU {vr['tau_X'] - vr['u']}"]

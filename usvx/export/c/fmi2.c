@@ -59,11 +59,16 @@ static fmi2Status fail(Instance *c, const char *function, const char *msg) {
     return fmi2Error;
 }
 
-/* Pass on what the model asked to log (the controller's warnings on bad inputs); returns status. */
+/* Pass on what the model asked to log (the controller's warnings: bad inputs, fallbacks, a tracking error
+ * outside error_max), each message once, with status fmi2Warning; returns status, or fmi2Warning instead of
+ * fmi2OK if there was one (the call still gave valid, saturated values: a warning, not an error). */
 static fmi2Status flush(Instance *c, fmi2Status status) {
 #ifdef USVX_HAS_LOG
     const char *text;
-    if (usvx_take_log(&c->m, &text)) logmsg(c, fmi2Warning, "logStatusWarning", "%s", text);
+    while (usvx_take_log(&c->m, &text)) {
+        logmsg(c, fmi2Warning, "logStatusWarning", "%s", text);
+        if (status == fmi2OK) status = fmi2Warning;
+    }
 #else
     (void)c;
 #endif

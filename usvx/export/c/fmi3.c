@@ -47,11 +47,16 @@ static fmi3Status fail(Instance *c, const char *function, const char *msg) {
     return fmi3Error;
 }
 
-/* Pass on what the model asked to log (the controller's warnings on bad inputs); returns status. */
+/* Pass on what the model asked to log (the controller's warnings: bad inputs, fallbacks, a tracking error
+ * outside error_max), each message once, with status fmi3Warning; returns status, or fmi3Warning instead of
+ * fmi3OK if there was one (the call still gave valid, saturated values: a warning, not an error). */
 static fmi3Status flush(Instance *c, fmi3Status status) {
 #ifdef USVX_HAS_LOG
     const char *text;
-    if (usvx_take_log(&c->m, &text)) logmsg(c, fmi3Warning, "logStatusWarning", "%s", text);
+    while (usvx_take_log(&c->m, &text)) {
+        logmsg(c, fmi3Warning, "logStatusWarning", "%s", text);
+        if (status == fmi3OK) status = fmi3Warning;
+    }
 #else
     (void)c;
 #endif
@@ -516,10 +521,9 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
     if (c->kind != CS) return fail(c, "fmi3DoStep", "the instance was not instantiated for Co-Simulation");
     if (c->phase != RUNNING) return fail(c, "fmi3DoStep", "call fmi3ExitInitializationMode first");
     if (usvx_do_step(&c->m, currentCommunicationPoint, communicationStepSize, &msg)) return flush(c, fail(c, "fmi3DoStep", msg));
-    (void)flush(c, fmi3OK);
     *eventHandlingNeeded = fmi3False;
     *terminateSimulation = fmi3False;
     *earlyReturn = fmi3False;
     *lastSuccessfulTime = c->m.time;
-    return fmi3OK;
+    return flush(c, fmi3OK);
 }

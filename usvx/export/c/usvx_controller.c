@@ -1,5 +1,6 @@
 /* The usvx controller FMU (see usvx_controller.h): sampling, the fallback of Theorem 1, eq. 27 between samples. */
 #include <math.h>
+#include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -11,6 +12,9 @@
 extern const double usvx_reference[UC_N_NODES][6]; /* eta_bar (x, y, psi), nu_bar (u, v, r) per node */
 
 static const double POSE0[3] = UC_POSE0;
+static const double VMIN[3] = UC_VMIN, VMAX[3] = UC_VMAX;  /* the scenario's velocity limits */
+static const double ERROR_MAX[3] = UC_ERROR_MAX;           /* its state limits on e: the tube's reach */
+static const char *const AXES[3] = {"x", "y", "psi"};
 #define HSUB (UC_DT / UC_S)           /* the substep, s */
 #define HNODE (UC_DT / (2.0 * UC_S))  /* the reference table's spacing, s */
 
@@ -46,15 +50,22 @@ static int call(CasadiFn f, CasadiWork work, int (*checkout)(void), void (*relea
 #define CALL(name, n_in, n_out, in, out) \
     call(name, name##_work, name##_checkout, name##_release, n_in, n_out, in, out)
 
-static void say(UsvxModel *m, const char *fmt, double t, const char *what) {
-    snprintf(m->log, sizeof(m->log), fmt, t, what);
-    m->log_pending = 1;
+/* Queue a message for the wrapper's logger (dropped if UC_LOG_SLOTS are pending: the wrapper takes them all
+ * after every call, so that only happens if one call says more than that). */
+static void say(UsvxModel *m, const char *fmt, ...) {
+    va_list ap;
+    if (m->log_pending >= UC_LOG_SLOTS) return;
+    va_start(ap, fmt);
+    vsnprintf(m->log[(m->log_head + m->log_pending) % UC_LOG_SLOTS], sizeof(m->log[0]), fmt, ap);
+    va_end(ap);
+    m->log_pending++;
 }
 
 int usvx_take_log(UsvxModel *m, const char **text) {
-    if (!m->log_pending) return 0;
-    m->log_pending = 0;
-    *text = m->log;
+    if (m->log_pending <= 0) return 0;
+    *text = m->log[m->log_head];
+    m->log_head = (m->log_head + 1) % UC_LOG_SLOTS;
+    m->log_pending--;
     return 1;
 }
 
@@ -68,6 +79,27 @@ void usvx_reset(UsvxModel *m) {
 }
 
 static int finite3(const double v[3]) { return isfinite(v[0]) && isfinite(v[1]) && isfinite(v[2]); }
+
+/* The first axis on which |e| exceeds error_max, or -1 (also for a NaN e: that is a bad input, not an excursion). */
+static int outside(const double e[3]) {
+    int c;
+    for (c = 0; c < 3; c++)
+        if (fabs(e[c]) > ERROR_MAX[c]) return c;
+    return -1;
+}
+
+/* The command nu = nu_bar + omega saturated at the scenario's limits: with 'absolute' bounds nu itself in
+ * [VMIN, VMAX], with 'deviation' bounds omega = nu - nu_bar in [VMIN, VMAX] (usvx.control.mpc's constraint on
+ * the same quantity). Within the limits it is nu_bar + omega, bit for bit. */
+static void saturate(const double nu_bar[3], const double omega[3], double nu[3]) {
+    int c;
+    for (c = 0; c < 3; c++)
+#if UC_BOUNDS_ABSOLUTE
+        nu[c] = fmin(fmax(nu_bar[c] + omega[c], VMIN[c]), VMAX[c]);
+#else
+        nu[c] = nu_bar[c] + fmin(fmax(omega[c], VMIN[c]), VMAX[c]);
+#endif
+}
 
 /* The substep index of time t, or -1 if t is not on the substep grid. */
 static long substep_of(double t) {
@@ -153,6 +185,7 @@ static int decide(UsvxModel *m, long k) {
         d->shift = 0;
         m->out[UC_OUT_STATUS] = 0.0;
         m->out[UC_OUT_COST] = cost;
+        if (outside(e) < 0) m->excursion = m->overflow_logged = 0;  /* the tube MPC holds e again */
     } else if (d->has_plan && p->valid) {  /* the shifted previous plan from the carried nominal state */
         const double *carried = p->traj + 3 * UC_S;
         d->shift += 1;
@@ -180,6 +213,11 @@ static int decide(UsvxModel *m, long k) {
         double *out[1] = {d->traj};
         if (CALL(usvx_ctrl_nominal, 3, 1, in, out)) return -1;
     }
+    for (c = 0; c < 3 * (UC_S + 1) && isfinite(d->traj[c]); c++) {}
+    if (c < 3 * (UC_S + 1)) {  /* e_bar*(t) overflowed: e_bar_0 = e of a pose near the largest double */
+        for (c = 0; c <= UC_S; c++) memcpy(d->traj + 3 * c, finite3(d->e_bar0) ? d->e_bar0 : zero, 3 * sizeof(double));
+        m->out[UC_OUT_STATUS] = 2.0;
+    }
     d->valid = 1;
     return 0;
 }
@@ -187,9 +225,9 @@ static int decide(UsvxModel *m, long k) {
 /* The outputs at the current communication point (deciding first at a sample). */
 static int evaluate(UsvxModel *m, const char **msg) {
     long n = substep_of(m->time), k, i, j, jm, c;
-    double e[3], omega[3];
+    double e[3], omega[3], nu_bar[3], nu[3];
     const double zero[3] = {0.0, 0.0, 0.0};
-    int finite = finite3(m->pose);
+    int finite = finite3(m->pose), axis;
     if (n < 0) { *msg = "the communication point is not on the controller's grid of dt / substeps"; return -1; }
     k = n / UC_S;
     i = n % UC_S;
@@ -216,17 +254,32 @@ static int evaluate(UsvxModel *m, const char **msg) {
                                 m->time, "NaN or inf");
         m->nan_logged = 1;
     }
+    if (finite && !m->excursion && (axis = outside(e)) >= 0) {  /* once per excursion, not at every step */
+        m->excursion = 1;
+        say(m, "t = %g s: the tracking error e = (%g m, %g m, %g rad) is outside constraints.error_max = (%g, %g, %g) "
+            "on %s: the tube's guarantee no longer holds; the command is kept within the velocity limits (logged once "
+            "per excursion)", m->time, e[0], e[1], e[2], ERROR_MAX[0], ERROR_MAX[1], ERROR_MAX[2], AXES[axis]);
+    }
     if (law(m->cur.omega_bar, finite ? e : zero, m->cur.traj + 3 * i, finite ? UC_ANCILLARY : 0.0, j, omega)) {
         *msg = "a generated function failed (out of memory?)";
         return -1;
     }
+    if (!finite3(omega)) {  /* K (e - e_bar*) overflowed (a pose near the largest double), or e_bar* did */
+        memcpy(omega, finite3(m->cur.omega_bar) ? m->cur.omega_bar : zero, sizeof(omega));
+        m->out[UC_OUT_STATUS] = 2.0;
+        if (!m->overflow_logged) say(m, "t = %g s: the feedback K (e - e_bar) is not finite (the pose is too far off): "
+                                     "holding omega_bar without feedback (logged once per excursion)", m->time);
+        m->overflow_logged = 1;
+    }
+    for (c = 0; c < 3; c++) nu_bar[c] = usvx_reference[jm][3 + c];
+    saturate(nu_bar, omega, nu);
 #if UC_LOOP
     {   /* the force that the velocity loop holds over the coming step: usvx.fmi.session.run_interval's rule */
         long nh = lround(m->h / HSUB), jn = ((n + nh) % UC_S == 0) ? j + 2 * nh : j + 3 * nh;
         double nu_c[3], nu_c_dot[3], first = m->loop_started ? 0.0 : 1.0, hh = m->h;
         if (jn >= UC_N_NODES) jn = UC_N_NODES - 1;
         for (c = 0; c < 3; c++) {
-            nu_c[c] = usvx_reference[jm][3 + c] + omega[c];
+            nu_c[c] = nu[c];  /* the saturated command */
             nu_c_dot[c] = (usvx_reference[jn][3 + c] - usvx_reference[jm][3 + c]) / hh;
         }
         if (finite && finite3(m->vel)) {
@@ -244,7 +297,7 @@ static int evaluate(UsvxModel *m, const char **msg) {
     }
 #endif
     for (c = 0; c < 3; c++) {
-        m->out[UC_OUT_NU + c] = usvx_reference[jm][3 + c] + omega[c];
+        m->out[UC_OUT_NU + c] = nu[c];
         m->out[UC_OUT_EBAR + c] = m->cur.traj[3 * i + c];
         m->out[UC_OUT_REF + c] = usvx_reference[j][c];
     }

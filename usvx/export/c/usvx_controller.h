@@ -8,6 +8,10 @@
  * loop of docs/method.md section 6.4 runs here too (usvx_ctrl_loop): inputs the measured velocity, outputs
  * the force demand tau_X, tau_Y, tau_N, its state committed at each doStep.
  *
+ * The command is saturated at the scenario's velocity limits (UC_VMIN, UC_VMAX of usvx_config.h: on
+ * omega = nu - nu_bar, or with UC_BOUNDS_ABSOLUTE on nu itself) and is never NaN or infinite; a tracking error
+ * outside error_max (UC_ERROR_MAX) is logged once per excursion, with status Warning.
+ *
  * At a sample t_k = k dt the controller solves the QP from e = eta - eta_bar(t_k) (usvx_ctrl_step, data and
  * DAQP in CasADi-generated C) and propagates e_bar*(t) over the interval (usvx_ctrl_nominal); at every
  * communication point t_i of the interval it applies eq. 27 (usvx_ctrl_law):
@@ -24,6 +28,8 @@
 
 #include "usvx_config.h"
 #include "usvx_kind.h"
+
+#define UC_LOG_SLOTS 4  /* messages one call can leave for the logger: a decision, an excursion, a bad input */
 
 /* What the controller applies over one sampling interval. */
 typedef struct {
@@ -55,8 +61,10 @@ typedef struct {
     long k;                         /* the sample whose decision is cur, -1 before the first */
     UcDecision cur, prev;           /* the decision at sample k, and the one before it */
     int nan_logged;                 /* a non-finite pose between samples was logged in this interval */
-    char log[400];                  /* a message for the wrapper's logger, if log_pending */
-    int log_pending;
+    int excursion;                  /* e left error_max (logged once): until a QP is accepted with e inside */
+    int overflow_logged;            /* ... and the feedback was not finite (logged once in the same span) */
+    char log[UC_LOG_SLOTS][400];    /* messages for the wrapper's logger: a ring, from log_head */
+    int log_head, log_pending;      /* the oldest message, and how many there are */
 } UsvxModel;
 
 /* Status of usvx_get / usvx_set / usvx_do_step: 0 ok, else an error whose message is in *msg. */
@@ -64,7 +72,7 @@ void usvx_reset(UsvxModel *m);
 int usvx_get(UsvxModel *m, unsigned int vr, double *value, const char **msg);
 int usvx_set(UsvxModel *m, unsigned int vr, double value, const char **msg);
 int usvx_do_step(UsvxModel *m, double t0, double h, const char **msg);
-/* 1 and the message if one is pending (then cleared), else 0. */
+/* 1 and the oldest pending message (then taken off the queue; valid until the next call), else 0. */
 int usvx_take_log(UsvxModel *m, const char **text);
 
 #endif
