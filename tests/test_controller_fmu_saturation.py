@@ -166,6 +166,22 @@ def test_commands_stay_within_the_scenarios_velocity_limits_whatever_the_pose(pa
     assert ((nu == lo) | (nu == hi))[first_bad:][status == 1.0].any(axis=1).all()
 
 
+@pytest.mark.parametrize("bad", list(BAD))
+def test_a_bad_pose_from_the_start_gives_finite_outputs_within_the_limits(paper, bad):
+    """No plan to fall back on (status 2): e_bar*(t) starts at e, which for psi = 1e308 overflows; the FMU then
+    holds it at e_bar_0 rather than output inf."""
+    exp = paper.exp
+    c = Slave(paper.fmu2, "c")
+    try:
+        out, nu_bar_mid = drive(c, exp, held(exp, BAD[bad], good=0, bad_samples=4))
+    finally:
+        c.close()
+    assert np.all(np.isfinite(out))
+    lo, hi = limits(exp, nu_bar_mid)
+    assert np.all((lo <= out[:, :3]) & (out[:, :3] <= hi))
+    assert set(out[:, OUTPUTS.index("status")]) == {2.0}
+
+
 @pytest.mark.parametrize("bad", ["1e8", "1e308"])
 def test_absolute_limits_bound_the_command_itself(circle, bad):
     exp = circle.exp
