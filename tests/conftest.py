@@ -114,3 +114,38 @@ def compiled_cache(tmp_path_factory):
     if not os.environ.get("USVX_CACHE_DIR"):
         os.environ["USVX_CACHE_DIR"] = str(tmp_path_factory.mktemp("compiled"))
     yield
+
+
+def usvx_in_process(*args, cwd, env: dict | None = None) -> subprocess.CompletedProcess:
+    """`usvx ARGS` run in this process through typer's CliRunner, in the working folder cwd with env
+    added to the environment (both restored after): the command's exit code, stdout and stderr, as a
+    CompletedProcess. An exception that escaped usvx's handler is appended to stderr as its
+    traceback. For the many-case input tests: no interpreter start and no imports per case; the
+    console script's own exit path is tested by tests/test_cli_errors.py."""
+    import traceback
+
+    from typer.testing import CliRunner
+
+    from usvx.cli import app
+
+    argv = [str(a) for a in args]
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    saved_env = {k: os.environ.get(k) for k in (env or {})}
+    here = os.getcwd()
+    os.chdir(cwd)
+    os.environ.update(env or {})
+    try:
+        res = CliRunner().invoke(app, argv)
+    finally:
+        os.chdir(here)
+        for k, v in saved_env.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        for s, h in handlers.items():
+            signal.signal(s, h)
+    stderr = res.stderr
+    if res.exception is not None and not isinstance(res.exception, SystemExit):
+        stderr += "Traceback (escaped usvx's handler):\n" + "".join(traceback.format_exception(res.exception))
+    return subprocess.CompletedProcess(["usvx", *argv], res.exit_code, res.stdout, stderr)

@@ -3,7 +3,8 @@
 Exit codes: 0 success, 1 a run that failed part-way (partial results are written), 2 bad input
 (one short message on stderr naming file, line and field; nothing is run or written).
 
-The paper run (~5 s) is done once per module and shared; the bad-input cases run in parallel.
+The paper run (~5 s) is done once per module and shared; the bad-input cases run in this process
+(typer's CliRunner, conftest.usvx_in_process), one after the other.
 The exit-1 path is tested in-process (typer's CliRunner) with a failure injected into the
 experiment's plant interval function.
 """
@@ -15,7 +16,6 @@ import os
 import re
 import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
-from conftest import console_script
+from conftest import console_script, usvx_in_process
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "scenarios" / "paper.yaml"
@@ -360,17 +360,17 @@ def _bad_path(case: Bad) -> str:
 
 @pytest.fixture(scope="module")
 def bad_results(work) -> dict[str, tuple[Out, Path]]:
-    """Run every bad-input case once, in parallel, each in its own empty working folder
-    (`{out}` is the folder `out` inside it); returns the result and that folder."""
+    """Run every bad-input case once, in this process (usvx_in_process), each in its own empty
+    working folder (`{out}` is the folder `out` inside it); returns the result and that folder."""
 
     def one(case: Bad):
         cwd = work / f"bad_{case.id}"
         cwd.mkdir()
         args = [a.replace("{f}", _bad_path(case)).replace("{out}", str(cwd / "out")) for a in case.args]
-        return case.id, (cli(*args, cwd=cwd), cwd)
+        p = usvx_in_process(*args, cwd=cwd, env={"MPLBACKEND": "Agg"})
+        return case.id, (Out(p.returncode, p.stdout, p.stderr), cwd)
 
-    with ThreadPoolExecutor(max_workers=max(2, min(8, os.cpu_count() or 2))) as pool:
-        return dict(pool.map(one, BAD_CASES))
+    return dict(one(case) for case in BAD_CASES)
 
 
 def test_bad_fixtures_exist():

@@ -1,8 +1,8 @@
 """Hardened inputs (issue 12, items 3a, 6, 7 and 9): each bad value found by the adversarial review is
 refused with exit 2, the right field, the file and line where it is, no traceback and nothing written.
 
-The cases run as a user runs them (`usvx validate` / `usvx run` in a subprocess, in parallel); the expected
-line numbers are found in the written file by a plain text search, not by usvx's LineMap. The loader's
+The cases run through the CLI (`usvx validate` / `usvx run`, in this process by typer's CliRunner: the
+console script's exit path is tests/test_cli_errors.py's); the expected line numbers are found in the written file by a plain text search, not by usvx's LineMap. The loader's
 limits (depth, integer digits, file size) are also checked in-process at their exact boundaries.
 """
 from __future__ import annotations
@@ -12,7 +12,6 @@ import os
 import re
 import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,7 +20,7 @@ import pytest
 import yaml
 from scipy.integrate import solve_ivp
 
-from conftest import ROOT, console_script
+from conftest import ROOT, console_script, usvx_in_process
 from usvx.errors import FieldError
 from usvx.experiment import build
 from usvx.experiment.checks import numeric
@@ -212,7 +211,8 @@ def _args(case: Case, path: Path, cwd: Path) -> list:
 
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
-    """Every case once, in parallel: its own folder holds the file; the run's working folder is empty."""
+    """Every case once, in this process (usvx_in_process): its own folder holds the file; the run's
+    working folder is empty."""
     root = tmp_path_factory.mktemp("hardening")
 
     def one(case: Case):
@@ -220,10 +220,9 @@ def results(tmp_path_factory):
         cwd = folder / "cwd"
         cwd.mkdir(parents=True)
         path = _write(case, folder)
-        return case.id, (cli(*_args(case, path, cwd), cwd=cwd, env=case.env), path, cwd)
+        return case.id, (usvx_in_process(*_args(case, path, cwd), cwd=cwd, env=case.env), path, cwd)
 
-    with ThreadPoolExecutor(max_workers=max(2, min(8, os.cpu_count() or 2))) as pool:
-        return dict(pool.map(one, CASES))
+    return dict(one(case) for case in CASES)
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])

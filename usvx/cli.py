@@ -144,6 +144,7 @@ def command(name: str | None = None):
     def register(fn):
         @functools.wraps(fn)
         def wrapper(*args, **kwargs):
+            _SOURCE.clear()  # a file read by an earlier command in this process locates nothing of this one
             with _handled():
                 return fn(*args, **kwargs)
 
