@@ -140,19 +140,26 @@ def limits(exp, nu_bar_mid) -> tuple[np.ndarray, np.ndarray]:
 BAD = {"1e8": [1e8, 1e8, 0.0], "1e308": [B, B, 0.0], "-1e308 psi": [-B, B, B], "nan": [np.nan, 0.0, 0.0]}
 
 
-@pytest.mark.parametrize("bad", list(BAD))
-@pytest.mark.parametrize("fmi", [2, 3])
-def test_commands_stay_within_the_scenarios_velocity_limits_whatever_the_pose(paper, bad, fmi):
-    exp = paper.exp
-    c = Slave(paper.fmu2 if fmi == 2 else paper.fmu3, "c")
+def driven_within_limits(exp, fmu, poses):
+    """Drive the FMU with the poses; check every output finite and u, v, r within the limits.
+    Returns (outputs, nu, lo, hi)."""
+    c = Slave(fmu, "c")
     try:
-        out, nu_bar_mid = drive(c, exp, held(exp, BAD[bad]))
+        out, nu_bar_mid = drive(c, exp, poses)
     finally:
         c.close()
     assert np.all(np.isfinite(out))
     nu = out[:, :3]
     lo, hi = limits(exp, nu_bar_mid)
     assert np.all((lo <= nu) & (nu <= hi)), (nu.min(axis=0), nu.max(axis=0))
+    return out, nu, lo, hi
+
+
+@pytest.mark.parametrize("bad", list(BAD))
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_commands_stay_within_the_scenarios_velocity_limits_whatever_the_pose(paper, bad, fmi):
+    exp = paper.exp
+    out, nu, lo, hi = driven_within_limits(exp, paper.fmu2 if fmi == 2 else paper.fmu3, held(exp, BAD[bad]))
     status = out[:, OUTPUTS.index("status")]
     first_bad = GOOD_SAMPLES * exp.substeps
     assert set(status[:first_bad]) == {0.0}
@@ -171,29 +178,14 @@ def test_a_bad_pose_from_the_start_gives_finite_outputs_within_the_limits(paper,
     """No plan to fall back on (status 2): e_bar*(t) starts at e, which for psi = 1e308 overflows; the FMU then
     holds it at e_bar_0 rather than output inf."""
     exp = paper.exp
-    c = Slave(paper.fmu2, "c")
-    try:
-        out, nu_bar_mid = drive(c, exp, held(exp, BAD[bad], good=0, bad_samples=4))
-    finally:
-        c.close()
-    assert np.all(np.isfinite(out))
-    lo, hi = limits(exp, nu_bar_mid)
-    assert np.all((lo <= out[:, :3]) & (out[:, :3] <= hi))
+    out, _, _, _ = driven_within_limits(exp, paper.fmu2, held(exp, BAD[bad], good=0, bad_samples=4))
     assert set(out[:, OUTPUTS.index("status")]) == {2.0}
 
 
 @pytest.mark.parametrize("bad", ["1e8", "1e308"])
 def test_absolute_limits_bound_the_command_itself(circle, bad):
     exp = circle.exp
-    c = Slave(circle.fmu2, "c")
-    try:
-        out, nu_bar_mid = drive(c, exp, held(exp, BAD[bad]))
-    finally:
-        c.close()
-    assert np.all(np.isfinite(out))
-    nu = out[:, :3]
-    lo, hi = limits(exp, nu_bar_mid)
-    assert np.all((lo <= nu) & (nu <= hi)), (nu.min(axis=0), nu.max(axis=0))
+    out, nu, lo, hi = driven_within_limits(exp, circle.fmu2, held(exp, BAD[bad]))
     first_bad = GOOD_SAMPLES * exp.substeps
     assert ((nu == lo) | (nu == hi))[first_bad:].any(axis=1).all()
 
