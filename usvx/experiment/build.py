@@ -17,7 +17,7 @@ from ..control import qp as qp_solvers, reference, terminal, tube as tube_stage
 from ..control.controller import Controller
 from ..control.kinds import KINDS
 from ..control.mpc import MpcProblem
-from ..control.observer import Observer
+from ..control.observer import Observer, SampledObserver
 from ..control.velocity_loop import VelocityLoopDesign
 from ..errors import FieldError
 from ..model import commands as cm, disturbances as dm
@@ -45,7 +45,7 @@ class Experiment:
     plant: Plant
     n_steps: int
     checks: list[terminal.Check] = field(default_factory=list)
-    observer: Observer | None = None  # kinds with an observer (offset_free) only
+    observer: SampledObserver | None = None  # kinds with an observer (offset_free) only: the controller's design
     w_tilde_bound: np.ndarray | None = None  # with an observer: the a priori bound on |d - d_hat| per axis
     qp_solver: str = "daqp"  # the QP plugin the MPC was built with
 
@@ -122,7 +122,7 @@ def build(sc: Scenario, solver: str | None = None, collect: bool = False) -> Exp
         observer, w_tilde, compensation = numeric("observer.bandwidth", "the observer's error bound", _observer, sc,
                                                   disturbance)
         d_bound = (w_tilde, float(np.linalg.norm(w_tilde)))
-    found.check(checks.resolved_by_the_step, sc, observer)
+    found.check(checks.resolved_by_the_step, sc, None if observer is None else observer.continuous)
     if sc.tube.w_max == "auto":
         speed = float(np.linalg.norm(ref.nu_bar[:, :2], axis=1).max())
         extra = float(np.linalg.norm(compensation[:2])) if observed else 0.0
@@ -168,8 +168,9 @@ def build(sc: Scenario, solver: str | None = None, collect: bool = False) -> Exp
         terminal.check, P, Q, R, Lambda, sc.gains.terminal_level, ref3, m.dt, m.discretization, problem.state_bound,
         *bounds)
     solver = qp_solvers.resolve(solver or m.qp_solver, m.horizon)
-    controller = Controller(sc.controller.kind, kind.make_mpc(problem, solver, m.nmpc_iterations), Lambda)
-    plant = found.check(make_plant, sc, Lambda, observer)
+    controller = Controller(sc.controller.kind, kind.make_mpc(problem, solver, m.nmpc_iterations), Lambda,
+                            None if observer is None else observer.start())
+    plant = found.check(make_plant, sc, Lambda, observer is not None)
     if found.errors and plant is not None:
         plant.close()
     found.done()
@@ -200,8 +201,9 @@ def _reference(sc: Scenario, G: int):
     return _REFERENCES[key]
 
 
-def _observer(sc: Scenario, disturbance) -> tuple[Observer, np.ndarray, np.ndarray]:
-    """The observer, the bound on the estimation error |d - d_hat| and the compensation bound on |d_hat|."""
+def _observer(sc: Scenario, disturbance) -> tuple[SampledObserver, np.ndarray, np.ndarray]:
+    """The controller's sampled observer, the bound W on the estimation error |d(t) - d_hat_k| (d_hat held over
+    each interval) and the compensation bound on |d_hat| (docs/method.md section 5.6)."""
     o = sc.observer
     if o.gains is not None:
         observer = Observer(np.asarray(o.gains.L1, float), np.asarray(o.gains.L2, float),
@@ -214,21 +216,27 @@ def _observer(sc: Scenario, disturbance) -> tuple[Observer, np.ndarray, np.ndarr
         observer = Observer.from_bandwidth(o.bandwidth, o.damping, o.initial_estimate)
     rate = disturbance.rate_bound() if o.rate_bound == "auto" else np.broadcast_to(np.asarray(o.rate_bound, float), 3)
     d_axes = disturbance.bound()[0]
-    w_tilde = observer.error_bound(rate, d_axes + np.abs(observer.d_hat0))
+    sampled = observer.sampled(sc.mpc.dt)
+    quadrature = np.zeros(3)  # assumed exact (docs/method.md section 5.6, assumption A4)
+    w_tilde = sampled.error_bound(rate, d_axes + np.abs(sampled.d_hat0) + quadrature, quadrature)
+    if not np.all(np.isfinite(w_tilde)):
+        field = "observer.gains" if o.gains is not None else "observer.bandwidth"
+        raise FieldError(field, f"the observer's poles (L1 = {observer.L1.tolist()}, L2 = {observer.L2.tolist()}) are "
+                         f"too slow for mpc.dt = {sc.mpc.dt:g} s: the sampled observer's error bound is not finite "
+                         "in floating point; raise its bandwidth")
     compensation = (d_axes + w_tilde if o.compensation_bound == "auto"
                     else np.broadcast_to(np.asarray(o.compensation_bound, float), 3).copy())
-    return observer, w_tilde, compensation
+    return sampled, w_tilde, compensation
 
 
-def make_plant(sc: Scenario, Lambda, observer: Observer | None = None, identify: bool = False) -> Plant:
+def make_plant(sc: Scenario, Lambda, compensated: bool = False, identify: bool = False) -> Plant:
     """The plant stage: the built-in kinematics, an FMU driven through fmpy, or a system of FMUs on
-    libcosim; with plant.velocity_loop, through usvx's velocity loop (identify: M and D may be missing)."""
+    libcosim; with plant.velocity_loop, through usvx's velocity loop (identify: M and D may be missing).
+    compensated: the law cancels the controller's d_hat (offset_free; the built-in plant builds its graph
+    for it, the FMU and system plants take d_hat at each step)."""
     m, S = sc.mpc, sc.simulation.substeps
     if sc.plant.kind == "builtin":
-        return BuiltinPlant(Lambda, m.dt, S, observer, sc.vessel.initial_pose)
-    if observer is not None:
-        raise FieldError("controller.kind", f"{sc.controller.kind} runs on the built-in plant only (plant.kind: "
-                         "builtin): the FMU plant does not integrate the disturbance observer yet")
+        return BuiltinPlant(Lambda, m.dt, S, compensated)
     run = dict(initial_pose=sc.vessel.initial_pose, Lambda=Lambda, dt=m.dt, substeps=S)
     if sc.plant.kind == "system":
         return SystemPlant(system_options(sc.plant, identify), **run)

@@ -214,10 +214,12 @@ STEP_LIMIT = 2.0  # |lambda| h above which a mode sampled (or integrated by RK4)
 
 def resolved_by_the_step(sc, observer) -> None:
     """Raise FieldError if a closed-loop mode is too fast for the step h = dt / substeps at which the
-    law of eq. 27 is applied and the built-in plant (and its observer) are integrated: |lambda| h must
-    stay at most STEP_LIMIT (a sampled feedback e_{k+1} = (1 + lambda h) e_k is unstable beyond 2;
-    RK4's real stability bound is 2.79). Without it, values the schema accepts (gains.Lambda = -1000,
-    observer gains of 1e6) overflow mid-run. `observer`: the built Observer, or None."""
+    law of eq. 27 is applied and the built-in plant is integrated: |lambda| h must stay at most STEP_LIMIT
+    (a sampled feedback e_{k+1} = (1 + lambda h) e_k is unstable beyond 2; RK4's real stability bound is
+    2.79). Without it, values the schema accepts (gains.Lambda = -1000) overflow mid-run. `observer`: the
+    continuous design (Observer) of the controller's observer, or None. The sampled observer (section 5.6)
+    is stable for any stable design, but poles beyond the communication step's resolution are refused
+    too: pole matching maps them all to z ~ 0, so their design no longer says what the observer does."""
     h = sc.mpc.dt / sc.simulation.substeps
     lam = np.abs(np.asarray(sc.gains.Lambda, float))
     if lam.max() * h > STEP_LIMIT:

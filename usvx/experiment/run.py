@@ -1,7 +1,8 @@
 """Run a built experiment (docs/method.md section 6): the closed loop, one sampling interval at a time.
 
-At each sample t_k the controller decides (e_bar*_0, omega_bar*_0) from the measured error
-e = eta - eta_bar, and the plant (the Plant protocol) runs the interval under the law of eq. 27.
+At each sample t_k the controller decides (e_bar*_0, omega_bar*_0) (and, offset-free, its estimate d_hat_k)
+from the measured error e = eta - eta_bar, the plant (the Plant protocol) runs the interval under the law
+of eq. 27, and the controller's observer takes the interval's measured trace (section 5.6).
 A failure mid-run ends the run with the partial result and `error` set: nothing computed is lost.
 """
 from __future__ import annotations
@@ -86,18 +87,19 @@ def run(exp: Experiment) -> RunResult:
             i = k * 2 * S
             e = eta - exp.ref.eta_bar[i]
             dec = exp.controller.decide(e, exp.window(k), carried)
-            out = exp.plant.step(eta, dec.e_bar0, dec.omega_bar, anc, exp.nodes(k))
+            out = exp.plant.step(eta, dec.e_bar0, dec.omega_bar, anc, exp.nodes(k), dec.d_hat)
             if not np.all(np.isfinite(out.eta)):
                 raise FloatingPointError(f"the plant state became non-finite in [{k * pb.dt:g}, {(k + 1) * pb.dt:g}] s")
+            exp.controller.observe(out.eta, out.nu, out.held)
             rows["eta"][k], rows["e"][k], rows["e_bar"][k] = eta, e, dec.e_bar0
             rows["nu"][k], rows["omega"][k] = out.nu[:, 0], out.omega[:, 0]
             rows["omega_bar"][k], rows["w"][k] = dec.omega_bar, out.w[:, 0]
             status[k], solve_us[k], cost[k] = dec.status, dec.solve_time_us, dec.cost
             z_sub[k] = (out.eta - exp.ref.eta_bar[i:i + 2 * S + 1:2].T - out.e_bar).T
             w_sub[k] = out.w.T
-            if observed:
-                rows["d_hat"][k] = out.d_hat[:, 0]
-                w_tilde[k] = (out.w - out.d_hat).T
+            if observed:  # d_hat_k, held over the interval
+                rows["d_hat"][k] = dec.d_hat
+                w_tilde[k] = out.w.T - dec.d_hat
             if dec.plan is not None:
                 eb, ob = dec.plan.e_bar[0], dec.plan.omega_bar[0]
                 plans.append((k, dec.plan.cost, pb.dt / 2 * float(eb @ pb.Q @ eb + ob @ pb.R @ ob)))

@@ -43,7 +43,7 @@ class MessageError(Failure, ValueError):
 def _request_shapes(S: int) -> dict:
     """The arrays of a request of S communication steps and their shapes, in the order pack writes them."""
     return {"eta": (3,), "omega_bar": (3,), "eta_bar": (3, S + 1), "nu_mid": (3, S + 1), "K": (S + 1, 3, 3),
-            "e_bar": (3, S + 1), "A_mid": (S, 3, 3), "B_mid": (S, 3, 3)}
+            "e_bar": (3, S + 1), "A_mid": (S, 3, 3), "B_mid": (S, 3, 3), "comp": (3, S + 1)}
 
 
 def _reply_shapes(S: int, n_extra: int, loop: bool) -> dict:
@@ -133,7 +133,8 @@ class IntervalRequest(_Message):
     last one. eta_bar, nu_mid, e_bar (3, S+1): the reference pose, the feedforward held from each
     point and the nominal error e_bar* at the points; K (S+1, 3, 3): the ancillary gain there;
     omega_bar (3): the decision; on: 1 applies K (e - e_bar), 0 holds omega_bar; A_mid, B_mid
-    (S, 3, 3): the error model at the steps' midpoints.
+    (S, 3, 3): the error model at the steps' midpoints; comp (3, S+1): the offset-free law's
+    compensation R(psi_bar)^T d_hat subtracted from omega at each point (None: zeros, no compensation).
     """
 
     in_refs: tuple[int, ...]
@@ -149,6 +150,7 @@ class IntervalRequest(_Message):
     A_mid: np.ndarray
     B_mid: np.ndarray
     h: float
+    comp: np.ndarray | None = None
 
     def __post_init__(self):
         for name in ("in_refs", "out_refs", "extra_refs"):
@@ -157,6 +159,8 @@ class IntervalRequest(_Message):
         if len(shape) != 2 or shape[0] != 3 or shape[1] < 2:
             raise ValueError(f"IntervalRequest.e_bar has shape {shape}, expected (3, S+1) with S >= 1 "
                              "communication steps")
+        if self.comp is None:
+            object.__setattr__(self, "comp", np.zeros(shape))
         self._freeze(_request_shapes(shape[1] - 1))
         self._scalar("on")
         self._scalar("h", positive=True)
@@ -287,8 +291,8 @@ class IntervalRunner:
 
 def run_interval(session, request: IntervalRequest, progress=None) -> IntervalReply:
     """The S communication steps of one sampling interval under the law of eq. 27 (docs/method.md
-    sections 6.2, 6.4), on an IntervalRunner: at each point t_i, omega_i = omega_bar + on K_i (e_i -
-    e_bar_i) with e_i = eta_i - eta_bar_i, the command nu_i = nu_mid_i + omega_i held over [t_i, t_i +
+    sections 6.2, 6.4, 5.6), on an IntervalRunner: at each point t_i, omega_i = omega_bar + on K_i (e_i -
+    e_bar_i) - comp_i with e_i = eta_i - eta_bar_i, the command nu_i = nu_mid_i + omega_i held over [t_i, t_i +
     h] (or, with a velocity loop, the force that loop computes from nu_i and the measured velocity),
     and the lumped disturbance w_i = (e_{i+1} - e_i) / h - A_i (e_i + e_{i+1}) / 2 - B_i omega_i at
     the step's midpoint.
@@ -308,7 +312,7 @@ def run_interval(session, request: IntervalRequest, progress=None) -> IntervalRe
     vel = session.vel0 if loop is not None else None
     for i in range(S + 1):
         e = eta - r.eta_bar[:, i]
-        omega = ancillary_law(r.omega_bar, r.K[i], e, r.e_bar[:, i], r.on)
+        omega = ancillary_law(r.omega_bar, r.K[i], e, r.e_bar[:, i], r.on) - r.comp[:, i]
         nu = r.nu_mid[:, i] + omega
         out[0, :, i], out[1, :, i], out[2, :, i] = eta, nu, omega
         if i == S:

@@ -3,8 +3,10 @@
 Over each sampling interval the state (eta, e_bar) is integrated with classical RK4 at `substeps`
 steps; the reference and d(t) are sampled on a grid of half a substep, so every RK4 stage uses
 exact reference values. The lumped disturbance w = e_dot - A e - B omega is evaluated at every
-substep. Built once per (Lambda, dt, substeps) and process as a CasADi Function, and called compiled
-to C where a compiler is available (usvx.control.compiled).
+substep. Built once per (Lambda, dt, substeps, compensated) and process as a CasADi Function, and called
+compiled to C where a compiler is available (usvx.control.compiled). With `compensated` (the offset-free
+law) the interval takes the controller's d_hat, held over it, and the law cancels it; the plant itself
+estimates nothing (the observer is the controller's, docs/method.md section 5.6).
 """
 from __future__ import annotations
 
@@ -16,7 +18,6 @@ import numpy as np
 from ..control.compiled import by_structure
 from ..control.evaluate import Evaluator
 from ..control.law import ancillary as ancillary_law, compensate, nominal_rate
-from ..control.observer import rates as observer_rates
 from ..control.linearization import A_sym, K_sym
 from ..model.integrate import rk4_step
 from ..model.vessel import kinematics_sym, rotation_sym
@@ -28,25 +29,24 @@ SIGNALS = ("eta", "e_bar", "nu", "omega", "w")
 class BuiltinPlant:
     """The kinematic plant of eq. 1 (d(t) from the reference nodes): a Plant.
 
-    With an observer (controller.kind offset_free) the plant also integrates the disturbance
-    observer of docs/method.md section 5.6 and the law cancels its estimate; the observer's state
-    (eta_hat, d_hat) is carried from one interval to the next here, starting at (eta(0), d_hat(0)).
+    compensated (controller.kind offset_free): the law subtracts R(psi_bar(t))^T d_hat, d_hat the controller's
+    estimate given to each step and held over its interval (docs/method.md section 5.6).
     """
 
-    def __init__(self, Lambda, dt: float, substeps: int, observer=None, eta0=None):
-        self._key = _key(Lambda, dt, substeps, observer)
+    def __init__(self, Lambda, dt: float, substeps: int, compensated: bool = False):
+        self._key = _key(Lambda, dt, substeps, compensated)
         self._stacked = Evaluator(_run_interval(*self._key))
-        self._obs = None if observer is None else np.concatenate([np.asarray(eta0, float), observer.d_hat0])
 
-    def step(self, eta0, e_bar0, omega_bar, ancillary, nodes) -> Interval:
+    def step(self, eta0, e_bar0, omega_bar, ancillary, nodes, d_hat=None) -> Interval:
         """One interval through interval_function, its outputs stacked into one matrix (one conversion)."""
-        args = [eta0, e_bar0, omega_bar, ancillary, nodes] + ([] if self._obs is None else [self._obs])
+        compensated = self._key[-1]
+        if d_hat is not None and not compensated:
+            raise ValueError("this built-in plant was built without the offset-free compensation: no d_hat")
+        args = [eta0, e_bar0, omega_bar, ancillary, nodes]
+        if compensated:
+            args.append(np.zeros(3) if d_hat is None else d_hat)
         (out,) = self._stacked(*args)
-        rows = [out[3 * i:3 * i + 3] for i in range(5)]
-        if self._obs is None:
-            return Interval(*rows)
-        self._obs = out[15:21, -1].copy()
-        return Interval(*rows, d_hat=out[18:21])
+        return Interval(*[out[3 * i:3 * i + 3] for i in range(5)])
 
     @property
     def function(self) -> ca.Function:
@@ -60,33 +60,32 @@ class BuiltinPlant:
         pass
 
 
-def interval_function(Lambda, dt: float, substeps: int, observer=None) -> ca.Function:
-    """CasADi Function for one sampling interval (built once per (Lambda, dt, substeps, observer) and process).
+def interval_function(Lambda, dt: float, substeps: int, compensated: bool = False) -> ca.Function:
+    """CasADi Function for one sampling interval (built once per (Lambda, dt, substeps, compensated) and process).
 
     Inputs: eta0 (3), e_bar0 (3), omega_bar (3), ancillary (1: apply K(t) z, 0: hold omega_bar only),
-            nodes (9 x 2S+1): per node eta_bar, nu_bar, d; with an observer also obs0 (6): eta_hat, d_hat.
-    Outputs (S+1 columns, at the substep instants): eta, e_bar, nu, omega, w; with an observer also obs (6).
+            nodes (9 x 2S+1): per node eta_bar, nu_bar, d; compensated: also d_hat (3), held over the interval.
+    Outputs (S+1 columns, at the substep instants): eta, e_bar, nu, omega, w.
     """
-    return _interval_function(*_key(Lambda, dt, substeps, observer))
+    return _interval_function(*_key(Lambda, dt, substeps, compensated))
 
 
-def _key(Lambda, dt: float, substeps: int, observer=None) -> tuple:
-    """(Lambda, dt, substeps, observer gains or None) as plain values: what the interval's graph is built from."""
-    gains = None if observer is None else (tuple(map(float, observer.L1)), tuple(map(float, observer.L2)))
-    return tuple(float(x) for x in np.asarray(Lambda, float)), float(dt), int(substeps), gains
+def _key(Lambda, dt: float, substeps: int, compensated: bool = False) -> tuple:
+    """(Lambda, dt, substeps, compensated) as plain values: what the interval's graph is built from."""
+    return tuple(float(x) for x in np.asarray(Lambda, float)), float(dt), int(substeps), bool(compensated)
 
 
 @lru_cache(maxsize=32)
-def _run_interval(Lambda: tuple, dt: float, substeps: int, gains: tuple | None) -> ca.Function:
+def _run_interval(Lambda: tuple, dt: float, substeps: int, compensated: bool) -> ca.Function:
     """The stacked interval for numeric calls: compiled (found by its key without building the graph when
     it was compiled before, usvx.control.compiled), else the graph itself."""
-    return by_structure(("usv_interval_stacked", Lambda, dt, substeps, gains),
-                        lambda: _stacked(_interval_function(Lambda, dt, substeps, gains)))
+    return by_structure(("usv_interval_stacked", Lambda, dt, substeps, "compensated" if compensated else None),
+                        lambda: _stacked(_interval_function(Lambda, dt, substeps, compensated)))
 
 
 @lru_cache(maxsize=32)
 def _stacked(f: ca.Function) -> ca.Function:
-    """f with its outputs stacked as the rows of one matrix (3 rows each; the observer's 6)."""
+    """f with its outputs stacked as the rows of one matrix (3 rows each)."""
     args = [ca.MX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
     return ca.Function(f.name() + "_stacked", args, [ca.vertcat(*f(*args))])
 
@@ -97,15 +96,14 @@ def _node(tau: float, h: float) -> int:
 
 
 @lru_cache(maxsize=32)
-def _interval_function(Lambda: tuple, dt: float, substeps: int, gains: tuple | None = None) -> ca.Function:
+def _interval_function(Lambda: tuple, dt: float, substeps: int, compensated: bool = False) -> ca.Function:
     Lambda = np.asarray(Lambda)
     S = substeps
     h = dt / S
     eta0, ebar0, wbar = (ca.SX.sym(n, 3) for n in ("eta0", "e_bar0", "omega_bar"))
     anc = ca.SX.sym("ancillary")
     nodes = ca.SX.sym("nodes", 9, 2 * S + 1)
-    obs0 = ca.SX.sym("obs0", 6)
-    L = None if gains is None else (ca.DM(gains[0]), ca.DM(gains[1]))
+    d_hat = ca.SX.sym("d_hat", 3)
 
     def signals(x, j):
         eta, ebar = x[:3], x[3:6]
@@ -114,31 +112,28 @@ def _interval_function(Lambda: tuple, dt: float, substeps: int, gains: tuple | N
         e = eta - eta_bar
         A, B = A_sym(psi_b, u_b, v_b), rotation_sym(psi_b)
         omega = ancillary_law(wbar, K_sym(Lambda, psi_b, u_b, v_b), e, ebar, anc)
-        if L is not None:
-            omega = compensate(omega, B, x[9:12])
+        if compensated:
+            omega = compensate(omega, B, d_hat)
         nu = nu_bar + omega
         eta_dot = kinematics_sym(eta, nu, d)
         e_dot = eta_dot - B @ nu_bar
         w = e_dot - A @ e - B @ omega
-        rate = ca.vertcat(eta_dot, nominal_rate(A, B, ebar, wbar))
-        if L is not None:
-            rate = ca.vertcat(rate, *observer_rates(L, eta, x[6:9], x[9:12], eta_dot - d))
-        return rate, nu, omega, w
+        return ca.vertcat(eta_dot, nominal_rate(A, B, ebar, wbar)), nu, omega, w
 
-    x = ca.vertcat(eta0, ebar0) if L is None else ca.vertcat(eta0, ebar0, obs0)
-    outs = {k: [] for k in SIGNALS + (() if L is None else ("obs",))}
+    x = ca.vertcat(eta0, ebar0)
+    outs = {k: [] for k in SIGNALS}
 
     def record(x, j):
         _, nu, omega, w = signals(x, j)
-        for k, v in zip(outs, (x[:3], x[3:6], nu, omega, w, x[6:])):
+        for k, v in zip(outs, (x[:3], x[3:6], nu, omega, w)):
             outs[k].append(v)
 
     for i in range(S):
         record(x, 2 * i)
         x = rk4_step(lambda tau, y: signals(y, _node(tau, h))[0], i * h, x, h)
     record(x, 2 * S)
-    inputs = [eta0, ebar0, wbar, anc, nodes] + ([] if L is None else [obs0])
-    names = ["eta0", "e_bar0", "omega_bar", "ancillary", "nodes"] + ([] if L is None else ["obs0"])
+    inputs = [eta0, ebar0, wbar, anc, nodes] + ([d_hat] if compensated else [])
+    names = ["eta0", "e_bar0", "omega_bar", "ancillary", "nodes"] + (["d_hat"] if compensated else [])
     return ca.Function("usv_interval", inputs, [ca.horzcat(*outs[k]) for k in outs], names, list(outs))
 
 

@@ -2,8 +2,8 @@
 
 A Plant like the built-in one, so the experiment loop does not change. Each sampling interval is
 split into `substeps` communication steps of h = dt / substeps: at each communication point t_i the pose is read from the FMU, the law
-omega = omega_bar + K(t_i) (e - e_bar(t_i)) is evaluated and nu = nu_bar(t_i + h/2) + omega is
-held over the step (the FMU sees piecewise-constant commands; taking the feedforward at the
+omega = omega_bar + K(t_i) (e - e_bar(t_i)) (- R(psi_bar(t_i + h/2))^T d_hat, offset-free) is evaluated and
+nu = nu_bar(t_i + h/2) + omega is held over the step (the FMU sees piecewise-constant commands; taking the feedforward at the
 midpoint keeps the hold second-order accurate in the fast-varying reference). e_bar(t) is propagated by RK4.
 The lumped w over a step is estimated from the measured error by central differences:
 w = (e_{i+1} - e_i) / h - A e_mid - B omega_i, at the step's midpoint.
@@ -172,10 +172,12 @@ class FmuPlant:
         self.extra_log: list[np.ndarray] = []
         self.loop_log: list[np.ndarray] = []  # with a velocity loop: the force at t_k (3) and nu at t_k+1 (3)
 
-    def step(self, eta0, e_bar0, omega_bar, ancillary, nodes) -> Interval:
+    def step(self, eta0, e_bar0, omega_bar, ancillary, nodes, d_hat=None) -> Interval:
         """One sampling interval; eta0 unused (the pose is read from the FMU), d in nodes unused (the FMU
         has its own disturbance). The S communication steps are one IntervalRequest to the session's
-        `interval` (in the FMU's process for isolation: process: one round trip per sample)."""
+        `interval` (in the FMU's process for isolation: process: one round trip per sample). d_hat: the
+        offset-free law's estimate, cancelled as R(psi_bar)^T d_hat with psi_bar where the feedforward is
+        taken (each step's midpoint, held like it), or None."""
         S, h = self.S, self.h
         eta_bar, nu_bar = nodes[0:3], nodes[3:6]
         wbar = np.asarray(omega_bar, float)
@@ -187,10 +189,14 @@ class FmuPlant:
         ebar = np.asarray(self._nominal(e_bar0, wbar, nodes), float)  # e_bar*(t) at the substeps
         # the held command: the feedforward nu_bar at each step's midpoint (second-order accurate hold
         # of the fast-varying reference) plus the feedback from t_i; at the interval's end, nu_bar there
-        nu_mid = nu_bar[:, [min(2 * i + 1, 2 * S) for i in range(S + 1)]]
+        held = [min(2 * i + 1, 2 * S) for i in range(S + 1)]
+        nu_mid = nu_bar[:, held]
+        comp = None
+        if d_hat is not None:  # R(psi_bar)^T d_hat at the feedforward's nodes
+            comp = np.einsum("nji,j->in", rotation(eta_bar[2, held]), np.asarray(d_hat, float))
         request = IntervalRequest(self.input_refs, self.output_refs, self.extra_refs, eta=self._eta,
                                   eta_bar=eta_bar[:, even], nu_mid=nu_mid, K=K, e_bar=ebar, omega_bar=wbar,
-                                  on=float(ancillary), A_mid=A_mid, B_mid=B_mid, h=h)
+                                  on=float(ancillary), A_mid=A_mid, B_mid=B_mid, h=h, comp=comp)
         if self.extra:
             self.extra_log.append(self._extra)
         try:
@@ -213,7 +219,7 @@ class FmuPlant:
             self.loop_log.append(np.concatenate([reply.tau0, reply.nu_meas]))
         if self.extra:
             self._extra = reply.extra
-        return Interval(eta=reply.eta, e_bar=ebar, nu=reply.nu, omega=reply.omega, w=reply.w)
+        return Interval(eta=reply.eta, e_bar=ebar, nu=reply.nu, omega=reply.omega, w=reply.w, held=True)
 
     def extra_columns(self, n: int) -> dict:
         """Logged extra outputs at the first n samples: {'fmu_<name>': array}; with a velocity loop also
