@@ -5,8 +5,10 @@
   current: the estimate converges to the true current (from the scenario) and the error to 0;
 - nmpc: its plans against a second, independent implementation of the same NLP (CasADi's IPOPT
   on a transcription written here from the equations), and the baseline target on paper.yaml;
+- offset_free on an FMU plant (usvx's exported kinematic plant with a current): the controller's observer,
+  fed the FMU's measured poses only, reaches the built-in plant's steady error to 1e-3 m;
 - bad input: unstable observer gains, a rate bound whose tube does not fit, a compensation bound
-  that empties the input set, offset_free on an FMU plant: exit 2 naming the field.
+  that empties the input set: exit 2 naming the field.
 """
 from __future__ import annotations
 
@@ -22,7 +24,6 @@ import yaml
 
 from conftest import ROOT, console_script, variant
 from usvx import experiment
-from usvx.errors import FieldError
 from usvx.io import metrics
 from usvx.spec.loader import load_model
 from usvx.spec.scenario import Scenario
@@ -80,8 +81,7 @@ def test_offset_free_tube_is_sized_for_the_estimation_error(circle_of):
     """auto: the tube's bound is the observer's bound W plus the linearization remainder, not |d|."""
     exp, _, _ = circle_of
     W = exp.w_tilde_bound
-    rate = exp.observer  # a current: d_dot = 0, so W = sup|g| (|d| + |d_hat0|) = |d| (critical damping)
-    assert rate is not None
+    assert exp.observer is not None  # a current: d_dot = 0, so W = sup|h| (|d| + |d_hat0|) = |d| (sup|h| = h_0 = 1)
     cur = exp.scenario.disturbance
     d = np.abs(cur.speed * np.array([math.cos(cur.direction), math.sin(cur.direction), 0.0]))
     assert np.allclose(W, d, atol=1e-12)
@@ -185,7 +185,6 @@ def _bad(tmp_path, name, **changes) -> tuple[int, str]:
     ({"observer": {"gains": {"L1": [4.0, 4.0, 4.0], "L2": [4.0, 4.0, 0.0]}}}, "observer.gains.L2"),
     ({"observer": {"rate_bound": [5.0, 5.0, 0.0]}}, "observer.rate_bound"),
     ({"observer": {"compensation_bound": [3.0, 3.0, 0.0]}}, "observer.compensation_bound"),
-    ({"plant": {"kind": "fmu", "fmu": "missing.fmu"}}, "controller.kind"),
 ])
 def test_bad_offset_free_settings_exit_2_naming_the_field(tmp_path, changes, field):
     code, err = _bad(tmp_path, "circle_current", controller={"kind": "offset_free"}, **changes)
@@ -199,8 +198,38 @@ def test_a_stable_observer_and_sound_bounds_validate(tmp_path):
     assert code == 0, err
 
 
-def test_offset_free_needs_the_builtin_plant(paper):
-    sc = variant(paper, controller={"kind": "offset_free"}, plant={"kind": "fmu", "fmu": str(Path("x.fmu"))})
-    with pytest.raises(FieldError) as err:
-        experiment.build(sc)
-    assert err.value.field == "controller.kind"
+# ------------------------------------------------------------------ offset_free on an FMU plant
+CURRENT = {"kind": "current", "speed": 0.2, "direction": math.pi / 4}
+FMU_CURRENT = {"sin_amplitude_x": 0.0, "sin_amplitude_y": 0.0, "sin_amplitude_psi": 0.0, "current_speed": 0.2,
+               "current_direction": math.pi / 4}  # the exported paper plant's disturbance parameters: that current
+
+
+@pytest.fixture(scope="module")
+def paper_fmu(tmp_path_factory) -> Path:
+    """usvx's own plant of paper.yaml exported as an FMI 2.0 FMU (its disturbance is tunable)."""
+    out = tmp_path_factory.mktemp("paper_fmu") / "paper_fmi2.fmu"
+    res = _usvx(["export-fmu", str(ROOT / "scenarios" / "paper.yaml"), "--out", str(out), "--fmi", "2"], out.parent)
+    assert res.returncode == 0, res.stderr
+    return out
+
+
+def _paper_current(**sections) -> Scenario:
+    return _load("paper", disturbance=CURRENT, controller={"kind": "offset_free"}, tube={"shape": "box", "w_max": "auto"},
+                 gains={"P": "lyapunov"}, simulation={"duration": 30.0, "substeps": 10, "steady_window": 10.0},
+                 **sections)
+
+
+def test_offset_free_on_an_fmu_plant_reaches_the_builtin_steady_error(paper_fmu):
+    """The issue's target: offset_free on an FMU plant (paper_fmu.yaml-style, with a current) reaches the built-in
+    plant's steady error within 1e-3 m. The observer sees only the FMU's pose outputs and the commands sent."""
+    _, res_b, m_b = _run(_paper_current())
+    exp_f, res_f, m_f = _run(_paper_current(plant={
+        "kind": "fmu", "fmu": str(paper_fmu), "interface": "cs", "extra_outputs": ["d_x", "d_y", "d_psi"],
+        "pose_parameters": {"x": "x0", "y": "y0", "psi": "psi0"}, "parameters": FMU_CURRENT}))
+    assert abs(m_f["steady_error_xy"] - m_b["steady_error_xy"]) <= 1e-3, (m_f["steady_error_xy"], m_b["steady_error_xy"])
+    assert m_f["steady_error_xy"] < 1e-3  # the tube MPC alone leaves |d| / |lambda| ~ 0.28 m per axis
+    ts = res_f.timeseries
+    last = ts[ts.t >= ts.t.iloc[-1] - 10.0].dropna(subset=["dhat_x"])
+    d_fmu = last[["fmu_d_x", "fmu_d_y", "fmu_d_psi"]].to_numpy()  # the FMU's own d, logged, never read by usvx
+    assert np.abs(last[["dhat_x", "dhat_y", "dhat_psi"]].to_numpy() - d_fmu).max() < 1e-6
+    assert m_f["constraint_violations"] == 0 and m_f["infeasible_steps"] == 0 and m_f["tube_max_ratio"] < 1.0

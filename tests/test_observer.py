@@ -386,3 +386,202 @@ def test_impulse_response_against_scipy(config, scale, frac):
     np.testing.assert_allclose(g, ref, rtol=0, atol=1e-9)
     _, sim = free_response(L1, L2, T, len(t) - 1)
     np.testing.assert_allclose(g, sim, rtol=0, atol=1e-9)
+
+
+# ------------------------------------------------------------------ 7. the sampled observer (the controller's)
+#
+# docs/method.md section 5.6: the controller runs the observer once per sampling interval dt on the increment
+# model eta_k+1 = eta_k + Q_k + dt a_k, holding d_hat_k over [t_k, t_k+1), and sizes the tube for
+#     W = sup|h| c + ||h||_1 (rho dt + 2 q) + rho dt / 2 + q        (SampledObserver.error_bound)
+# Checked here against an independent simulation: the vessel at rest (nu = 0, so the kinematic quadrature is
+# exactly 0 and q = 0) drifting with a d(t) whose rate is piecewise constant on a fine grid, so that the pose
+# increments are exact (the trapezoid is exact on each linear piece) and the largest |d(t) - d_hat_k| over
+# an interval sits on the grid. The estimator under test is usvx's own (Estimator.update, fed the poses).
+
+from usvx.control.observer import SampledObserver, kinematic_increment, quadrature_weights  # noqa: E402
+
+FINE = 8  # grid points per sampling interval of the drift simulation
+
+
+def drift(rng, rho, dt, n_intervals, d0, mode):
+    """d on the fine grid (n_intervals * FINE + 1, 3) with |d_dot_i| <= rho_i, and the pose of a vessel at rest
+    drifting with it (exact: d is linear on each fine step)."""
+    n, tau = n_intervals * FINE, dt / FINE
+    rho = np.asarray(rho, float)
+    if mode == "ramp":
+        u = np.tile(rho, (n, 1))
+    elif mode == "constant":
+        u = np.zeros((n, 3))
+    else:  # random switching, bang-bang or uniform, held over random whole numbers of fine steps
+        u = np.empty((n, 3))
+        j = 0
+        while j < n:
+            k = int(rng.integers(1, 6 * FINE))
+            value = rng.choice([-1.0, 1.0], 3) if mode == "bang" else rng.uniform(-1, 1, 3)
+            u[j:j + k] = value * rho
+            j += k
+    d = np.vstack([d0, np.asarray(d0, float) + np.cumsum(u * tau, axis=0)])
+    eta = np.vstack([np.zeros(3), np.cumsum(0.5 * tau * (d[1:] + d[:-1]), axis=0)])
+    return d, eta
+
+
+def estimation_errors(design: SampledObserver, d, eta, dt):
+    """max over each interval k of |d(t) - d_hat_k| per axis, d_hat_k from usvx's Estimator fed the poses
+    (and nu = 0) of each interval's FINE + 1 points."""
+    est = design.start()
+    n = (len(d) - 1) // FINE
+    worst = np.zeros((n, 3))
+    for k in range(n):
+        seg = slice(k * FINE, (k + 1) * FINE + 1)
+        worst[k] = np.abs(d[seg] - est.d_hat).max(axis=0)
+        est.update(eta[seg].T, np.zeros((3, FINE + 1)), held=bool(k % 2))  # either quadrature: Q = 0 at rest
+    return worst
+
+
+def sampled(gains, dt, d_hat0=(0.0, 0.0, 0.0)) -> SampledObserver:
+    L1, L2 = (np.array(x, float) for x in zip(*gains))
+    return Observer(L1, L2, np.asarray(d_hat0, float)).sampled(dt)
+
+
+def intervals_for(design: SampledObserver, periods: float = 12.0) -> int:
+    """Enough intervals for the slowest discrete pole to decay by e^-periods (at most 6000)."""
+    r = max(abs(np.linalg.eigvals(design.F(i))).max() for i in range(3))
+    return int(min(6000, np.ceil(periods / max(-np.log(r), 1e-9))))
+
+
+# sampled gains: continuous poles whose |s| dt lies in [0.02, 2] (the resolvable range) and damping 0.3..3
+dt_st = st.sampled_from([0.05, 0.1, 0.2])
+sgains_st = st.tuples(st.floats(0.2, 10.0), st.floats(0.3, 3.0)).map(lambda p: (2 * p[1] * p[0], p[0] ** 2))
+
+
+@given(gains=st.lists(sgains_st, min_size=3, max_size=3), dt=dt_st, rho=rho_st, d0=c_st,
+       d_hat0=st.lists(st.floats(-0.5, 0.5), min_size=3, max_size=3),
+       mode=st.sampled_from(["random", "bang", "ramp", "constant"]), seed=seed_st)
+@example(gains=[(2.0, 1.0)] * 3, dt=0.1, rho=[1.0] * 3, d0=[1.0] * 3, d_hat0=[0.0] * 3, mode="ramp", seed=0)
+@example(gains=[(0.6, 1.0), (8.0, 16.0), (20.0, 1.0)], dt=0.2, rho=[1.0] * 3, d0=[0.5] * 3, d_hat0=[-0.5] * 3,
+         mode="bang", seed=1)
+def test_sampled_estimation_error_bound_holds(gains, dt, rho, d0, d_hat0, mode, seed):
+    """max over t of |d(t) - d_hat_k| (t in [t_k, t_k+1)) <= W = error_bound(rho, c) for |d_dot| <= rho,
+    |a_0 - d_hat0| <= c, no quadrature error."""
+    rng = np.random.default_rng(seed)
+    design = sampled(gains, dt, d_hat0)
+    n = min(intervals_for(design), 1500)
+    d, eta = drift(rng, rho, dt, n, d0, mode)
+    c = np.abs(d[:FINE + 1]).max(axis=0) + np.abs(d_hat0)  # bounds |a_0 - d_hat0|: a_0 is d's first mean
+    W = design.error_bound(np.array(rho), c)
+    worst = estimation_errors(design, d, eta, dt).max(axis=0)
+    assert np.all(worst <= W * (1 + RTOL) + ATOL), (worst, W)
+
+
+@given(gains=sgains_st, dt=dt_st, rho=st.floats(0.01, 2.0))
+@example(gains=(2.0, 1.0), dt=0.1, rho=1.0)  # a double pole
+@example(gains=(8.0, 16.0), dt=0.1, rho=1.0)  # the default observer: bandwidth 4, damping 1
+def test_sampled_bound_is_reached_by_a_ramp_when_h_is_positive(gains, dt, rho):
+    """With h_k >= 0 for all k (real discrete poles here) the ramp d = rho t is the worst case: the error at
+    an interval's end tends to rho dt ||h||_1 + rho dt / 2, W's rate part, from below (to 1%)."""
+    design = sampled([gains] * 3, dt)
+    F = design.F(0)
+    v, hs = np.array([0.0, 1.0]), []
+    for _ in range(intervals_for(design, 30.0)):
+        hs.append(v[1])
+        v = F @ v
+    if np.min(hs) < 0:
+        return  # h changes sign (complex poles): the ramp is not the worst case, and no d reaches every term
+    n = intervals_for(design, 30.0)
+    d, eta = drift(None, [rho] * 3, dt, n, np.zeros(3), "ramp")
+    reached = estimation_errors(design, d, eta, dt)[-1, 0]
+    W = design.error_bound(np.full(3, rho), np.zeros(3))[0]
+    assert reached <= W * (1 + RTOL)
+    assert reached >= 0.99 * W, (reached, W)
+
+
+def test_sampled_initial_error_is_reached_and_decays():
+    """A constant d: |d - d_hat_k| = |h_k| c exactly, the first interval's c is W (sup|h| = h_0 = 1)."""
+    design = sampled([(8.0, 16.0)] * 3, 0.1)
+    c = np.array([0.3, -0.2, 0.05])
+    d, eta = drift(None, np.zeros(3), 0.1, 200, c, "constant")
+    worst = estimation_errors(design, d, eta, 0.1)
+    np.testing.assert_allclose(worst[0], np.abs(c), rtol=1e-15)
+    np.testing.assert_allclose(design.error_bound(np.zeros(3), np.abs(c)), np.abs(c), rtol=1e-12)
+    assert np.all(worst[-1] < 1e-12)
+    F, v = design.F(0), np.array([0.0, 1.0])  # the sequence is h_k c
+    for k in range(20):
+        np.testing.assert_allclose(worst[k], np.abs(v[1] * c), rtol=1e-9, atol=1e-16)
+        v = F @ v
+
+
+@given(L1=st.floats(0.05, 50.0), q=st.floats(1 / 60, 3.0), dt=st.floats(0.001, 0.5))
+def test_pole_matching(L1, q, dt):
+    """The eigenvalues of the error matrix F are exp(s dt), s the roots of s^2 + L1 s + L2 (L2 = q L1^2)."""
+    L2 = q * L1 * L1
+    design = Observer(np.full(3, L1), np.full(3, L2), np.zeros(3)).sampled(dt)
+    z = np.sort_complex(np.linalg.eigvals(design.F(0)).astype(complex))
+    want = np.sort_complex(np.exp(np.roots([1.0, L1, L2]).astype(complex) * dt))
+    assert np.allclose(np.sort(z.real), np.sort(want.real), atol=1e-7) and np.allclose(
+        np.sort(np.abs(z.imag)), np.sort(np.abs(want.imag)), atol=1e-7)  # a double pole splits by ~sqrt(eps)
+
+
+@pytest.mark.parametrize("gains", [(8.0, 16.0), (0.6, 1.0), (2.0, 0.5)])
+def test_sampled_bound_tends_to_the_continuous_one(gains):
+    """dt -> 0: dt ||h||_1 -> ||g||_1 and W_sampled -> W_continuous (the hold's drift rho dt / 2 vanishes)."""
+    obs = Observer(np.full(3, gains[0]), np.full(3, gains[1]), np.zeros(3))
+    W_c = obs.error_bound(1.0, 0.5)[0]
+    gaps = [abs(obs.sampled(dt).error_bound(1.0, 0.5)[0] - W_c) for dt in (0.1, 0.01, 0.001)]
+    assert gaps[2] < gaps[1] < gaps[0] and gaps[2] < 1e-2 * W_c, gaps
+
+
+def test_sampled_norms_of_a_slow_observer_are_bounded_not_truncated():
+    """Where the sum stops early (MAX_STEPS), the rest is bounded: the result is >= the true norm."""
+    from usvx.control import observer as om
+    design = sampled([(0.02, 1e-4)] * 3, 0.1)  # s ~ -0.01: 1 - |z| ~ 1e-3
+    peak, l1 = design.norms()[0]
+    assert peak == 1.0 and np.isfinite(l1)
+    old = om.MAX_STEPS
+    try:
+        om.MAX_STEPS = om.BLOCK  # stop after one block: the tail bound takes over
+        om._sampled_norms.cache_clear()
+        peak_cut, l1_cut = design.norms()[0]
+    finally:
+        om.MAX_STEPS = old
+        om._sampled_norms.cache_clear()
+    assert peak_cut >= peak and l1_cut >= l1 * (1 - 1e-12)
+
+
+# ------------------------------------------------------------------ 8. the kinematic quadrature
+
+
+@given(psi0=st.floats(-4.0, 4.0), r=st.lists(st.floats(-2.0, 2.0), min_size=4, max_size=4),
+       uv=st.lists(st.floats(-6.0, 6.0), min_size=8, max_size=8), dt=st.floats(0.01, 0.5))
+def test_held_quadrature_is_exact_for_a_linear_heading(psi0, r, uv, dt):
+    """nu held over each step, the heading linear in between (d_psi constant): the increment equals the
+    integral of R(psi) nu (scipy's quad on cos and sin)."""
+    from scipy.integrate import quad
+    S, h = 4, dt / 4
+    psi = psi0 + np.concatenate([[0.0], np.cumsum(np.array(r) * h)])
+    nu = np.zeros((3, S + 1))
+    nu[0, :S], nu[1, :S], nu[2, :S] = uv[:4], uv[4:], r
+    eta = np.zeros((3, S + 1))
+    eta[2] = psi
+    want = np.zeros(3)
+    for i in range(S):
+        ph = lambda t, i=i: psi[i] + r[i] * t  # noqa: E731
+        c = quad(lambda t: np.cos(ph(t)), 0, h, epsabs=1e-15, epsrel=1e-13)[0]
+        s = quad(lambda t: np.sin(ph(t)), 0, h, epsabs=1e-15, epsrel=1e-13)[0]
+        want += [c * nu[0, i] - s * nu[1, i], s * nu[0, i] + c * nu[1, i], r[i] * h]
+    got = kinematic_increment(eta, nu, dt, held=True)
+    np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-13)
+
+
+@pytest.mark.parametrize("S", [1, 2, 3, 4, 5, 7, 10])
+def test_continuous_quadrature_order(S):
+    """The weights integrate polynomials exactly up to degree 3 (S >= 2; degree 1 for S = 1), on [0, 1]."""
+    t = np.linspace(0.0, 1.0, S + 1)
+    w = quadrature_weights(S) / S
+    assert abs(w.sum() - 1.0) < 1e-15
+    for p in range(4 if S >= 2 else 2):
+        assert abs(w @ t**p - 1.0 / (p + 1)) < 1e-14, p
+    # through kinematic_increment with psi = 0 (R = I): nu a cubic in t
+    eta = np.zeros((3, S + 1))
+    nu = np.vstack([1 + t, t**2, t**3]) if S >= 2 else np.vstack([1 + t, 2 * t, -t])
+    want = [1.5, 1 / 3, 0.25] if S >= 2 else [1.5, 1.0, -0.5]
+    np.testing.assert_allclose(kinematic_increment(eta, nu, 1.0, held=False), want, rtol=1e-14)

@@ -25,8 +25,7 @@ FROM_OTHER_SECTIONS = {
     "dt",  # mpc.dt
     "substeps",  # simulation.substeps
     "initial_pose",  # vessel.initial_pose (FmuPlant, SystemPlant)
-    "eta0",  # vessel.initial_pose (BuiltinPlant)
-    "observer",  # the observer of controller.kind: offset_free (BuiltinPlant)
+    "compensated",  # controller.kind: offset_free, whose law cancels the controller's d_hat (BuiltinPlant)
 }
 SCHEMA_ONLY = {
     "system": {"interface"},  # 'auto' or 'cs' only (libcosim runs Co-Simulation): nothing left to choose

@@ -30,7 +30,6 @@ import pytest
 from usvx.control import mpc
 from usvx.control import qp as qp_factory
 from usvx.control.mpc import SIZE, MpcProblem, Numbers, TubeMpc
-from usvx.control.observer import Observer
 from usvx.control.tube import TubeDesign, design
 from usvx.plant import builtin
 from usvx.plant.builtin import BuiltinPlant
@@ -281,38 +280,23 @@ def test_every_number_reaches_the_qps_data(recording):
 
 
 # ------------------------------------------------------------------------------- the built-in interval
-OBSERVER = Observer(np.array([1.2, 1.1, 0.9]), np.array([0.4, 0.3, 0.2]), np.array([0.01, -0.02, 0.003]))
 PLANT_BASES = {
-    "no observer": dict(Lambda=LAMBDA, dt=0.5, substeps=4, observer=None, eta0=None),
-    "observer": dict(Lambda=LAMBDA, dt=0.5, substeps=4, observer=OBSERVER, eta0=np.array([0.1, -0.2, 0.3])),
+    "uncompensated": dict(Lambda=LAMBDA, dt=0.5, substeps=4, compensated=False),
+    "compensated": dict(Lambda=LAMBDA, dt=0.5, substeps=4, compensated=True),  # offset_free: d_hat an input
 }
-
-
-def _observer_field(field, kind, value):
-    def vary(args):
-        if args["observer"] is None:
-            return None
-        return {**args, "observer": replace(args["observer"], **{field: value(getattr(args["observer"], field))})}
-    return "observer." + field, kind, vary
-
 
 # (input, kind, vary(arguments of BuiltinPlant) -> arguments or None)
 PLANT_VARIANTS = [
     ("Lambda", GRAPH, lambda a: {**a, "Lambda": a["Lambda"] * 1.3}),
     ("dt", GRAPH, lambda a: {**a, "dt": 0.3}),
     ("substeps", GRAPH, lambda a: {**a, "substeps": 5}),
-    ("observer", GRAPH, lambda a: {**a, "observer": None if a["observer"] else OBSERVER, "eta0": np.zeros(3)}),
-    _observer_field("L1", GRAPH, lambda v: v * 1.5),
-    _observer_field("L2", GRAPH, lambda v: v * 1.5),
-    _observer_field("d_hat0", NUMBER, lambda v: v + 0.01),
-    ("eta0", NUMBER, lambda a: None if a["observer"] is None else {**a, "eta0": a["eta0"] + 0.1}),
-    ("eta0", UNUSED, lambda a: None if a["observer"] is not None else {**a, "eta0": np.ones(3)}),
+    ("compensated", GRAPH, lambda a: {**a, "compensated": not a["compensated"]}),
 ]
+D_HAT = np.array([0.01, -0.02, 0.003])  # the compensated plant's d_hat in plant_built (a step input: NUMBER)
 
 
 def _plant_inputs() -> set[str]:
-    params = set(inspect.signature(BuiltinPlant.__init__).parameters) - {"self"}
-    return params | {"observer." + f.name for f in dataclasses.fields(Observer)}
+    return set(inspect.signature(BuiltinPlant.__init__).parameters) - {"self"}
 
 
 def test_every_interval_input_is_classified():
@@ -347,8 +331,8 @@ def plant_built(recording, args: dict) -> PlantBuilt:
                        np.full((1, n), 0.6), np.full((1, n), 0.05), np.full((1, n), 0.02),
                        np.full((1, n), 0.03), np.full((1, n), -0.01), np.full((1, n), 0.002)])
     out = plant.step(np.array([0.05, -0.02, 0.15]), np.array([0.04, -0.01, 0.02]), np.array([0.01, 0.02, -0.01]),
-                     1.0, nodes)
-    rows = [out.eta, out.e_bar, out.nu, out.omega, out.w] + ([] if out.d_hat is None else [out.d_hat])
+                     1.0, nodes, D_HAT if args["compensated"] else None)
+    rows = [out.eta, out.e_bar, out.nu, out.omega, out.w]
     return PlantBuilt(plant._key, index_key, graph, np.vstack(rows))
 
 
