@@ -3,7 +3,8 @@ paper.yaml, which no shipped single run covers) gives the results recorded in te
 
 tests/golden/record.py says which golden runs which scenario file, which files have none and why, and
 which commit recorded which reference: the first eight on main at commit 28117a7 (before issue 7 moved
-any code), kept as recorded; the metrics added since and the other goldens at 3280965. Every column of
+any code), kept as recorded; the metrics added since and the other goldens at 3280965;
+paper_random_offset_free again on branch observer (the observer became the controller's). Every column of
 the timeseries and every metric must agree to 1e-10 (absolute, see ATOL; offset_start 1e-6, see
 TOLERANCE), except the timings (record.TIMINGS); a column or metric that no reference holds, or one
 that the run no longer writes, fails. The FMU scenarios build their FMUs first (usvx's exporter,

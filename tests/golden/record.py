@@ -21,6 +21,15 @@ Who recorded what:
   w_tilde_max_seen, w_tilde_norm_max_seen, steady_error_xy, steady_window_s: metrics added since;
   their timeseries have no column added since, so no `timeseries_added.parquet`), and both files of
   paper_random_offset_free, cosim_vessel_forces, cosim_vessel_forces_calibrated and paper_nmpc.
+- branch observer (the offset-free observer moved from inside the built-in plant to the controller,
+  docs/method.md section 5.6): paper_random_offset_free rerecorded, the only golden of
+  controller.kind offset_free and the only one whose results change. The estimate is now the
+  controller's sampled observer, held over each interval, where it was a continuous observer
+  integrated by the plant's RK4: the hold drifts with the random disturbance's rate (0.4 m/s^2), so
+  w_tilde_max_seen rose 9 % (0.105, 0.110, 0.053 -> 0.115, 0.119, 0.057), the trajectory moved by up
+  to 1.2e-2 m and steady_error_xy went 0.161 -> 0.173 m; the paths without compensation are
+  unchanged by construction (checked: paper, paper_fmu, circle_current, lemniscate_current,
+  offset_start, paper_random and paper_nmpc reproduce their goldens).
 
 Files written here are Parquet with zstd (level 22) and byte-stream-split floats, without the
 timings, every sample kept (no decimation).
