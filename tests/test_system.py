@@ -304,6 +304,37 @@ def test_a_velocity_plant_given_a_velocity_loop_exits_2(own, tmp_path):
     assert "needs no velocity loop" in line
 
 
+def test_offset_free_on_a_system_plant_estimates_the_fmus_current(own, tmp_path):
+    """controller.kind offset_free on the one-FMU system (docs/method.md section 5.6): the controller's observer,
+    fed the system's pose outputs and its own commands only, estimates the current inside the exported plant,
+    and the run equals the same FMU run as plant.kind fmu."""
+    current = {"sin_amplitude_x": 0.0, "sin_amplitude_y": 0.0, "sin_amplitude_psi": 0.0, "current_speed": 0.2,
+               "current_direction": float(np.pi / 4)}
+    path = _own_scenario(tmp_path / "of_system.yaml", own / "good.xml", isolation="none",
+                         parameters={f"vessel.{k}": v for k, v in current.items()})
+    data = yaml.safe_load(path.read_text())
+    data.update(controller={"kind": "offset_free"}, disturbance={"kind": "current", "speed": 0.2,
+                                                               "direction": float(np.pi / 4)},
+                tube={"shape": "box", "w_max": "auto"}, gains={"P": "lyapunov"}, simulation={"duration": 10.0})
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    fmu_data = dict(data, name="of_fmu", output={"dir": str(tmp_path / "out_of_fmu"), "plots": False})
+    fmu_data["plant"] = {"kind": "fmu", "fmu": str(own / "good.fmu"), "interface": "cs", "isolation": "none",
+                         "extra_outputs": ["d_x", "d_y", "d_psi"], "parameters": current,
+                         "pose_parameters": {"x": "x0", "y": "y0", "psi": "psi0"}}
+    fmu_path = tmp_path / "of_fmu.yaml"
+    fmu_path.write_text(yaml.safe_dump(fmu_data, sort_keys=False))
+    for p in (path, fmu_path):
+        r = _cli(["run", p, "-q"], tmp_path / "tmp")
+        assert r.returncode == 0, r.stderr
+    ts = pd.read_parquet(tmp_path / "out_of_system" / "timeseries.parquet")
+    ts_fmu = pd.read_parquet(tmp_path / "out_of_fmu" / "timeseries.parquet")
+    cols = ["x", "y", "psi", "u", "v", "r", "dhat_x", "dhat_y", "dhat_psi"]
+    assert np.allclose(ts[cols].to_numpy(), ts_fmu[cols].to_numpy(), rtol=0, atol=1e-12, equal_nan=True)
+    d = 0.2 * np.array([np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0])
+    last = ts[ts.t >= 5.0].dropna(subset=["dhat_x"])[["dhat_x", "dhat_y", "dhat_psi"]].to_numpy()
+    assert np.abs(last - d).max() < 1e-6
+
+
 @pytest.mark.parametrize("fmu,isolation,marker", [("bad", "none", "fmi2DoStep failed with status 3 (error)"),
                                                    ("crash", "process", "killed by signal SIGSEGV")])
 def test_a_system_failing_mid_run_keeps_its_partial_timeseries(own, own_good, tmp_path, fmu, isolation, marker):
