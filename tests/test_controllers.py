@@ -185,6 +185,7 @@ def _bad(tmp_path, name, **changes) -> tuple[int, str]:
     ({"observer": {"gains": {"L1": [4.0, 4.0, 4.0], "L2": [4.0, 4.0, 0.0]}}}, "observer.gains.L2"),
     ({"observer": {"rate_bound": [5.0, 5.0, 0.0]}}, "observer.rate_bound"),
     ({"observer": {"compensation_bound": [3.0, 3.0, 0.0]}}, "observer.compensation_bound"),
+    ({"observer": {"bandwidth": 1e-7}}, "observer.bandwidth"),  # too slow for dt: the sampled bound is not finite
 ])
 def test_bad_offset_free_settings_exit_2_naming_the_field(tmp_path, changes, field):
     code, err = _bad(tmp_path, "circle_current", controller={"kind": "offset_free"}, **changes)

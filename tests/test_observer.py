@@ -14,6 +14,12 @@ under admissible d_dot (random, bang-bang, constant), its tightness (the worst-c
 it), invariance of the box tube h = W / |a| sized with it, that a faster ramp leaves the tube,
 stable() against Routh-Hurwitz and the growth of unstable errors, and impulse_response against
 scipy.signal.impulse.
+
+Sections 7-8: the observer the controller runs, sampled once per interval dt with d_hat held (section
+5.6's SampledObserver, Estimator): its bound W against an exact drift simulation through usvx's own
+update (held, tight for real discrete poles, the initial error exactly), the pole matching, W -> the
+continuous bound as dt -> 0, the tail bound of a slow observer; and the two kinematic quadratures
+(exact for a linear heading with nu held, order 3 for nu applied continuously).
 """
 from __future__ import annotations
 

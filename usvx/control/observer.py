@@ -34,6 +34,7 @@ tends to as dt -> 0.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -213,7 +214,9 @@ def _sampled_norms(g1: float, g2: float) -> tuple[float, float]:
     F = np.array([[1 - g1, 1 - g1], [-g2, 1 - g2]])
     if max(abs(np.linalg.eigvals(F))) >= 1.0:
         return float("inf"), float("inf")
-    P = linalg.solve_discrete_lyapunov(F.T, np.eye(2))  # F^T P F - P = -I
+    with warnings.catch_warnings():  # an ill-conditioned P (poles near 1) is judged below, not warned about
+        warnings.simplefilter("ignore", linalg.LinAlgWarning)
+        P = linalg.solve_discrete_lyapunov(F.T, np.eye(2))  # F^T P F - P = -I
     P = 0.5 * (P + P.T)
     lo = float(np.linalg.eigvalsh(P).min())
     gamma = float(np.sqrt(max(linalg.eigh(F.T @ P @ F, P, eigvals_only=True).max(), 0.0))) if lo > 0 else 1.0
