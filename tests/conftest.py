@@ -4,6 +4,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 
 import pytest
 from hypothesis import settings
@@ -88,6 +89,47 @@ def console_script(name: str, fallback: list[str]) -> list[str]:
         return [str(exe)]
     found = shutil.which(name)
     return [found] if found else fallback
+
+
+def wait_for(what: str, ready, proc=None, timeout: float = 120.0, poll: float = 0.02):
+    """Poll ready() until it returns something true (returned), failing after timeout s with a message
+    naming what was awaited; proc (a Popen): fail at once, with its output, if it ends meanwhile. For
+    the tests that signal a process once it has reached a phase: an event, never a fixed sleep."""
+    deadline = time.monotonic() + timeout
+    while True:
+        got = ready()
+        if got:
+            return got
+        if proc is not None and proc.poll() is not None:
+            out, err = proc.communicate() if (proc.stdout or proc.stderr) else (None, None)
+            raise AssertionError(f"the process ended (exit {proc.returncode}) before {what}\n{out or ''}\n{err or ''}")
+        if time.monotonic() >= deadline:
+            raise AssertionError(f"no sign within {timeout:g} s that {what}")
+        time.sleep(poll)
+
+
+_LOOP_MARKER = """
+import sys
+from pathlib import Path
+from usvx.experiment.build import Experiment
+marker, at = Path(sys.argv.pop(1)), int(sys.argv.pop(1))
+nodes = Experiment.nodes
+def marking(self, k):
+    if k == at:
+        marker.touch()
+    return nodes(self, k)
+Experiment.nodes = marking
+from usvx.cli import app
+app()
+"""
+
+
+def usvx_marking_loop(marker: pathlib.Path, at_sample: int = 10) -> list[str]:
+    """The usvx command (its arguments follow) with the closed loop of experiment.run creating `marker`
+    as it starts sample `at_sample` (samples 0 .. at_sample - 1 computed, in memory), through a wrapper
+    of Experiment.nodes: the event a test waits for before it signals a run in its loop (the loop itself
+    writes nothing a test could watch)."""
+    return [sys.executable, "-c", _LOOP_MARKER, str(marker), str(at_sample)]
 
 
 # A shell starts background jobs with SIGINT ignored (`pytest ... &`, `nohup`), and Python then keeps it

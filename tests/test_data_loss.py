@@ -21,8 +21,8 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from conftest import console_script
-from test_run_folder import _hidden, _scenario
+from conftest import console_script, usvx_marking_loop, wait_for
+from test_run_folder import LOOP_SAMPLE, _hidden, _scenario
 from usvx.cli import app
 from usvx.io import outputs
 
@@ -221,24 +221,27 @@ def test_every_stop_signal_keeps_the_partial_run_marked_with_the_signal(tmp_path
 
     sc = _scenario(tmp_path, "long.yaml", duration=2000.0)
     out = tmp_path / "X"
-    proc = subprocess.Popen(_usvx("run", sc, "--out", out, "--no-plots", "-q"), cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while not list(tmp_path.glob(".X.tmp-*/scenario.resolved.yaml")):
-        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-        time.sleep(0.01)
-    time.sleep(0.5)  # into the loop (the signal may land before it too: then nothing is computed, and said)
-    proc.send_signal(sig)
-    _, err = proc.communicate(timeout=120)
+    marker = tmp_path / "in-the-loop"
+    proc = subprocess.Popen(usvx_marking_loop(marker, LOOP_SAMPLE) + [str(a) for a in ("run", sc, "--out", out,
+                                                                                      "--no-plots", "-q")],
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        # into the loop: the loop creates the marker as it starts sample LOOP_SAMPLE (not a fixed sleep,
+        # after which the signal once could land before the loop, leaving nothing to check)
+        wait_for(f"the run reached sample {LOOP_SAMPLE} of its loop", marker.exists, proc)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
     assert proc.returncode == code and "Traceback" not in err, err
     assert _hidden(tmp_path) == []
-    if not out.exists():
-        assert "nothing was written" in err, err
-        return
     m = json.loads((out / "metrics.json").read_text())
     assert m["completed"] is False and m["stopped_by"] == signal.Signals(sig).name, m
     ts = pd.read_parquet(out / "timeseries.parquet")
     assert ts.qp_status.iloc[-1] == "end" and m["steps"] == len(ts) - 1
+    assert LOOP_SAMPLE + 1 < len(ts) < 20001
     short = load_model(sc, Scenario)
     short.simulation.duration = (len(ts) - 1) * short.mpc.dt
     quiet = experiment.run(experiment.build(short)).timeseries

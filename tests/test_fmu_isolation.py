@@ -1,11 +1,14 @@
 """FMUs out of process (README "Reliability", docs/method.md section 6.2): purpose-built bad FMUs,
 extracted-FMU cleanup and the checks on FMU archives.
 
-The bad FMUs are built here from usvx's own exported sources: export the paper's plant, patch
-fmi2DoStep (in a temporary copy) so that from t = 1 s it calls abort(), dereferences NULL, calls
-exit(0), loops forever or returns fmi2Error, and recompile with the exporter's gcc flags. Until
-t = 1 s each behaves exactly as the good FMU, so the partial timeseries of a bad run must equal the
-first rows of the good run.
+The bad FMUs are built from usvx's own exported sources (tests/fmu_builders.py): export the paper's
+plant, patch fmi2DoStep (in a temporary copy) so that from t = 1 s it calls abort(), dereferences
+NULL, calls exit(0), loops forever or returns fmi2Error, and recompile with the exporter's gcc flags.
+Until t = 1 s each behaves exactly as the good FMU, so the partial timeseries of a bad run must equal
+the first rows of the good run.
+
+A test that signals a process waits for an event proving the phase it means to interrupt (a marker
+file an FMU creates when it is stepped past t = 1 s), never for a fixed time.
 
 Every `usvx run` / `usvx sweep` here gets a fresh TMPDIR, which must be empty afterwards (no
 extracted FMU left), and no process carrying that TMPDIR may outlive the command (no child left).
@@ -30,7 +33,7 @@ import pandas as pd
 import pytest
 import yaml
 
-from conftest import ROOT, console_script, need_module, unavailable
+from conftest import ROOT, console_script, need_module, unavailable, wait_for
 
 need_module("fmpy", "pip install fmpy (usvx's FMU plant runs FMUs through it)")
 if shutil.which("gcc") is None:
@@ -38,30 +41,29 @@ if shutil.which("gcc") is None:
 if not Path("/proc/self/environ").exists():
     unavailable("no /proc: the leftover-process checks read /proc/<pid>/environ", True)
 
+from fmu_builders import MARK, MARKER_ENV, build_fmu, good_fmu  # noqa: E402
 from usvx.errors import FieldError  # noqa: E402
-from usvx.export.plant import PLATFORM, c_sources, compile_c, export_fmu, zip_fmu  # noqa: E402
 from usvx.fmi.isolated import FmuCrash, IsolatedSession  # noqa: E402
 from usvx.fmi.session import FmuSession, extract, read  # noqa: E402
 from usvx.spec.loader import load_model  # noqa: E402
 from usvx.spec.scenario import Scenario  # noqa: E402
 
 OSP = Path(os.environ.get("USVX_DP_SHIP", "/nonexistent-osp-dp-ship"))  # the OSP DP-ship FMUs (.ci/run sets it)
-ANCHOR = 'if (i->phase != RUNNING) return fail(i, "fmi2DoStep", "call fmi2ExitInitializationMode first");'
+STEP_TIMEOUT = 10.0  # s: 5x a slow step on a loaded machine, with six runs at once; the hanging FMU's wait
 FAULTS = {  # C run by fmi2DoStep from t = 1 s on
     "abort": "abort();",
     "segfault": "{ volatile int *p = NULL; *p = 1; }",
     "exit": "exit(0);",
-    "hang": "{ volatile int spin = 1; while (spin) { } }",
+    "hang": "{ " + MARK + " volatile int spin = 1; while (spin) { } }",  # the marker: it hangs now
     "error": 'return fail(i, "fmi2DoStep", "injected fault at t >= 1 s");',
 }
 MARKERS = {  # what the error message must say for each fault
     "abort": "killed by signal SIGABRT",
     "segfault": "killed by signal SIGSEGV",
     "exit": "exited with code 0",
-    "hang": "did not answer within 2 s (plant.step_timeout)",
+    "hang": f"did not answer within {STEP_TIMEOUT:g} s (plant.step_timeout)",
     "error": "fmi2DoStep failed with status 3 (error)",
 }
-STEP_TIMEOUT = 2.0
 DURATION = 3.0
 
 
@@ -86,29 +88,11 @@ def _left_behind(tmpdir: Path) -> list[str]:
     return found
 
 
-def _build_fmu(good: Path, code: str, out: Path) -> Path:
-    """The good FMU with `code` run by fmi2DoStep from t = 1 s on, recompiled with the exporter's flags."""
-    root = Path(tempfile.mkdtemp(prefix="usvx-test-bad-"))
-    try:
-        with zipfile.ZipFile(good) as z:
-            z.extractall(root)
-        src = root / "sources" / "fmi2.c"
-        text = src.read_text()
-        assert text.count(ANCHOR) == 1, "fmi2DoStep of usvx/export/c/fmi2.c changed: update ANCHOR"
-        src.write_text(text.replace(ANCHOR, ANCHOR + f"\n    if (currentCommunicationPoint >= 0.9995) {code}"))
-        (so,) = (root / "binaries" / PLATFORM[2]).glob("*.so")
-        compile_c(root / "sources", c_sources(2), so)
-        return zip_fmu(root, out)
-    finally:
-        shutil.rmtree(root)
-
-
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory) -> dict[str, Path]:
     folder = tmp_path_factory.mktemp("fmus")
-    sc = load_model(ROOT / "scenarios" / "paper.yaml", Scenario)
-    good = export_fmu(sc, folder / "good.fmu", fmi_version=2)
-    return {"good": good, **{name: _build_fmu(good, code, folder / f"{name}.fmu") for name, code in FAULTS.items()}}
+    good = good_fmu(folder / "good.fmu")
+    return {"good": good, **{name: build_fmu(good, code, folder / f"{name}.fmu") for name, code in FAULTS.items()}}
 
 
 def _scenario(path: Path, fmu: Path, name: str, out: Path | None = None, **plant) -> Path:
@@ -122,7 +106,7 @@ def _scenario(path: Path, fmu: Path, name: str, out: Path | None = None, **plant
     return path
 
 
-def _cli(args: list, tmpdir: Path, timeout: float = 240) -> dict:
+def _cli(args: list, tmpdir: Path, timeout: float = 600) -> dict:
     """Run usvx with TMPDIR=tmpdir; report its outcome and the processes it left behind right after."""
     tmpdir.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, TMPDIR=str(tmpdir), MPLBACKEND="Agg")
@@ -194,22 +178,28 @@ def test_isolation_none_runs_in_process_and_reports_an_fmu_error_the_same_way(fm
     assert list(tmpdir_.iterdir()) == []  # run() closed the plant: its extracted FMU is gone
 
 
+def _long(path: Path, duration: float = 2000.0) -> Path:
+    """The scenario file at path, run for `duration` s."""
+    data = yaml.safe_load(path.read_text())
+    data["simulation"]["duration"] = duration
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
 def test_ctrl_c_of_usvx_run_with_an_isolated_fmu(fmus, tmp_path):
     """SIGINT to the whole process group (a terminal's Ctrl-C) mid-run: the child ignores it, usvx writes
-    the partial timeseries and exits 130; no child and no extracted FMU are left."""
-    path = _scenario(tmp_path / "long.yaml", fmus["good"], "long", tmp_path / "out")
-    data = yaml.safe_load(path.read_text())
-    data["simulation"]["duration"] = 2000.0
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    tmpdir = tmp_path / "tmp"
+    the partial timeseries and exits 130; no child and no extracted FMU are left. The signal is sent
+    once the FMU has been stepped past t = 1 s (a marker it creates): the loop has computed 10 samples.
+    (A fixed 1.5 s after the child started once landed before the loop on a loaded machine.)"""
+    marking = build_fmu(fmus["good"], MARK, tmp_path / "marking.fmu")
+    path = _long(_scenario(tmp_path / "long.yaml", marking, "long", tmp_path / "out"))
+    tmpdir, marker = tmp_path / "tmp", tmp_path / "stepped-past-1s"
     tmpdir.mkdir()
     p = subprocess.Popen(_usvx() + ["run", str(path), "-q"], start_new_session=True, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True, env=dict(os.environ, TMPDIR=str(tmpdir)))
+                         stderr=subprocess.PIPE, text=True,
+                         env=dict(os.environ, TMPDIR=str(tmpdir), **{MARKER_ENV: str(marker)}))
     try:
-        deadline = time.monotonic() + 120
-        while not any("usvx.fmi.isolated" in c for c in _left_behind(tmpdir)) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        time.sleep(1.5)  # into the closed loop (the child starts as the plant is built)
+        wait_for("the FMU was stepped past t = 1 s", marker.exists, p)
         os.killpg(p.pid, signal.SIGINT)
         _, err = p.communicate(timeout=120)
     finally:
@@ -218,8 +208,8 @@ def test_ctrl_c_of_usvx_run_with_an_isolated_fmu(fmus, tmp_path):
             p.wait()
     assert p.returncode == 130, err
     assert "Traceback" not in err
-    n = len(pd.read_parquet(tmp_path / "out" / "timeseries.parquet"))
-    assert 1 < n < 20001
+    ts = pd.read_parquet(tmp_path / "out" / "timeseries.parquet")
+    assert 11 < len(ts) < 20001 and ts.qp_status.iloc[-1] == "end"  # samples 0 .. 1 s at least, and the end
     assert _left_behind(tmpdir) == [] and list(tmpdir.iterdir()) == []
 
 
@@ -318,30 +308,33 @@ def test_crash_of_the_child_removes_the_folder_at_once(fmus, tmpdir_):
     s.close()  # nothing left to do, no error
 
 
-def test_ctrl_c_during_a_hanging_step_kills_the_child(fmus, tmpdir_):
-    s = _session(fmus["hang"], step_timeout=60.0)
+def test_ctrl_c_during_a_hanging_step_kills_the_child(fmus, tmp_path, tmpdir_, monkeypatch):
+    marker = tmp_path / "hanging"
+    monkeypatch.setenv(MARKER_ENV, str(marker))  # the child inherits it: the FMU creates it as it starts to hang
+    s = _session(fmus["hang"], step_timeout=600.0)
     pid, main = s.pid, threading.get_ident()
     done = threading.Event()
+    sent = []
 
     def ctrl_c_once_hanging():
-        # the FMU hangs in its step from t = 1 s: wait until the session got there (s.t is 1 s once
-        # the last good step returned), then a little longer, then Ctrl-C; not a fixed delay, which
-        # on a loaded machine can land before the hang
-        while s.t < 1.0 - 1e-9 and not done.wait(0.01):
-            pass
-        if not done.wait(0.5):
-            signal.pthread_kill(main, signal.SIGINT)
+        # the FMU hangs in its step from t = 1 s: Ctrl-C once it is in there (its marker), not after a
+        # fixed delay, which on a loaded machine can land before the hang
+        while not marker.exists():
+            if done.wait(0.01):
+                return
+        sent.append(time.monotonic())
+        signal.pthread_kill(main, signal.SIGINT)
 
     watcher = threading.Thread(target=ctrl_c_once_hanging, daemon=True)
     watcher.start()
-    t0 = time.monotonic()
     try:
         with pytest.raises(KeyboardInterrupt):
             _step_until_failure(s)
     finally:
         done.set()
         watcher.join()
-    assert time.monotonic() - t0 < 30  # not the 60 s watchdog
+    assert sent and time.monotonic() - sent[0] < 120  # at once, not at the 600 s watchdog
+    assert abs(s.t - 1.0) < 1e-9  # interrupted in the hanging step from t = 1 s
     assert not _pid_alive(pid) and list(tmpdir_.iterdir()) == []
 
 
@@ -351,19 +344,17 @@ def test_child_exits_when_its_parent_is_killed(fmus, tmp_path):
               f"path = {str(fmus['hang'])!r}\ns = IsolatedSession(path, read(path), 'cs', step_timeout=60.0)\n"
               "s.initialize()\nprint(s.pid, flush=True)\n"
               "while True:\n    s.advance(s.refs(['u', 'v', 'r']), [1.0, 0.0, 0.0], 0.01, s.refs(['x']))\n")
+    marker = tmp_path / "hanging"
     p = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, cwd=ROOT,
-                         env=dict(os.environ, TMPDIR=str(tmp_path)))
+                         env=dict(os.environ, TMPDIR=str(tmp_path), **{MARKER_ENV: str(marker)}))
     try:
         child = int(p.stdout.readline())
-        time.sleep(1.5)  # well into the endless doStep
+        wait_for("the FMU hangs in its step from t = 1 s", marker.exists, p)  # in the endless doStep
         assert _pid_alive(child)
     finally:
         p.kill()
         p.wait()
-    deadline = time.monotonic() + 10
-    while _pid_alive(child) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not _pid_alive(child)
+    wait_for(f"the child {child} exited after its parent was killed", lambda: not _pid_alive(child), timeout=60)
 
 
 def test_validate_leaves_no_extracted_fmu_and_no_child(fmus, tmp_path):
@@ -501,7 +492,7 @@ def test_inspect_on_a_directory_says_so(tmp_path):
 def test_an_fmu_whose_pose_runs_away_ends_the_run_naming_its_output(fmus, tmp_path, isolation):
     """x = 1e300 from t = 1 s (finite, so no non-finite check saw it): once exit 0 with `completed:
     true` and max_abs_error 1e300; now exit 1 naming the FMU's output variable, the value and the time."""
-    bad = _build_fmu(fmus["good"], "{ i->m.eta[0] = 1e300; }", tmp_path / "runaway.fmu")
+    bad = build_fmu(fmus["good"], "{ i->m.eta[0] = 1e300; }", tmp_path / "runaway.fmu")
     out = tmp_path / "out"
     path = _scenario(tmp_path / "runaway.yaml", bad, "runaway", out, isolation=isolation)
     r = _cli(["run", path, "-q"], tmp_path / "tmp")
@@ -517,13 +508,13 @@ def test_what_an_isolated_fmu_writes_into_its_working_folder_never_reaches_the_u
     """The child runs in a scratch folder of its own, removed with it (it once ran in the user's
     current folder, so an FMU's log file landed there)."""
     code = '{ FILE *f = fopen("written-by-the-fmu.txt", "a"); if (f) { fputs("x", f); fclose(f); } }'  # stdio.h: in
-    bad = _build_fmu(fmus["good"], code, tmp_path / "writer.fmu")
+    bad = build_fmu(fmus["good"], code, tmp_path / "writer.fmu")
     work = tmp_path / "cwd"
     work.mkdir()
     path = _scenario(tmp_path / "writer.yaml", bad, "writer", tmp_path / "out")
     env = dict(os.environ, TMPDIR=str(tmp_path / "tmp"), MPLBACKEND="Agg")
     (tmp_path / "tmp").mkdir()
     p = subprocess.run(_usvx() + ["run", str(path), "-q"], capture_output=True, text=True, env=env, cwd=work,
-                       timeout=240)
+                       timeout=600)
     assert p.returncode == 0, p.stderr
     assert list(work.iterdir()) == [] and list((tmp_path / "tmp").iterdir()) == []  # nor in TMPDIR

@@ -9,7 +9,6 @@ import json
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +16,7 @@ import pandas as pd
 import pytest
 import yaml
 
-from conftest import ROOT, console_script
+from conftest import ROOT, console_script, usvx_marking_loop, wait_for
 from usvx import experiment
 from usvx.spec.loader import load_model
 from usvx.spec.scenario import Scenario
@@ -110,17 +109,23 @@ def test_an_output_path_that_is_a_file_names_its_source(tmp_path):
     assert (tmp_path / "afile").read_text() == "x"
 
 
+LOOP_SAMPLE = 10  # a signal is sent once the loop has computed this many of the 20000 samples
+
+
 def _start_and_wait_for_the_run(tmp_path: Path, out: Path) -> subprocess.Popen:
-    """Start a long run; return once its hidden folder holds the resolved scenario (the loop runs)."""
+    """Start a long run; return once its loop has computed LOOP_SAMPLE samples (a marker file the loop
+    creates, conftest.usvx_marking_loop: not a fixed sleep, which on a loaded machine can end before)."""
     sc = _scenario(tmp_path, "long.yaml", duration=2000.0)
-    proc = subprocess.Popen(_usvx("run", str(sc), "--out", str(out), "--no-plots", "-q", cwd=tmp_path),
+    marker = tmp_path / "in-the-loop"
+    proc = subprocess.Popen(usvx_marking_loop(marker, LOOP_SAMPLE) + ["run", str(sc), "--out", str(out),
+                                                                     "--no-plots", "-q"],
                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while not list(tmp_path.glob(f".{out.name}.tmp-*/scenario.resolved.yaml")):
-        assert proc.poll() is None, proc.communicate()
-        assert time.monotonic() < deadline, "the run did not start"
-        time.sleep(0.05)
-    time.sleep(1.0)  # well inside the 20000-step loop (several seconds)
+    try:
+        wait_for(f"the run reached sample {LOOP_SAMPLE} of its loop", marker.exists, proc)
+    except BaseException:
+        proc.kill()
+        proc.wait()
+        raise
     return proc
 
 
@@ -134,7 +139,7 @@ def test_ctrl_c_writes_the_partial_run_and_exits_130(tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert m["completed"] is False and m["error"].startswith("interrupted")
     ts = pd.read_parquet(out / "timeseries.parquet")
-    assert 1 < len(ts) < 20001 and ts.qp_status.iloc[-1] == "end"
+    assert LOOP_SAMPLE + 1 < len(ts) < 20001 and ts.qp_status.iloc[-1] == "end"
     assert m["steps"] == len(ts) - 1
     # the signal never reached a solve: every status is the one of the same steps run without it (DAQP
     # itself fails at two samples of this run, t = 329.3 s and 552.8 s, and falls back)

@@ -241,21 +241,19 @@ def test_bad_system_input_exits_2_naming_the_field(dp_ship, tmp_path, monkeypatc
 @pytest.fixture(scope="module")
 def own(tmp_path_factory):
     """usvx's exported paper plant (velocity inputs u, v, r in m/s, rad/s) and a copy whose fmi2DoStep
-    returns fmi2Error from t = 1 s (built as tests/test_fmu_isolation.py builds its bad FMUs)."""
+    returns fmi2Error from t = 1 s (built by tests/fmu_builders.py, as tests/test_fmu_isolation.py builds its
+    bad FMUs)."""
     import shutil
 
     if shutil.which("gcc") is None:
         pytest.skip("gcc is not on PATH: usvx's exported FMU is compiled from C")
-    from test_fmu_isolation import FAULTS, _build_fmu
-
-    from usvx.export.plant import export_fmu
-    from usvx.spec.loader import load_model
-    from usvx.spec.scenario import Scenario
+    from fmu_builders import build_fmu, good_fmu
+    from test_fmu_isolation import FAULTS
 
     folder = tmp_path_factory.mktemp("own")
-    good = export_fmu(load_model(ROOT / "scenarios" / "paper.yaml", Scenario), folder / "good.fmu", fmi_version=2)
-    bad = _build_fmu(good, FAULTS["error"], folder / "bad.fmu")
-    crash = _build_fmu(good, FAULTS["segfault"], folder / "crash.fmu")
+    good = good_fmu(folder / "good.fmu")
+    bad = build_fmu(good, FAULTS["error"], folder / "bad.fmu")
+    crash = build_fmu(good, FAULTS["segfault"], folder / "crash.fmu")
     for name in ("good", "bad", "crash"):
         (folder / f"{name}.xml").write_text(
             '<OspSystemStructure xmlns="http://opensimulationplatform.com/MSMI/OSPSystemStructure" version="0.1">'
