@@ -357,6 +357,152 @@ def test_child_exits_when_its_parent_is_killed(fmus, tmp_path):
     wait_for(f"the child {child} exited after its parent was killed", lambda: not _pid_alive(child), timeout=60)
 
 
+# C run once by fmi2DoStep at t = 1 s: fork a grandchild that keeps the FMU's stdout and stderr (and
+# leaves the process group with setsid() if $USVX_TEST_SETSID is set), says so on stderr, writes
+# "PID PGID" into $USVX_TEST_MARKER and sleeps 600 s; the FMU waits for that file (the grandchild is then
+# in place, whatever comes next) and goes on. The grandchild makes async-signal-safe calls only: it was
+# forked from a process with threads.
+FORK_GRANDCHILD = r"""{
+    static int forked = 0;
+    if (!forked) {
+        forked = 1;
+        const char *marker = getenv("USVX_TEST_MARKER");
+        char tmp[4096], line[64];
+        if (marker == NULL || snprintf(tmp, sizeof tmp, "%s.tmp", marker) >= (int) sizeof tmp) abort();
+        int escape = getenv("USVX_TEST_SETSID") != NULL;
+        pid_t pid = fork();
+        if (pid == 0) {
+            if (escape) setsid();
+            static const char said[] = "grandchild of the FMU: sleeping 600 s\n";
+            long v[2] = {(long) getpid(), (long) getpgrp()};
+            int n = 0;
+            for (int j = 0; j < 2; j++) {
+                char digits[24];
+                int m = 0;
+                long x = v[j];
+                do { digits[m++] = (char) ('0' + x % 10); x /= 10; } while (x > 0);
+                while (m > 0) line[n++] = digits[--m];
+                line[n++] = j == 0 ? ' ' : '\n';
+            }
+            if (write(2, said, sizeof said - 1) < 0) { }
+            int fd = open(tmp, O_WRONLY | O_CREAT | O_TRUNC, 0644);
+            if (fd >= 0) { if (write(fd, line, n) < 0) { } close(fd); rename(tmp, marker); }
+            struct timespec ts = {600, 0};
+            nanosleep(&ts, NULL);
+            _exit(0);
+        }
+        if (pid < 0) abort();
+        for (int k = 0; k < 60000 && access(marker, F_OK) != 0; k++) {
+            struct timespec ts = {0, 10000000};
+            nanosleep(&ts, NULL);
+        }
+    }
+}"""
+# how usvx ends -> its exit code; "escaped": it finishes, its grandchild having left the process group
+GRANDCHILD_ENDS = {"finished": 0, "crashed": 1, "SIGTERM": 143, "SIGKILL": -9, "escaped": 0}
+
+
+def _read_to_eof(fd: int, chunks: list) -> None:
+    try:
+        while chunk := os.read(fd, 65536):
+            chunks.append(chunk)
+    finally:
+        os.close(fd)
+
+
+def _holding(inode: int) -> list[str]:
+    """The processes (other than this one) with a descriptor on the pipe of this inode."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit() and int(d.name) != os.getpid():
+            try:
+                if any(os.readlink(fd) == f"pipe:[{inode}]" for fd in (d / "fd").iterdir()):
+                    found.append(f"{d.name}: {(d / 'cmdline').read_bytes().replace(bytes(1), b' ').decode()}")
+            except OSError:
+                continue
+    return found
+
+
+def _in_group(pgid: int) -> list[str]:
+    """The live processes (not zombies) of process group pgid."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                text = (d / "stat").read_text()
+            except OSError:
+                continue
+            state, _, group = text[text.rindex(")") + 2:].split()[:3]
+            if int(group) == pgid and state not in "ZX":
+                found.append(f"{d.name} ({state})")
+    return found
+
+
+@pytest.mark.parametrize("end", list(GRANDCHILD_ENDS))
+def test_a_grandchild_of_the_fmu_never_holds_the_output_of_usvx_open(fmus, tmp_path, end):
+    """An FMU whose doStep forks a grandchild that sleeps 600 s holding the FMU's stdout and stderr:
+    `usvx run ... 2>&1 | reader` ends (the reader sees end of file) when usvx ends, however it ends (the
+    run finished, the FMU crashed, SIGTERM, kill -9 of usvx), what the grandchild printed reached usvx's
+    stderr, and no process of the grandchild's process group is left. (The grandchild once held usvx's
+    own stderr: `usvx run ... 2>&1 | tee log` did not end before it did.) A grandchild that left the
+    group (setsid) is out of usvx's reach, but holds only the pipe usvx relays: the reader's pipe ends."""
+    crash = ' if (currentCommunicationPoint >= 1.9995) { printf("the FMU aborts at t = 2 s\\n"); abort(); }'
+    crash = crash if end == "crashed" else ""
+    fmu = build_fmu(fmus["good"], "{ " + FORK_GRANDCHILD + crash + " }", tmp_path / "forking.fmu")
+    path = _scenario(tmp_path / "fork.yaml", fmu, "fork", tmp_path / "out")
+    if end.startswith("SIG"):
+        _long(path)
+    marker, tmpdir = tmp_path / "grandchild", tmp_path / "tmp"
+    tmpdir.mkdir()
+    env = dict(os.environ, TMPDIR=str(tmpdir), MPLBACKEND="Agg", **{MARKER_ENV: str(marker)})
+    env.pop("PYTHONUNBUFFERED", None)  # it would make the child's C stdout unbuffered: usvx must see to it
+    if end == "escaped":
+        env["USVX_TEST_SETSID"] = "1"
+    r, w = os.pipe()
+    inode = os.fstat(r).st_ino
+    p = subprocess.Popen(_usvx() + ["run", str(path), "-q"], stdin=subprocess.DEVNULL, stdout=w, stderr=w, env=env,
+                         start_new_session=True)
+    os.close(w)
+    chunks: list[bytes] = []
+    reader = threading.Thread(target=_read_to_eof, args=(r, chunks), daemon=True)
+    reader.start()
+    grandchild = group = None
+    try:
+        text = wait_for("the FMU forked its grandchild", lambda: marker.exists() and marker.read_text(), p)
+        grandchild, group = (int(x) for x in text.split())
+        if end.startswith("SIG"):
+            p.send_signal(getattr(signal, end))
+        reader.join(180)
+        assert not reader.is_alive(), (f"usvx's output pipe is still open 180 s on (usvx: exit {p.poll()}), held by "
+                                       f"{_holding(inode)}")
+        assert p.wait(timeout=60) == GRANDCHILD_ENDS[end], b"".join(chunks).decode(errors="replace")
+        if end == "escaped":
+            assert group == grandchild and _pid_alive(grandchild)  # its own group: left alone, as it asked
+        else:
+            deadline = time.monotonic() + 60  # after kill -9 the child ends its group itself (within 0.5 s)
+            while _in_group(group) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            left = _in_group(group)
+            assert left == [], f"the grandchild {grandchild} outlived usvx by 60 s: its group {group} holds {left}"
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+        if grandchild is not None and _pid_alive(grandchild):  # the test's own cleanup
+            os.kill(grandchild, signal.SIGKILL)
+    out = b"".join(chunks).decode(errors="replace")
+    assert "Traceback" not in out, out
+    if end != "SIGKILL":  # kill -9 can come before usvx relayed it
+        assert "grandchild of the FMU: sleeping 600 s" in out, out
+    if end == "crashed":
+        assert "killed by signal SIGABRT" in out and "in the step from t = 2 s to 2.01 s" in out, out
+        assert "the FMU aborts at t = 2 s\n" in out, out  # its C stdout, flushed at each line: not lost,
+        assert out.index("the FMU aborts") < out.index("error: the run stopped early"), out  # and before the error
+    wait_for("no child of usvx is left", lambda: not _left_behind(tmpdir), timeout=60)
+    if end != "SIGKILL":  # kill -9 leaves the extracted FMU (nothing can remove it)
+        assert list(tmpdir.iterdir()) == []
+
+
 def test_validate_leaves_no_extracted_fmu_and_no_child(fmus, tmp_path):
     path = _scenario(tmp_path / "v.yaml", fmus["good"], "v")
     r = _cli(["validate", path], tmp_path / "tmp")

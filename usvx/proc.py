@@ -1,7 +1,8 @@
 """Child processes that never outlive usvx (README "Reliability"; no method: docs/method.md section 5.1
 names the one compiler run it serves): a child started with `die_with_parent` gets a signal (SIGKILL)
 from the kernel when its parent ends, however it ends (kill -9 included); `kill_group` ends a child
-started in a session of its own together with everything it started (the compiler's cc1 and as)."""
+started in a session of its own together with everything it started (the compiler's cc1 and as,
+whatever an isolated FMU started)."""
 from __future__ import annotations
 
 import contextlib

@@ -17,10 +17,20 @@ What the parent guarantees:
   simulation time, the call and the signal, exit code or timeout; an FMI call that fails in the
   child (fmi2Error, ...) raises FmuError;
 - the child is always killed and reaped: at close(), after a failure, on KeyboardInterrupt; it
-  ignores SIGINT (the parent handles Ctrl-C) and exits by itself when its parent dies.
+  ignores SIGINT (the parent handles Ctrl-C) and exits by itself when its parent dies;
+- whatever the FMU starts goes with the child: the child leads a session (and process group) of its
+  own, which the parent kills (SIGKILL) before it reaps the child, on every path, and which the child
+  kills itself when its parent is gone (kill -9);
+- no process of the FMU holds usvx's stdout or stderr: the child's stdout and stderr are a pipe the
+  parent copies onto its own stderr (a thread, `_Relay`), so a grandchild that escapes the group
+  holds that pipe at most, and `usvx run ... 2>&1 | tee log` ends when usvx does. What the FMU prints
+  reaches usvx's stderr line by line (the child line-buffers its C and Python stdout), before
+  the error of a crash.
 """
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import mmap
 import os
 import pickle
@@ -36,12 +46,14 @@ import weakref
 from pathlib import Path
 
 from ..errors import Failure
+from ..proc import kill_group
 from .interval import OPERATIONS, IntervalReply, IntervalRequest
 from .session import FmuSession, extract
 from .system import SystemSession, write_resolved
 
 START_TIMEOUT = 120.0  # s: starting the child, loading the binary and instantiating the FMU
 CLOSE_TIMEOUT = 5.0  # s: terminate/freeInstance and the child's exit, before it is killed
+RELAY_TIMEOUT = 5.0  # s: at most, to copy what the child's processes wrote once they are killed
 _INTERVAL, _PICKLED, _REPLY = b"I", b"P", b"R"  # the first byte of a message: its encoding
 # the Session calls sent pickled: all but interval (packed: IntervalRequest.pack) and close (ends the child)
 CALLS = tuple(op for op in OPERATIONS if op not in ("interval", "close"))
@@ -73,19 +85,106 @@ def _t(t: float) -> str:
     return f"{t:.6g}"
 
 
+class _Relay(threading.Thread):
+    """Copies what the child and its descendants write to their stdout and stderr (one pipe, whose read
+    end this thread owns and closes) onto usvx's stderr (fd 2; dropped if there is none or it breaks)."""
+
+    def __init__(self, fd: int):
+        super().__init__(name="usvx-fmu-output", daemon=True)
+        self.fd = fd
+        os.set_blocking(fd, False)
+        try:
+            os.fstat(2)
+            self.out: int | None = 2
+        except OSError:
+            self.out = None
+        self._ending = threading.Event()
+
+    def run(self) -> None:
+        poller = select.poll()
+        poller.register(self.fd, select.POLLIN)
+        try:
+            while self._copy():
+                if self._ending.is_set():  # the child's group is killed: take what is left, not more
+                    self._copy(limit=1 << 20)
+                    return
+                poller.poll(250)
+        finally:
+            os.close(self.fd)
+
+    def _copy(self, limit: int | None = None) -> bool:
+        """Copy what is in the pipe (up to limit bytes); False at end of file (no writer is left)."""
+        copied = 0
+        while limit is None or copied < limit:
+            try:
+                chunk = os.read(self.fd, 65536)
+            except BlockingIOError:
+                return True
+            except OSError:
+                return False
+            if not chunk:
+                return False
+            copied += len(chunk)
+            self._write(chunk)
+        return True
+
+    def _write(self, data: bytes) -> None:
+        view = memoryview(data)
+        while view and self.out is not None:
+            try:
+                view = view[os.write(self.out, view):]
+            except BlockingIOError:
+                select.select([], [self.out], [], 1.0)
+            except OSError:  # usvx's stderr is gone (a closed pipe): keep draining, drop the output
+                self.out = None
+
+    def stop(self, timeout: float = RELAY_TIMEOUT) -> None:
+        """Copy what is left (the writers are killed: end of file, unless one escaped the group) and end."""
+        if self.ident is None:  # never started (the child could not be started)
+            os.close(self.fd)
+            return
+        self._ending.set()
+        self.join(timeout)
+
+
+def _exited(proc, timeout: float = 0.0) -> int | None:
+    """proc's exit status (as Popen.returncode) once it has ended, waiting up to timeout s; None if it
+    still runs. The child is not reaped: its PID stays the ID of its process group (which can then not
+    be reused by another process) until _release has killed that group."""
+    if proc.returncode is not None:
+        return proc.returncode
+    deadline, pause = time.monotonic() + timeout, 0.0005
+    while True:
+        try:
+            info = os.waitid(os.P_PID, proc.pid, os.WEXITED | os.WNOHANG | os.WNOWAIT)
+        except ChildProcessError:  # reaped meanwhile
+            return proc.returncode
+        if info is not None and info.si_pid == proc.pid:
+            return -info.si_status if info.si_code in (os.CLD_KILLED, os.CLD_DUMPED) else info.si_status
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return None
+        time.sleep(min(pause, left))
+        pause = min(2 * pause, 0.05)
+
+
 def _release(state: dict) -> None:
-    """Kill and reap the child, close the pipes, remove the unpacked FMU (idempotent)."""
+    """Kill the child's process group (the child and whatever the FMU started), reap the child, copy
+    the rest of their output, close the pipes, remove the unpacked FMU (idempotent)."""
     proc = state.get("proc")
     if proc is not None:
-        if proc.poll() is None:
-            try:
-                proc.kill()
-            except OSError:
-                pass
-        try:
-            proc.wait()
-        except Exception:  # noqa: BLE001  (reaping must not fail the caller)
-            pass
+        if proc.returncode is None:  # not reaped yet: its PID is still its group's ID
+            kill_group(proc)
+        else:
+            with contextlib.suppress(Exception):  # noqa: BLE001  (reaping must not fail the caller)
+                proc.wait()
+    relay = state.pop("relay", None)
+    if relay is not None:
+        relay.stop()
+    pidfd = state.pop("pidfd", None)
+    if pidfd is not None:
+        with contextlib.suppress(OSError):
+            os.close(pidfd)
     for key in ("tx", "rx", "progress"):
         conn = state.pop(key, None)
         if conn is not None:
@@ -144,21 +243,30 @@ class IsolatedSession:
                 env["TMPDIR"] = str(root / "tmp")  # libcosim unpacks the FMUs there: removed with the folder
             package = str(Path(__file__).resolve().parents[2])  # the folder holding the usvx package
             env["PYTHONPATH"] = package + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+            # the FMU's prints (fmpy's logger, printf), the child's and its descendants', go to usvx's
+            # stderr (not into its stdout) through a pipe the parent relays: none of them holds usvx's own
+            output, into_output = os.pipe()
+            self._state["relay"] = _Relay(output)  # owns the fd from here on
             try:
-                os.fstat(2)
-                out = 2  # the FMU's prints (fmpy's logger, printf) go to stderr, not into usvx's stdout
-            except OSError:
-                out = subprocess.DEVNULL
-            try:
+                # a session of its own: its process group holds whatever the FMU starts, killed at release
                 self._state["proc"] = subprocess.Popen(
                     [sys.executable, "-m", "usvx.fmi.isolated", str(to_child), str(from_child), str(os.getpid())],
-                    pass_fds=(to_child, from_child), stdin=subprocess.DEVNULL, stdout=out, env=env,
-                    cwd=root / "work")
+                    pass_fds=(to_child, from_child), stdin=subprocess.DEVNULL, stdout=into_output,
+                    stderr=into_output, env=env, cwd=root / "work", start_new_session=True)
             finally:  # the child's ends: closed here, so that its death is seen as end of file
                 os.close(to_child)
                 os.close(from_child)
+                os.close(into_output)
+            self._state["relay"].start()
             self._poller = select.poll()  # registered once: cheaper per call than Connection.poll
             self._poller.register(to_parent, select.POLLIN | select.POLLHUP | select.POLLERR)
+            self._answer_fd = to_parent
+            try:  # readable once the child has ended: its death is seen even while a process the FMU
+                # started (which inherited the child's ends of the pipes) keeps the answer pipe open
+                self._state["pidfd"] = os.pidfd_open(self._state["proc"].pid)
+                self._poller.register(self._state["pidfd"], select.POLLIN)
+            except (AttributeError, OSError):  # not Linux >= 5.3: the end of file of the pipe alone
+                pass
             self._call(opening, max(START_TIMEOUT, self.step_timeout),
                        "loading and instantiating the " + ("FMU" if system is None else "system's FMUs"))
         except BaseException:
@@ -186,10 +294,7 @@ class IsolatedSession:
                 reply = rx.recv_bytes() if answered else None
             except (EOFError, OSError):  # the child is gone
                 what = self._what(what)
-                try:
-                    rc = proc.wait(timeout=CLOSE_TIMEOUT)
-                except subprocess.TimeoutExpired:
-                    rc = None
+                rc = _exited(proc, CLOSE_TIMEOUT)
                 self._fail(FmuCrash(f"{self.label} failed {what}: {_exit_text(rc)}"))
             if reply is None:
                 what = self._what(what)
@@ -209,16 +314,25 @@ class IsolatedSession:
             return reply[1]
         raise FmuError(f"{self.label} failed {self._what(what)}: {reply[1]}: {reply[2]}")
 
+    def _ready(self, events: list) -> bool:
+        """Whether the answer can be read (or its pipe's end of file); EOFError if the child has ended
+        without answering."""
+        if not events:
+            return False
+        if any(fd == self._answer_fd for fd, _ in events) or self._state["rx"].poll(0):
+            return True
+        raise EOFError("the child process ended")
+
     def _wait(self, timeout: float, watch: bool) -> bool:
         """Wait for the child's answer; False after timeout s. watch: the call takes several steps,
         and the timeout applies to each (it restarts whenever the child's progress time changes)."""
         if not watch:
-            return bool(self._poller.poll(timeout * 1000.0))
+            return self._ready(self._poller.poll(timeout * 1000.0))
         mm = self._state["progress"]
         last, since = mm[:8], time.monotonic()
         slice_ms = max(1.0, 1000.0 * min(timeout / 4, 0.5))
         while True:
-            if self._poller.poll(slice_ms):
+            if self._ready(self._poller.poll(slice_ms)):
                 return True
             now = mm[:8]
             if now != last:
@@ -293,13 +407,13 @@ class IsolatedSession:
         self._closed = True
         try:
             proc = self._state.get("proc")
-            if proc is not None and self._failed is None and proc.poll() is None:
+            if proc is not None and self._failed is None and _exited(proc) is None:
                 try:
                     self._state["tx"].send_bytes(_pickled(("close",)))
-                    if self._state["rx"].poll(CLOSE_TIMEOUT):
+                    if self._wait(CLOSE_TIMEOUT, watch=False):
                         self._state["rx"].recv_bytes()
-                    proc.wait(timeout=CLOSE_TIMEOUT)
-                except (EOFError, OSError, subprocess.TimeoutExpired):
+                    _exited(proc, CLOSE_TIMEOUT)  # then _release kills its group (what the FMU left running)
+                except (EOFError, OSError):
                     pass
         finally:
             _release(self._state)
@@ -307,12 +421,34 @@ class IsolatedSession:
 
 
 # ------------------------------------------------------------------------ the child
+def _orphaned() -> None:
+    """The parent is gone: end the child, and its process group with it (what the FMU started), as the
+    parent would have."""
+    if os.getpgrp() == os.getpid():  # the leader of its own group, as IsolatedSession starts it
+        os.killpg(os.getpid(), signal.SIGKILL)
+    os._exit(3)
+
+
 def _watch_parent(ppid: int) -> None:
     """Exit when the parent is gone (reparented), even while the FMU hangs in C (ctypes releases the GIL)."""
     while True:
         time.sleep(0.5)
         if os.getppid() != ppid:
-            os._exit(3)
+            _orphaned()
+
+
+def _line_buffered_output() -> None:
+    """stdout a pipe (the parent's relay): flush it at each line, in Python and in C (printf in the FMU),
+    as on a terminal, so that what the FMU prints is not lost when the child is killed or os._exit()s."""
+    sys.stdout.reconfigure(line_buffering=True)
+    with contextlib.suppress(OSError, ValueError, AttributeError):
+        libc = ctypes.CDLL(None)
+        libc.setvbuf(ctypes.c_void_p.in_dll(libc, "stdout"), None, 1, 0)  # _IOLBF (glibc, musl)
+
+
+def _flush_c_stdio() -> None:
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None).fflush(None)
 
 
 def _open(op: str, *args):
@@ -368,6 +504,7 @@ def main(argv: list[str]) -> int:
     if os.getppid() != ppid:
         return 3
     threading.Thread(target=_watch_parent, args=(ppid,), daemon=True).start()
+    _line_buffered_output()
     from multiprocessing.connection import Connection
 
     rx, tx = Connection(rfd, writable=False), Connection(wfd, readable=False)
@@ -375,8 +512,8 @@ def main(argv: list[str]) -> int:
     while True:
         try:
             raw = rx.recv_bytes()
-        except (EOFError, OSError):
-            break
+        except (EOFError, OSError):  # the parent is gone (its end closes at close() after this one's exit)
+            _orphaned()
         try:
             if raw[:1] == _INTERVAL:
                 answer = _serve_interval(session, raw, progress)
@@ -405,4 +542,5 @@ if __name__ == "__main__":
     code = main(sys.argv[1:])
     sys.stdout.flush()
     sys.stderr.flush()
+    _flush_c_stdio()
     os._exit(code)  # the FMU is freed: skip the interpreter's teardown (the parent waits for this exit)
