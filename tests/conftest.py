@@ -191,3 +191,20 @@ def usvx_in_process(*args, cwd, env: dict | None = None) -> subprocess.Completed
     if res.exception is not None and not isinstance(res.exception, SystemExit):
         stderr += "Traceback (escaped usvx's handler):\n" + "".join(traceback.format_exception(res.exception))
     return subprocess.CompletedProcess(["usvx", *argv], res.exit_code, res.stdout, stderr)
+
+
+DP_SHIP_FMUS = ("OSOM", "ThMPC", "NLPobserver")  # what the DP-ship tests load from $USVX_DP_SHIP
+
+
+def dp_ship_folder() -> pathlib.Path:
+    """The OSP DP-ship FMUs ($USVX_DP_SHIP; third-party, never in the repository). Unset: skip with one
+    line (a bare clone). Set but without the FMUs: fail, naming what is missing (a wrong path must not
+    pass as a skip)."""
+    env = os.environ.get("USVX_DP_SHIP", "").strip()
+    if not env:
+        pytest.skip("USVX_DP_SHIP is not set: export USVX_DP_SHIP=/path/to/osp-dp-ship (the OSP DP-ship FMUs)")
+    folder = pathlib.Path(env)
+    missing = [f"{n}.fmu" for n in DP_SHIP_FMUS if not (folder / f"{n}.fmu").is_file()]
+    if missing:
+        pytest.fail(f"USVX_DP_SHIP={env} lacks {', '.join(missing)}: point it at the OSP DP-ship folder", pytrace=False)
+    return folder

@@ -7,13 +7,12 @@ import os
 import stat
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 import yaml
 from typer.testing import CliRunner
 
-from conftest import ROOT, console_script
+from conftest import ROOT, console_script, dp_ship_folder
 from usvx.cli import app
 
 PAPER = ROOT / "scenarios" / "paper.yaml"
@@ -42,9 +41,7 @@ def test_export_fmu_with_a_failing_gcc_exits_2_with_one_line(tmp_path):
 
 def test_export_system_of_a_structure_with_a_comment_inside_its_root(tmp_path):
     """It was `TypeError: cannot serialize <cyfunction Comment>` (an lxml tree given to xml.etree)."""
-    env = os.environ.get("USVX_DP_SHIP")
-    if not env or not (Path(env) / "OSOM.fmu").is_file():
-        pytest.skip("USVX_DP_SHIP is not set: export USVX_DP_SHIP=/path/to/osp-dp-ship (the OSP DP-ship FMUs)")
+    dp_ship_folder()
     text = (ROOT / "fmu" / "dp_ship" / "OspSystemStructure.xml").read_text()
     head, sep, tail = text.partition("<Simulators>")
     (tmp_path / "OspSystemStructure.xml").write_text(head + "<!-- a user's note -->\n  " + sep + tail)

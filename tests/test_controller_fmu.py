@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import os
 import re
 import shutil
 import subprocess
@@ -27,7 +26,7 @@ import numpy as np
 import pytest
 import yaml
 
-from conftest import ROOT, console_script, ecos_program, import_ecospy, need_module, unavailable
+from conftest import ROOT, console_script, dp_ship_folder, ecos_program, import_ecospy, need_module, unavailable
 
 fmpy = need_module("fmpy", "pip install -e '.[test]'")
 
@@ -524,8 +523,7 @@ def test_the_velocity_loop_inside_the_fmu_reproduces_usvx_run_on_cybership(force
 def test_dp_ship_drop_in_runs_in_libcosim_and_holds_like_usvx(tmp_path):
     """The OSP DP-ship demonstrator with usvx's controller FMU (velocity loop inside) in place of its DP
     controller, run by libcosim alone, against `usvx run scenarios/dp_ship_hold.yaml` for 60 s."""
-    if not os.environ.get("USVX_DP_SHIP"):
-        pytest.skip("USVX_DP_SHIP is not set: export USVX_DP_SHIP=/path/to/osp-dp-ship (the OSP DP-ship FMUs)")
+    dp_ship_folder()
     from usvx.spec.scenario import load_scenario
 
     proc = usvx("export-system", ROOT / "scenarios" / "dp_ship_hold.yaml", "--out", tmp_path)

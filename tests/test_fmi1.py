@@ -13,7 +13,6 @@ Two kinds of FMU, both independent of usvx's own code:
 from __future__ import annotations
 
 import math
-import os
 import shutil
 import subprocess
 import zipfile
@@ -24,7 +23,7 @@ import pandas as pd
 import pytest
 import yaml
 
-from conftest import ROOT, need_module, unavailable
+from conftest import ROOT, dp_ship_folder, need_module, unavailable
 
 need_module("fmpy", "pip install fmpy (usvx's FMU plant runs FMUs through it)")
 
@@ -277,13 +276,7 @@ def fmus(tmp_path_factory) -> dict[str, Path]:
 
 
 def dp_ship() -> Path:
-    env = os.environ.get("USVX_DP_SHIP")
-    if not env:
-        pytest.skip("USVX_DP_SHIP is not set: export USVX_DP_SHIP=/path/to/osp-dp-ship (the OSP DP-ship FMUs)")
-    folder = Path(env)
-    if not (folder / "OSOM.fmu").is_file():
-        pytest.skip(f"USVX_DP_SHIP={env} has no OSOM.fmu: point it at the OSP DP-ship folder")
-    return folder
+    return dp_ship_folder()
 
 
 def closed_form(pose, nu, t: float) -> np.ndarray:

@@ -33,7 +33,7 @@ import pandas as pd
 import pytest
 import yaml
 
-from conftest import ROOT, console_script, need_module, unavailable, wait_for
+from conftest import ROOT, console_script, dp_ship_folder, need_module, unavailable, wait_for
 
 need_module("fmpy", "pip install fmpy (usvx's FMU plant runs FMUs through it)")
 if shutil.which("gcc") is None:
@@ -48,7 +48,6 @@ from usvx.fmi.session import FmuSession, extract, read  # noqa: E402
 from usvx.spec.loader import load_model  # noqa: E402
 from usvx.spec.scenario import Scenario  # noqa: E402
 
-OSP = Path(os.environ.get("USVX_DP_SHIP", "/nonexistent-osp-dp-ship"))  # the OSP DP-ship FMUs (.ci/run sets it)
 STEP_TIMEOUT = 10.0  # s: 5x a slow step on a loaded machine, with six runs at once; the hanging FMU's wait
 FAULTS = {  # C run by fmi2DoStep from t = 1 s on
     "abort": "abort();",
@@ -614,9 +613,7 @@ def test_real_fmi_1_fmus_are_listed_and_read(tmp_path):
 
     from usvx.cli import app
 
-    fmu = OSP / "OSOM.fmu"
-    if not fmu.is_file():
-        pytest.skip("USVX_DP_SHIP is not set: export USVX_DP_SHIP=/path/to/osp-dp-ship (the OSP DP-ship FMUs)")
+    fmu = dp_ship_folder() / "OSOM.fmu"
     md = read(fmu)  # FMI 1.0 runs since issue 9 (tests/test_fmi1.py drives it)
     assert md.fmiVersion == "1.0" and md.coSimulation is not None
     res = CliRunner().invoke(app, ["inspect", str(fmu)])

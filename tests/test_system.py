@@ -17,7 +17,7 @@ import pandas as pd
 import pytest
 import yaml
 
-from conftest import ROOT, console_script, need_module
+from conftest import ROOT, console_script, dp_ship_folder, need_module
 
 need_module("libcosimpy", "pip install libcosimpy (usvx's system plant runs on libcosim)")
 need_module("fmpy", "pip install fmpy")
@@ -30,10 +30,7 @@ RATES = {"u": "NLPobserver.v_hat[1]", "v": "NLPobserver.v_hat[2]", "r": "NLPobse
 
 @pytest.fixture(scope="module")
 def dp_ship() -> Path:
-    env = os.environ.get("USVX_DP_SHIP")
-    if not env or not all((Path(env) / f"{n}.fmu").is_file() for n in ("OSOM", "ThMPC", "NLPobserver")):
-        pytest.skip("USVX_DP_SHIP is not set: export USVX_DP_SHIP=/path/to/osp-dp-ship (the OSP DP-ship FMUs)")
-    return Path(env)
+    return dp_ship_folder()
 
 
 def _usvx() -> list[str]:
