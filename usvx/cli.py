@@ -20,9 +20,7 @@ from typing import Optional
 import typer
 
 from .errors import STOP_EXIT, FieldError, InputError, Problems, UsvxError, stop_exit_code, stop_on_signals
-from .io import outputs
 from .io.atomic import LockedError, atomic_write_text
-from .io.outputs import calibrated_text
 
 # The schema (pydantic, numpy, yaml) and everything heavier (casadi, scipy, pandas, matplotlib, dask,
 # fmpy, libcosimpy) are imported by the commands that use them, so `usvx --help` starts fast.
@@ -264,6 +262,7 @@ def run(
     folder as a whole; if writing fails, the earlier folder stays as it was.
     """
     from .control.qp import CHOICES  # lazy: casadi
+    from .io import outputs  # lazy: yaml
 
     if solver is not None and solver not in CHOICES:
         _fail(f"--solver: {solver!r} is not one of {', '.join(CHOICES)}")
@@ -587,6 +586,7 @@ def calibrate(
     over other seeds.
     """
     from .studies.calibrate import calibrate as run_calibration  # lazy: casadi, scipy
+    from .io.outputs import calibrated_text  # lazy: yaml
 
     exp = _build(file)  # every check of `usvx run` first: nothing runs on a bad scenario
     sc = exp.scenario
