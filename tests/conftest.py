@@ -208,3 +208,22 @@ def dp_ship_folder() -> pathlib.Path:
     if missing:
         pytest.fail(f"USVX_DP_SHIP={env} lacks {', '.join(missing)}: point it at the OSP DP-ship folder", pytrace=False)
     return folder
+
+
+def left_behind(tmpdir) -> list[str]:
+    """Processes (other than this one) whose environment has TMPDIR=tmpdir: children left behind by a
+    command run with that TMPDIR ("PID: command line" each; Linux's /proc, else [])."""
+    marker = f"TMPDIR={tmpdir}".encode()
+    found = []
+    proc = pathlib.Path("/proc")
+    for d in proc.iterdir() if proc.is_dir() else ():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            env = (d / "environ").read_bytes().split(b"\0")
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:  # gone meanwhile, or not ours
+            continue
+        if marker in env:
+            found.append(f"{d.name}: {cmd}")
+    return found

@@ -33,7 +33,7 @@ import pandas as pd
 import pytest
 import yaml
 
-from conftest import ROOT, console_script, dp_ship_folder, need_module, unavailable, wait_for
+from conftest import ROOT, console_script, dp_ship_folder, left_behind, need_module, unavailable, wait_for
 
 need_module("fmpy", "pip install fmpy (usvx's FMU plant runs FMUs through it)")
 if shutil.which("gcc") is None:
@@ -70,23 +70,6 @@ def _usvx() -> list[str]:
     return console_script("usvx", [sys.executable, "-c", "from usvx.cli import app; app()"])
 
 
-def _left_behind(tmpdir: Path) -> list[str]:
-    """Processes (other than this one) whose environment has TMPDIR=tmpdir: children left behind."""
-    marker = f"TMPDIR={tmpdir}".encode()
-    found = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit() or int(d.name) == os.getpid():
-            continue
-        try:
-            env = (d / "environ").read_bytes().split(b"\0")
-            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-        except OSError:  # gone meanwhile, or not ours
-            continue
-        if marker in env:
-            found.append(f"{d.name}: {cmd}")
-    return found
-
-
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory) -> dict[str, Path]:
     folder = tmp_path_factory.mktemp("fmus")
@@ -110,7 +93,7 @@ def _cli(args: list, tmpdir: Path, timeout: float = 600) -> dict:
     tmpdir.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, TMPDIR=str(tmpdir), MPLBACKEND="Agg")
     p = subprocess.run(_usvx() + [str(a) for a in args], capture_output=True, text=True, env=env, timeout=timeout)
-    return {"rc": p.returncode, "stdout": p.stdout, "stderr": p.stderr, "left": _left_behind(tmpdir),
+    return {"rc": p.returncode, "stdout": p.stdout, "stderr": p.stderr, "left": left_behind(tmpdir),
             "tmp": sorted(x.name for x in tmpdir.iterdir())}
 
 
@@ -209,7 +192,7 @@ def test_ctrl_c_of_usvx_run_with_an_isolated_fmu(fmus, tmp_path):
     assert "Traceback" not in err
     ts = pd.read_parquet(tmp_path / "out" / "timeseries.parquet")
     assert 11 < len(ts) < 20001 and ts.qp_status.iloc[-1] == "end"  # samples 0 .. 1 s at least, and the end
-    assert _left_behind(tmpdir) == [] and list(tmpdir.iterdir()) == []
+    assert left_behind(tmpdir) == [] and list(tmpdir.iterdir()) == []
 
 
 # ------------------------------------------------------------------------ sweeps
@@ -497,7 +480,7 @@ def test_a_grandchild_of_the_fmu_never_holds_the_output_of_usvx_open(fmus, tmp_p
         assert "killed by signal SIGABRT" in out and "in the step from t = 2 s to 2.01 s" in out, out
         assert "the FMU aborts at t = 2 s\n" in out, out  # its C stdout, flushed at each line: not lost,
         assert out.index("the FMU aborts") < out.index("error: the run stopped early"), out  # and before the error
-    wait_for("no child of usvx is left", lambda: not _left_behind(tmpdir), timeout=60)
+    wait_for("no child of usvx is left", lambda: not left_behind(tmpdir), timeout=60)
     if end != "SIGKILL":  # kill -9 leaves the extracted FMU (nothing can remove it)
         assert list(tmpdir.iterdir()) == []
 

@@ -23,7 +23,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from conftest import ROOT
+from conftest import ROOT, left_behind
 from usvx.cli import app
 
 SCENARIOS = ["paper", "circle_current", "lemniscate_current", "offset_start", "paper_random",
@@ -157,6 +157,7 @@ def _run_case_inside(root: Path, name: str, data, sweep: bool):
     assert not outside, f"written outside the output folder: {sorted(outside)}"
     assert not list((root / "tmp").iterdir()), f"left in the temp folder: {os.listdir(root / 'tmp')}"
     assert not [p for p in root.iterdir() if p.name.startswith(".out.")], "a hidden run folder was left"
+    assert not left_behind(root / "tmp"), f"processes left running: {left_behind(root / 'tmp')}"
 
 
 def _fuzz(sandbox: Path, case, sweep: bool) -> None:
