@@ -111,10 +111,7 @@ def test_two_quick_ctrl_c_never_leave_a_destroyed_run(tmp_path):
     for attempt in range(4):
         proc = subprocess.Popen(_usvx("run", sc, "--out", out, "--no-plots", "-q"), cwd=tmp_path,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        deadline = time.monotonic() + 120
-        while not list(tmp_path.glob(".X.tmp-*/scenario.resolved.yaml")):  # the loop is about to start
-            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-            time.sleep(0.01)
+        wait_for("the loop is about to start", lambda: list(tmp_path.glob(".X.tmp-*/scenario.resolved.yaml")), proc)
         proc.send_signal(signal.SIGINT)
         time.sleep(0.15)
         if proc.poll() is None:
@@ -150,10 +147,8 @@ def test_a_second_run_on_the_same_destination_is_refused_naming_the_first(tmp_pa
                                    "--no-plots", "-q"), cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                              text=True)
     try:
-        deadline = time.monotonic() + 120
-        while not list(tmp_path.glob(".X.tmp-*/scenario.resolved.yaml")):
-            assert first.poll() is None and time.monotonic() < deadline, first.communicate()
-            time.sleep(0.01)
+        wait_for("the first run holds the destination", lambda: list(tmp_path.glob(".X.tmp-*/scenario.resolved.yaml")),
+                 first)
         res = subprocess.run(_usvx("run", _scenario(tmp_path, duration=1.0), "--out", out, "--no-plots", "-q"),
                              cwd=tmp_path, capture_output=True, text=True)
         assert res.returncode == 2, res.stderr
@@ -280,11 +275,9 @@ def test_a_stop_sent_to_the_process_group_leaves_the_isolated_fmu_child_to_usvx(
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=dict(os.environ, TMPDIR=str(scratch)))
     try:
-        deadline = time.monotonic() + 180
-        while not any(np.fromfile(p, "<f8", count=1)[0] > 1.0 for p in scratch.glob("usvx-fmu-*/progress")
-                      if p.stat().st_size == 8):
-            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-            time.sleep(0.01)
+        wait_for("the FMU's child has stepped past t = 1 s",
+                 lambda: any(np.fromfile(p, "<f8", count=1)[0] > 1.0 for p in scratch.glob("usvx-fmu-*/progress")
+                             if p.stat().st_size == 8), proc, timeout=180)
         os.killpg(proc.pid, sig)
         _, err = proc.communicate(timeout=120)
     finally:

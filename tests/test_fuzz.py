@@ -157,7 +157,8 @@ def _run_case_inside(root: Path, name: str, data, sweep: bool):
     assert not outside, f"written outside the output folder: {sorted(outside)}"
     assert not list((root / "tmp").iterdir()), f"left in the temp folder: {os.listdir(root / 'tmp')}"
     assert not [p for p in root.iterdir() if p.name.startswith(".out.")], "a hidden run folder was left"
-    assert not left_behind(root / "tmp"), f"processes left running: {left_behind(root / 'tmp')}"
+    running = left_behind(root / "tmp")
+    assert not running, f"processes left running: {running}"
 
 
 def _fuzz(sandbox: Path, case, sweep: bool) -> None:

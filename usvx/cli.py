@@ -77,10 +77,8 @@ def _message(err: UsvxError) -> str:
     """The error's line: a FieldError located in the scenario file this command read; an error about
     that file as a whole (about_file) prefixed with its name; Problems one such line each, by line."""
     if isinstance(err, Problems):
-        located = [_message(e) for e in err.errors]
-        if _SOURCE:
-            located.sort(key=lambda m: _line_of(m))
-        return "\nerror: ".join(dict.fromkeys(located))
+        errors = sorted(err.errors, key=_line_of) if _SOURCE else err.errors
+        return "\nerror: ".join(dict.fromkeys(_message(e) for e in errors))
     if isinstance(err, FieldError):
         if _SOURCE:
             return _design_message(_SOURCE["path"], _SOURCE["lines"], err)
@@ -160,11 +158,9 @@ def _fail(message: str, code: int = 2):
     raise typer.Exit(code)
 
 
-def _line_of(message: str) -> int:
-    """The line number a located message starts with (FILE:LINE: ...), else 0."""
-    head = message.split(": ", 1)[0]
-    number = head.rsplit(":", 1)[-1]
-    return int(number) if ":" in head and number.isdigit() else 0
+def _line_of(err: FieldError) -> int:
+    """The line of the scenario file this command read that err's field is on, else 0 (not in the file)."""
+    return _SOURCE["lines"].within(tuple(err.field.split("."))) or 0
 
 
 def _design_message(path: Path, lines, err) -> str:
@@ -709,7 +705,8 @@ def _check_out_file(out: Path, file: Path, sc=None, fmu: bool = False) -> None:
 
     if out.parent.exists() and not out.parent.is_dir():
         _fail(f"--out: {out.parent} is a file, not a folder (nothing was written)")
-    inputs = [file] + ([Path(p) for p in (getattr(sc.plant, "fmu", None), getattr(sc.plant, "structure", None)) if p] if sc is not None else [])
+    used = () if sc is None else (getattr(sc.plant, "fmu", None), getattr(sc.plant, "structure", None))
+    inputs = [file] + [Path(p) for p in used if p]
     for p in inputs:
         try:
             same = out.exists() and p.exists() and out.samefile(p)

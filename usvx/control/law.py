@@ -15,9 +15,15 @@ def ancillary(omega_bar, K, e, e_bar, on=1.0):
     return omega_bar + on * (K @ (e - e_bar))
 
 
+def cancellation(B, d_hat):
+    """The offset-free law's cancellation term (docs/method.md section 5.6): B(t)^-1 d_hat = B^T d_hat,
+    B = R(psi_bar) (a rotation), d_hat in the earth frame; the result in the body frame."""
+    return B.T @ d_hat
+
+
 def compensate(omega, B, d_hat):
-    """The offset-free law's cancellation (docs/method.md section 5.6): omega - B(t)^-1 d_hat, B = R(psi_bar)."""
-    return omega - B.T @ d_hat
+    """omega with the offset-free law's cancellation subtracted: omega - B(t)^-1 d_hat."""
+    return omega - cancellation(B, d_hat)
 
 
 def nominal_rate(A, B, e_bar, omega_bar):

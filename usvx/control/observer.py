@@ -92,8 +92,7 @@ class SampledObserver:
 
     def F(self, axis: int) -> np.ndarray:
         """The error system's matrix of one axis (the state [s, e] of the module's docstring)."""
-        a, b = float(self.g1[axis]), float(self.g2[axis])
-        return np.array([[1 - a, 1 - a], [-b, 1 - b]])
+        return error_matrix(float(self.g1[axis]), float(self.g2[axis]))
 
     def norms(self) -> np.ndarray:
         """(sup_k |h_k|, sum_k |h_k|) per axis, shape (3, 2): the discrete impulse response's norms."""
@@ -196,6 +195,11 @@ def _matched_gains(L1: float, L2: float, dt: float) -> tuple[float, float]:
     return float(g1), g2
 
 
+def error_matrix(g1: float, g2: float) -> np.ndarray:
+    """F = [[1 - g1, 1 - g1], [-g2, 1 - g2]]: the sampled observer's error system [s; e]_k+1 = F [s; e]_k."""
+    return np.array([[1 - g1, 1 - g1], [-g2, 1 - g2]])
+
+
 BLOCK = 1024  # powers of F per block in _sampled_norms
 MAX_STEPS = 1 << 22  # the impulse response summed this far at most; beyond it a tail bound
 
@@ -211,7 +215,7 @@ def _sampled_norms(g1: float, g2: float) -> tuple[float, float]:
     from K on is at most that over (1 - gamma), and no h_k beyond K exceeds ||v_K||_P / sqrt(lambda_min(P)).
     (inf, inf) if the error system is not stable (spectral radius >= 1, or a Lyapunov P that is not positive
     definite in floating point)."""
-    F = np.array([[1 - g1, 1 - g1], [-g2, 1 - g2]])
+    F = error_matrix(g1, g2)
     if max(abs(np.linalg.eigvals(F))) >= 1.0:
         return float("inf"), float("inf")
     with warnings.catch_warnings():  # an ill-conditioned P (poles near 1) is judged below, not warned about

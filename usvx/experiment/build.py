@@ -161,8 +161,8 @@ def build(sc: Scenario, solver: str | None = None, collect: bool = False) -> Exp
     problem = MpcProblem(m.horizon, m.dt, Q, R, P, Lambda, error_max, vmin, vmax, c.velocity_bounds_on,
                          tube if is_tube else None, box, m.discretization, compensation)
     if is_tube:
-        found.check(numeric, "gains.P", "the terminal set's extent", checks.terminal_set_fits, P, sc.gains.terminal_level,
-                problem.state_bound)
+        found.check(numeric, "gains.P", "the terminal set's extent", checks.terminal_set_fits, P,
+                    sc.gains.terminal_level, problem.state_bound)
     conditions = [] if bounds is None else numeric(
         "gains.P", "checking the terminal conditions 20-22 (gains.P, gains.Q, gains.R, gains.Lambda)",
         terminal.check, P, Q, R, Lambda, sc.gains.terminal_level, ref3, m.dt, m.discretization, problem.state_bound,
@@ -220,8 +220,7 @@ def _observer(sc: Scenario, disturbance) -> tuple[SampledObserver, np.ndarray, n
     quadrature = np.zeros(3)  # assumed exact (docs/method.md section 5.6, assumption A4)
     w_tilde = sampled.error_bound(rate, d_axes + np.abs(sampled.d_hat0) + quadrature, quadrature)
     if not np.all(np.isfinite(w_tilde)):
-        field = "observer.gains" if o.gains is not None else "observer.bandwidth"
-        raise FieldError(field, f"the observer's poles (L1 = {observer.L1.tolist()}, L2 = {observer.L2.tolist()}) are "
+        raise FieldError(checks.observer_field(sc), f"the observer's poles (L1 = {observer.L1.tolist()}, L2 = {observer.L2.tolist()}) are "
                          f"too slow for mpc.dt = {sc.mpc.dt:g} s: the sampled observer's error bound is not finite "
                          "in floating point; raise its bandwidth")
     compensation = (d_axes + w_tilde if o.compensation_bound == "auto"

@@ -209,6 +209,11 @@ def _weights_message(exp) -> FieldError | None:
                       "or try another mpc.qp_solver")
 
 
+def observer_field(sc) -> str:
+    """The scenario field that sets the observer's poles: observer.gains where given, else observer.bandwidth."""
+    return "observer.gains" if sc.observer.gains is not None else "observer.bandwidth"
+
+
 STEP_LIMIT = 2.0  # |lambda| h above which a mode sampled (or integrated by RK4) every h seconds is not resolved
 
 
@@ -231,8 +236,7 @@ def resolved_by_the_step(sc, observer) -> None:
         fastest = [max(abs(r) for r in np.roots([1.0, a, b])) for a, b in zip(observer.L1, observer.L2)]
         i = int(np.argmax(fastest))
         if fastest[i] * h > STEP_LIMIT:
-            field = "observer.gains" if sc.observer.gains is not None else "observer.bandwidth"
-            raise FieldError(field, f"the observer's fastest pole on axis {i} ({fastest[i]:.4g} rad/s, from L1 = "
+            raise FieldError(observer_field(sc), f"the observer's fastest pole on axis {i} ({fastest[i]:.4g} rad/s, from L1 = "
                              f"{observer.L1[i]:g}, L2 = {observer.L2[i]:g}) is too fast for the step h = "
                              f"mpc.dt / simulation.substeps = {h:g} s (|s| h = {fastest[i] * h:.3g} > {STEP_LIMIT:g}): "
                              f"keep its poles within {STEP_LIMIT / h:g} rad/s, or raise simulation.substeps")

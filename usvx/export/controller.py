@@ -173,7 +173,7 @@ def generate_c(exp, mpc: TubeMpc | Nmpc, loop, fmi_version: int, dest: Path) -> 
         cg.add(f)
     cg.generate(str(dest) + "/")
     table = np.column_stack([exp.ref.eta_bar, exp.ref.nu_bar])
-    rows = ",\n".join("{" + ", ".join(float(x).hex() for x in row) + "}" for row in table)
+    rows = ",\n".join(vec(row) for row in table)
     (dest / "usvx_reference.c").write_text(
         "/* The scenario's reference on usvx's grid of dt / (2 substeps): eta_bar (x, y, psi), nu_bar (u, v, r). */\n"
         f'#include "usvx_config.h"\nconst double usvx_reference[UC_N_NODES][6] = {{\n{rows}\n}};\n')

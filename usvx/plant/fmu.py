@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..control.law import cancellation
 from ..control.linearization import A_matrix, K_matrix
 from ..control.velocity_loop import VelocityLoopDesign
 from ..errors import FieldError
@@ -193,7 +194,8 @@ class FmuPlant:
         nu_mid = nu_bar[:, held]
         comp = None
         if d_hat is not None:  # R(psi_bar)^T d_hat at the feedforward's nodes
-            comp = np.einsum("nji,j->in", rotation(eta_bar[2, held]), np.asarray(d_hat, float))
+            d = np.asarray(d_hat, float)
+            comp = np.array([cancellation(B, d) for B in rotation(eta_bar[2, held])]).T
         request = IntervalRequest(self.input_refs, self.output_refs, self.extra_refs, eta=self._eta,
                                   eta_bar=eta_bar[:, even], nu_mid=nu_mid, K=K, e_bar=ebar, omega_bar=wbar,
                                   on=float(ancillary), A_mid=A_mid, B_mid=B_mid, h=h, comp=comp)
