@@ -198,11 +198,11 @@ DP_SHIP_FMUS = ("OSOM", "ThMPC", "NLPobserver")  # what the DP-ship tests load f
 
 def dp_ship_folder() -> pathlib.Path:
     """The OSP DP-ship FMUs ($USVX_DP_SHIP; third-party, never in the repository). Unset: skip with one
-    line (a bare clone). Set but without the FMUs: fail, naming what is missing (a wrong path must not
-    pass as a skip)."""
+    line on a bare clone, fail under CI (whose .ci/run provides them). Set but without the FMUs: fail,
+    naming what is missing (a wrong path must not pass as a skip)."""
     env = os.environ.get("USVX_DP_SHIP", "").strip()
     if not env:
-        pytest.skip("USVX_DP_SHIP is not set: export USVX_DP_SHIP=/path/to/osp-dp-ship (the OSP DP-ship FMUs)")
+        unavailable("USVX_DP_SHIP is not set: export USVX_DP_SHIP=/path/to/osp-dp-ship (the OSP DP-ship FMUs)")
     folder = pathlib.Path(env)
     missing = [f"{n}.fmu" for n in DP_SHIP_FMUS if not (folder / f"{n}.fmu").is_file()]
     if missing:
