@@ -1,6 +1,9 @@
-"""Stage 1: second-order command filter (docs/method.md section 2, paper eq. 2-3), the reference.
+"""Stage 1: the command filter (docs/method.md section 2, paper eq. 2-3), the reference.
 
-Each channel obeys eta_bar_ddot = wn^2 (eta_com - eta_bar) - 2 zeta wn eta_bar_dot.
+Each channel obeys eta_bar_ddot = wn^2 (eta_com - eta_bar) - 2 zeta wn eta_bar_dot (order 2, the paper's),
+or, for a prediction model that needs a smoother reference (the ship dynamics, section 10), order 3:
+the same poles and one more at -wn, (s + wn)(s^2 + 2 zeta wn s + wn^2) eta_bar = wn^3 eta_com, whose
+acceleration is continuous and whose jerk is bounded for a step command.
 The filter is linear and time-invariant, so it is solved exactly on the grid
 (matrix exponential, the command linearly interpolated between grid points:
 exact for constant and ramp commands; scipy.signal.lsim's algorithm, without its 0.6 s import). nu_bar = R(psi_bar)^T eta_bar_dot.
@@ -22,6 +25,8 @@ class Reference:
     eta_bar: np.ndarray  # filtered pose, earth frame
     eta_bar_dot: np.ndarray  # its rate, earth frame [m/s, m/s, rad/s]
     nu_bar: np.ndarray  # nominal body velocity [u, v, r]
+    eta_bar_ddot: np.ndarray | None = None  # acceleration, earth frame [m/s^2, m/s^2, rad/s^2]
+    eta_bar_dddot: np.ndarray | None = None  # jerk (order 3 only; order 2 has none for a step) [m/s^3, ...]
 
 
 def _lsim(A: np.ndarray, B: np.ndarray, U: np.ndarray, dt: float, x0: np.ndarray) -> np.ndarray:
@@ -63,19 +68,39 @@ def _lsim(A: np.ndarray, B: np.ndarray, U: np.ndarray, dt: float, x0: np.ndarray
 CHUNK = 1 << 15  # rows per chunk of the scan
 
 
-def filter_command(t: np.ndarray, eta_com: np.ndarray, zeta: float, wn: float, eta0: np.ndarray) -> Reference:
-    """Filter eta_com(t) from eta_bar(0) = eta0, eta_bar_dot(0) = 0 (t uniform)."""
-    a = np.array([[0.0, 1.0], [-wn**2, -2 * zeta * wn]])
-    b = np.array([[0.0], [wn**2]])
+def filter_coefficients(zeta: float, wn: float, order: int = 2) -> np.ndarray:
+    """[a_0, ..., a_{n-1}] of the filter's characteristic polynomial s^n + a_{n-1} s^{n-1} + ... + a_0
+    (a_0 = wn^n: unit gain). Order 2: s^2 + 2 zeta wn s + wn^2; order 3: that times (s + wn)."""
+    poly = np.array([1.0, 2 * zeta * wn, wn**2])
+    if order == 3:
+        poly = np.convolve(poly, [1.0, wn])
+    elif order != 2:
+        raise ValueError(f"filter order {order} (allowed: 2, 3)")
+    return poly[:0:-1].copy()
+
+
+def filter_command(t: np.ndarray, eta_com: np.ndarray, zeta: float, wn: float, eta0: np.ndarray,
+                   order: int = 2) -> Reference:
+    """Filter eta_com(t) from eta_bar(0) = eta0 with every derivative 0 at t = 0 (t uniform)."""
+    a_coef = filter_coefficients(zeta, wn, order)
+    a = np.zeros((order, order))
+    a[:-1, 1:] = np.eye(order - 1)
+    a[-1] = -a_coef
+    b = np.zeros((order, 1))
+    b[-1, 0] = a_coef[0]
     A = np.kron(np.eye(3), a)
     B = np.kron(np.eye(3), b)
-    x0 = np.zeros(6)
-    x0[0::2] = eta0
+    x0 = np.zeros(3 * order)
+    x0[0::order] = eta0
     t = np.asarray(t, float)
     dt = t[1] - t[0] if len(t) > 1 else 0.0
     if len(t) > 1 and not np.allclose(np.diff(t), dt):
         raise ValueError("Time steps are not equally spaced.")
-    states = _lsim(A, B, np.atleast_2d(np.asarray(eta_com, float)), dt, x0)
-    eta_bar, eta_bar_dot = states[:, 0::2], states[:, 1::2]
+    com = np.atleast_2d(np.asarray(eta_com, float))
+    states = _lsim(A, B, com, dt, x0)
+    derivs = [states[:, j::order] for j in range(order)]  # eta_bar and its derivatives up to order - 1
+    last = a_coef[0] * com - sum(a_coef[j] * derivs[j] for j in range(order))  # the highest derivative
+    derivs.append(last)
+    eta_bar, eta_bar_dot, eta_bar_ddot = derivs[0], derivs[1], derivs[2]
     nu_bar = np.einsum("nji,nj->ni", rotation(eta_bar[:, 2]), eta_bar_dot)
-    return Reference(t, eta_com, eta_bar, eta_bar_dot, nu_bar)
+    return Reference(t, eta_com, eta_bar, eta_bar_dot, nu_bar, eta_bar_ddot, derivs[3] if order == 3 else None)
