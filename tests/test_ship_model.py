@@ -9,7 +9,7 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
 from usvx.control.reference import filter_command
-from usvx.control.ship import discretize_sym, input_matrix, jacobian_sym, lqr_at_rest, ship_reference
+from usvx.control.ship import discretize, input_matrix, jacobian_sym, jacobians, lqr_at_rest, ship_reference
 from usvx.control.ship_mpc import BiasObserver, ShipController, ShipMpc, ShipMpcProblem
 from usvx.model.dynamics import ModelError, ShipModel
 
@@ -79,13 +79,13 @@ def test_the_jacobian_is_the_first_order_term_of_the_model(psi, nu, direction):
 def test_one_interval_matches_the_matrix_exponential_at_constant_velocity_and_the_ode_when_turning():
     dt = 0.5
     nu = np.array([0.4, 0.1, 0.0])  # constant heading and velocity: A constant, Phi = expm
-    Ad, Bd = (np.asarray(v) for v in discretize_sym(MODEL, [(0.7, nu)] * 3, dt))
     A = np.asarray(jacobian_sym(MODEL, 0.7, nu))
+    Ad, Bd = (v[0] for v in discretize(np.stack([A] * 3), input_matrix(MODEL), dt))
     E = expm(np.block([[A, input_matrix(MODEL)], [np.zeros((3, 12))]]) * dt)
     assert np.max(np.abs(Ad - E[:9, :9])) < 3e-5 and np.max(np.abs(Bd - E[:9, 9:])) < 3e-5  # RK4_STEPS: 1.4e-5
     # turning: psi_bar = 0.3 t, nu_bar = (0.4, 0, 0.3); the transition matrix by scipy's solver
     psis, nus = [0.0, 0.3 * dt / 2, 0.3 * dt], np.array([0.4, 0.0, 0.3])
-    Ad, Bd = (np.asarray(v) for v in discretize_sym(MODEL, [(p, nus) for p in psis], dt))
+    Ad, Bd = (v[0] for v in discretize(jacobians(MODEL, psis, np.tile(nus, (3, 1))), input_matrix(MODEL), dt))
     Bc = input_matrix(MODEL)
 
     def rhs(t, X):

@@ -37,6 +37,12 @@ def K_matrix(Lambda: np.ndarray, psi_bar, u_bar, v_bar) -> np.ndarray:
     return np.swapaxes(R, -1, -2) @ (np.diag(Lambda) - A_matrix(psi_bar, u_bar, v_bar))
 
 
+def lumped_w(e, e_next, h: float, A_mid, B_mid, omega):
+    """The lumped disturbance over one step of h s from the measured error (docs/method.md section 6.3):
+    w = (e_next - e) / h - A_mid (e + e_next) / 2 - B_mid omega, at the step's midpoint (earth frame)."""
+    return (e_next - e) / h - A_mid @ (0.5 * (e + e_next)) - B_mid @ omega
+
+
 def A_sym(psi, u, v):
     A = ca.SX.zeros(3, 3)
     A[0, 2] = -u * ca.sin(psi) - v * ca.cos(psi)

@@ -17,7 +17,8 @@ A(t) depending on psi_bar(t) and nu_bar(t) only. Over one sampling interval with
 (Ad, Bd) come from RK4 on the transition matrix, A(t) interpolated through the interval's three nodes
 (start, middle, end). The ancillary gain K(t) = K0 blockdiag(R(psi_bar)^T, I, I): K0 is the discrete LQR gain of the
 model at rest (nu_bar = 0) in the reference's body frame, where the model is time-invariant.
-Derivatives are CasADi's (jtimes, jacobian) of the one model: no formula is written twice.
+Derivatives are CasADi's (jtimes, jacobian) of the one model: no formula is written twice. The
+intervals of a horizon are discretized at once (numpy, batched).
 """
 from __future__ import annotations
 
@@ -78,12 +79,37 @@ def ship_reference(model: ShipModel, ref: Reference) -> ShipReference:
     return ShipReference(ref.eta_bar, nu, nu_dot, tau, tau_c)
 
 
+def jacobian_function(model: ShipModel) -> ca.Function:
+    """(psi, nu) -> A = df/dx (9x9) at x_bar = (any position, heading psi, velocity nu, any force)."""
+    x, u = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
+    J = ca.Function("ship_J", [x, u], [ca.jacobian(model.f(x, u), x)])
+    psi, nu = ca.SX.sym("psi"), ca.SX.sym("nu", 3)
+    return ca.Function("ship_A", [psi, nu], [J(ca.vertcat(0, 0, psi, nu, ca.DM.zeros(3)), ca.DM.zeros(3))])
+
+
 def jacobian_sym(model: ShipModel, psi, nu):
-    """A(t) = df/dx at x_bar = (eta with heading psi, nu, any tau): a 9x9 CasADi expression."""
-    x = ca.SX.sym("x", NX)
-    u = ca.SX.sym("u", NU)
-    J = ca.Function("ship_A", [x, u], [ca.jacobian(model.f(x, u), x)])
-    return J(ca.vertcat(0, 0, psi, nu, ca.DM.zeros(3)), ca.DM.zeros(3))
+    """A(t) at (psi_bar, nu_bar): a 9x9 CasADi expression (or DM for numbers)."""
+    return jacobian_function(model)(psi, nu)
+
+
+def jacobians(model: ShipModel, psi: np.ndarray, nu: np.ndarray) -> np.ndarray:
+    """A(t) at n reference nodes: psi (n,), nu (n, 3) -> (n, 9, 9)."""
+    psi = np.atleast_1d(np.asarray(psi, float))
+    f = _jacobian_map(model, len(psi))
+    out = np.asarray(f(psi[None, :], np.asarray(nu, float).reshape(-1, 3).T))
+    return out.reshape(NX, len(psi), NX).transpose(1, 0, 2)
+
+
+_MAPS: dict = {}
+
+
+def _jacobian_map(model: ShipModel, n: int) -> ca.Function:
+    key = (model.key(), n)
+    if key not in _MAPS:
+        if len(_MAPS) > 64:
+            _MAPS.pop(next(iter(_MAPS)))
+        _MAPS[key] = jacobian_function(model).map(n)
+    return _MAPS[key]
 
 
 def input_matrix(model: ShipModel) -> np.ndarray:
@@ -96,16 +122,19 @@ def input_matrix(model: ShipModel) -> np.ndarray:
 RK4_STEPS = 4  # RK4 steps per interval: 1.4e-5 relative to expm at dt / T = 1 (one step: 7e-3; eight: 8e-7)
 
 
-def discretize_sym(model: ShipModel, nodes, dt, steps: int = RK4_STEPS):
-    """(Ad, Bd) of one interval, u~ held: RK4 on d/dt [Phi, Gamma] = A(t) [Phi, Gamma] + [0, B] in `steps`
-    steps, A(t) the quadratic through the nodes (psi_bar, nu_bar) at the interval's start, middle and end."""
-    A0, Am, A1 = (jacobian_sym(model, psi, nu) for psi, nu in nodes)
+def discretize(A_nodes: np.ndarray, B: np.ndarray, dt: float, steps: int = RK4_STEPS) -> tuple[np.ndarray, np.ndarray]:
+    """(Ad, Bd) of n intervals at once, u~ held over each: RK4 in `steps` steps on
+    d/dt [Phi, Gamma] = A(t) [Phi, Gamma] + [0, B], A(t) the quadratic through each interval's nodes at its
+    start, middle and end. A_nodes: (2n + 1, 9, 9), consecutive intervals sharing their end nodes.
+    Returns Ad (n, 9, 9), Bd (n, 9, 3)."""
+    A0, Am, A1 = A_nodes[0:-1:2], A_nodes[1::2], A_nodes[2::2]
+    n = len(Am)
 
-    def A(s):  # s in [0, 1] over the interval: Lagrange on the nodes 0, 1/2, 1
-        return A0 * (2 * s - 1) * (s - 1) + Am * 4 * s * (1 - s) + A1 * s * (2 * s - 1)
+    def A(s):  # s in [0, 1] over each interval: Lagrange on the nodes 0, 1/2, 1
+        return A0 * ((2 * s - 1) * (s - 1)) + Am * (4 * s * (1 - s)) + A1 * (s * (2 * s - 1))
 
-    Bh = ca.horzcat(ca.DM.zeros(NX, NX), ca.DM(input_matrix(model)))
-    X = ca.horzcat(ca.DM.eye(NX), ca.DM.zeros(NX, NU))
+    Bh = np.concatenate([np.zeros((NX, NX)), B], axis=1)
+    X = np.broadcast_to(np.concatenate([np.eye(NX), np.zeros((NX, NU))], axis=1), (n, NX, NX + NU))
     h = dt / steps
     for i in range(steps):
         s0, s1 = i / steps, (i + 1) / steps
@@ -115,7 +144,7 @@ def discretize_sym(model: ShipModel, nodes, dt, steps: int = RK4_STEPS):
         k3 = Ah @ (X + h / 2 * k2) + Bh
         k4 = Ae @ (X + h * k3) + Bh
         X = X + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return X[:, :NX], X[:, NX:]
+    return X[:, :, :NX], X[:, :, NX:]
 
 
 def _square(W) -> np.ndarray:

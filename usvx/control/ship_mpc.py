@@ -6,10 +6,13 @@ Variables z = [x~_0, u~_0, x~_1, ..., u~_{N-1}, x~_N] (deviation state 9, input 
          |x~(t_k) - x~_0| <= h                                  (the measured deviation in the box tube)
          |e_k| <= E - h_e                                       (error limits)
          velocity_min + h_nu <= nu_bar + nu~_k <= velocity_max - h_nu
-         |tau_bar + tau~_k| <= force_max - h_tau                (what the actuators deliver)
+         |tau_bar + tau~_k| <= force_max - h_tau - b_max        (what the actuators deliver)
          |tau_c_bar + u~_k| <= force_max - |K| h - b_max        (what they are told)
-         |tau_c_bar - tau_bar + u~_k - tau~_k| <= T force_rate_max - |K - E_tau| h - b_max   (the rate, T tau_dot)
-with the input rows' reference terms taken at the interval's three nodes (the tightest). The box h is
+         |tau_c_bar - tau_bar + u~_k - tau~_k| <= T force_rate_max - |K - E_tau| h   (the rate, T tau_dot)
+with the input rows' reference terms taken at the interval's three nodes (the tightest). With a bias
+estimate b_hat the force in the deviation is the net one, tau~ = tau + b_hat - tau_bar and
+u~ = tau_c + b_hat - tau_c_bar (the model has no b; b_hat cancels in the rate row), and |b_hat| <= b_max
+is reserved in the two force rows. The box h is
 the tube: given, or calibrated on the plant (an empirical bound, section 10.6). P(psi) = F' P0 F with P0
 the LQR cost at rest (section 10.4). No linear cost term and homogeneous dynamics: z = 0 is the
 solution whenever it is feasible, and then no solver runs.
@@ -31,7 +34,13 @@ import numpy as np
 from ..model.dynamics import ShipModel
 from . import qp as qp_factory
 from .mpc import EMPTY_TOL, VIOLATION_TOL
-from .ship import NU, NX, REF_ROWS, ShipReference, discretize_sym, gain, lqr_at_rest
+from ..model.vessel import rotation
+from .ship import NU, NX, ShipReference, discretize, gain, input_matrix, jacobians, lqr_at_rest
+
+
+REGULARIZATION = 1e-4  # added to the scaled Hessian's diagonal: DAQP needs it positive definite (1e-8 and 0: it
+# reports the DP ship's QPs infeasible; 1e-4 moves their cost by 4e-7 relative), and a state with
+# no weight (dynamics.Q's zeros) would leave it semidefinite; relative to the scaled weights (order 1 and above)
 
 
 @dataclass(frozen=True)
@@ -78,124 +87,129 @@ class ShipPlan:
     solver_called: bool = True
 
 
-def _tau_selector() -> np.ndarray:
-    E = np.zeros((NU, NX))
-    E[:, 6:9] = np.eye(NU)
-    return E
-
-
 class ShipMpc:
     """construct: ShipMpc(problem, solver); execute: solve(x~, window) per sample.
 
-    window: REF_ROWS x (2N+1), the reference (ShipReference.window) at t_k + j dt/2."""
+    window: REF_ROWS x (2N+1), the reference (ShipReference.window) at t_k + j dt/2.
+
+    The QP is solved condensed: the dynamics rows eliminate x~_1..N, leaving v = [x~_0, u~_0, ..., u~_{N-1}]
+    (9 + 3N variables, each scaled by its range: errors by error_max, velocities by the velocity limits,
+    forces by force_max) under bounds on v and general rows for the states' bounds and the rate. Each
+    sample: A(t) at the 2N+1 nodes (one mapped CasADi call), (Ad, Bd) of the N intervals (batched RK4),
+    the prediction matrix S (x~ = S v), H = S' Q S + R, then the QP plugin (dense).
+    """
 
     def __init__(self, problem: ShipMpcProblem, solver: str = "daqp"):
-        self.problem = problem
+        self.problem = pb = problem
+        m, N = pb.model, pb.horizon
         self.K0, self.P0 = problem.lqr()
-        self.solver = qp_factory.resolve(solver, problem.horizon)
-        self._data = self._graph()
-        H, A = self._data.sparsity_out(0), self._data.sparsity_out(1)
-        self._qp = qp_factory.make(self.solver, H, A, problem.horizon, NX, NU)
-        N = problem.horizon
-        self.ix = np.array([[k * (NX + NU) + i for i in range(NX)] for k in range(N + 1)])
-        self.iu = np.array([[k * (NX + NU) + NX + i for i in range(NU)] for k in range(N)])
-
-    def _graph(self) -> ca.Function:
-        pb, m = self.problem, self.problem.model
-        N, dt = pb.horizon, pb.dt
-        nv = NX * (N + 1) + NU * N
-        x0 = ca.SX.sym("x", NX)
-        ref = ca.SX.sym("ref", REF_ROWS, 2 * N + 1)
-        h = ca.DM(pb.tube)
-        Fmax, T, rate, bmax = ca.DM(m.force_max), ca.DM(m.T), ca.DM(m.force_rate_max), ca.DM(pb.bias_max)
-        E_tau = ca.DM(_tau_selector())
-        A = ca.SX(NX * N + NU * N, nv)
-        lbx, ubx, lba, uba = [], [], [], []
-        state_lo_hi = []
-        for j in range(0, 2 * N + 1, 2):  # the state bounds at the samples
-            nu_bar, tau_bar = ref[1:4, j], ref[4:7, j]
-            lo = ca.vertcat(-pb.error_max + h[0:3], pb.velocity_min - nu_bar + h[3:6], -Fmax - tau_bar + h[6:9])
-            hi = ca.vertcat(pb.error_max - h[0:3], pb.velocity_max - nu_bar - h[3:6], Fmax - tau_bar - h[6:9])
-            state_lo_hi.append((lo, hi))
-        for k in range(N):
-            nodes = [(ref[0, j], ref[1:4, j]) for j in (2 * k, 2 * k + 1, 2 * k + 2)]
-            Ad, Bd = discretize_sym(m, nodes, dt)
-            r, c = k * NX, k * (NX + NU)
-            A[r:r + NX, c:c + NX] = Ad
-            A[r:r + NX, c + NX:c + NX + NU] = Bd
-            A[r:r + NX, c + NX + NU:c + 2 * NX + NU] = -ca.SX.eye(NX)
-            lo, hi = state_lo_hi[k]
-            if k == 0:
-                lo, hi = ca.fmax(lo, x0 - h), ca.fmin(hi, x0 + h)
-            lbx.append(lo), ubx.append(hi)
-            ulo, uhi = -1e20 * ca.DM.ones(NU), 1e20 * ca.DM.ones(NU)
-            glo, ghi = -1e20 * ca.DM.ones(NU), 1e20 * ca.DM.ones(NU)
-            for j in (2 * k, 2 * k + 1, 2 * k + 2):
-                K = self._gain_sym(ref[0, j])
-                s_u = ca.fabs(K) @ h + bmax
-                s_g = ca.fabs(K - E_tau) @ h + bmax
-                tau_bar, tau_c_bar = ref[4:7, j], ref[7:10, j]
-                ulo, uhi = ca.fmax(ulo, -Fmax - tau_c_bar + s_u), ca.fmin(uhi, Fmax - tau_c_bar - s_u)
-                glo = ca.fmax(glo, -T * rate - (tau_c_bar - tau_bar) + s_g)
-                ghi = ca.fmin(ghi, T * rate - (tau_c_bar - tau_bar) - s_g)
-            lbx.append(ulo), ubx.append(uhi)
-            g = NX * N + k * NU  # rate row: u~_k - tau~_k
-            A[g:g + NU, c + NX:c + NX + NU] = ca.SX.eye(NU)
-            A[g:g + NU, c + 6:c + 9] = -ca.SX.eye(NU)
-            lba.append(glo), uba.append(ghi)
-        lo, hi = state_lo_hi[N]
-        lbx.append(lo), ubx.append(hi)
-        lb, ub = ca.vertcat(*lbx), ca.vertcat(*ubx)
-        la = ca.vertcat(ca.DM.zeros(NX * N), *lba)
-        ua = ca.vertcat(ca.DM.zeros(NX * N), *uba)
-        empty = ca.mmax(ca.vertcat(lb - ub, la - ua))
-        H = ca.SX(nv, nv)
-        for k in range(N):
-            c = k * (NX + NU)
-            H[c:c + NX, c:c + NX] = 2 * dt * ca.diag(pb.Q)
-            H[c + NX:c + NX + NU, c + NX:c + NX + NU] = 2 * dt * ca.diag(pb.R)
-        F = self._frame_sym(ref[0, 2 * N])
-        c = N * (NX + NU)
-        H[c:c + NX, c:c + NX] = 2 * F.T @ ca.DM(self.P0) @ F
-        zero = ca.logic_and(ca.logic_and(ca.mmax(lb) <= 0, ca.mmin(ub) >= 0),
-                            ca.logic_and(ca.mmax(la) <= 0, ca.mmin(ua) >= 0))
-        return ca.Function("ship_mpc_data", [x0, ref], [H, A, lb, ca.fmax(lb, ub), la, ca.fmax(la, ua), empty, zero],
-                           ["x", "ref"], ["H", "A", "lbx", "ubx", "lba", "uba", "empty", "zero"])
-
-    @staticmethod
-    def _frame_sym(psi):
-        c, s = ca.cos(psi), ca.sin(psi)
-        F = ca.SX.eye(NX)
-        F[0, 0], F[0, 1], F[1, 0], F[1, 1] = c, s, -s, c
-        return F
-
-    def _gain_sym(self, psi):
-        return ca.DM(self.K0) @ self._frame_sym(psi)
+        self.solver = qp_factory.resolve(solver, N)
+        self.nv = NX + NU * N
+        xs = np.concatenate([pb.error_max, np.maximum(np.abs(pb.velocity_min), np.abs(pb.velocity_max)), m.force_max])
+        self._xs, self._d = xs, np.concatenate([xs, np.tile(m.force_max, N)])  # state scales, variable scales
+        self._B = input_matrix(m)
+        self._E = np.zeros((NU, NX))
+        self._E[:, 6:9] = np.eye(NU)
+        rows = NX * N + NU * N
+        self._qp = qp_factory.make(self.solver, ca.Sparsity.dense(self.nv, self.nv), ca.Sparsity.dense(rows, self.nv),
+                                   N, NX, NU)
 
     def gain(self, psi) -> np.ndarray:
         """K(t) at the reference heading(s) psi: (..., 3, 9)."""
         return gain(self.K0, psi)
 
+    def prediction(self, window: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(Ad (N, 9, 9), Bd (N, 9, 3), S ((N+1) 9, 9 + 3N)): x~_k = S_k v over the window."""
+        N = self.problem.horizon
+        Ad, Bd = discretize(jacobians(self.problem.model, window[0], window[1:4].T), self._B, self.problem.dt)
+        S = np.zeros(((N + 1) * NX, self.nv))
+        S[:NX, :NX] = np.eye(NX)
+        for k in range(N):
+            S[(k + 1) * NX:(k + 2) * NX] = Ad[k] @ S[k * NX:(k + 1) * NX]
+            S[(k + 1) * NX:(k + 2) * NX, NX + NU * k:NX + NU * (k + 1)] += Bd[k]
+        return Ad, Bd, S
+
+    def bounds(self, x: np.ndarray, window: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(lo_x, hi_x) ((N+1), 9) on the states (x~_0's already within the tube around x), (lo_u, hi_u) (N, 3),
+        (lo_g, hi_g) (N, 3) on the rate rows u~_k - tau~_k, from the window (section 10.5)."""
+        pb, m, N = self.problem, self.problem.model, self.problem.horizon
+        h, bmax, Fmax = pb.tube, pb.bias_max, m.force_max
+        nodes = window[:, 0::2]  # the samples
+        nu_bar, tau_bar = nodes[1:4].T, nodes[4:7].T
+        lo_x = np.concatenate([np.broadcast_to(-pb.error_max + h[0:3], (N + 1, 3)), pb.velocity_min - nu_bar + h[3:6],
+                               -Fmax - tau_bar + h[6:9] + bmax], axis=1)
+        hi_x = np.concatenate([np.broadcast_to(pb.error_max - h[0:3], (N + 1, 3)), pb.velocity_max - nu_bar - h[3:6],
+                               Fmax - tau_bar - h[6:9] - bmax], axis=1)
+        lo_x[0], hi_x[0] = np.maximum(lo_x[0], x - h), np.minimum(hi_x[0], x + h)
+        K = self.gain(window[0])  # (2N+1, 3, 9)
+        s_u = np.abs(K) @ h + bmax
+        s_g = np.abs(K - self._E) @ h  # b_hat shifts tau_c and tau alike: not the rate
+        tau_bar_all, tau_c_all = window[4:7].T, window[7:10].T
+        lo_u_n, hi_u_n = -Fmax - tau_c_all + s_u, Fmax - tau_c_all - s_u
+        slack = tau_c_all - tau_bar_all  # T tau_bar_dot
+        lo_g_n, hi_g_n = -m.T * m.force_rate_max - slack + s_g, m.T * m.force_rate_max - slack - s_g
+
+        def tightest(lo, hi):  # over each interval's three nodes
+            three = np.stack([lo[0:-1:2], lo[1::2], lo[2::2]]), np.stack([hi[0:-1:2], hi[1::2], hi[2::2]])
+            return three[0].max(axis=0), three[1].min(axis=0)
+
+        return (lo_x, hi_x) + tightest(lo_u_n, hi_u_n) + tightest(lo_g_n, hi_g_n)
+
+    def empty_rows(self, x: np.ndarray, window: np.ndarray) -> list[str]:
+        """Why the QP at x is infeasible as posed: each bound pair it crosses, in words (empty: none crossed)."""
+        names = ("e_x", "e_y", "e_psi", "u", "v", "r", "tau_X", "tau_Y", "tau_N")
+        lo_x, hi_x, lo_u, hi_u, lo_g, hi_g = self.bounds(np.asarray(x, float), window)
+        found = []
+        for what, lo, hi, labels in (("state", lo_x, hi_x, names), ("command", lo_u, hi_u, ("X", "Y", "N")),
+                                     ("force rate", lo_g, hi_g, ("X", "Y", "N"))):
+            k, j = np.unravel_index(int(np.argmax(lo - hi)), lo.shape)
+            if lo[k, j] - hi[k, j] > EMPTY_TOL:
+                found.append(f"the {what} bound on {labels[j]} at step {k} is empty (by {lo[k, j] - hi[k, j]:.4g})")
+        return found
+
     def solve(self, x: np.ndarray, window: np.ndarray) -> ShipPlan:
         """One sample: x the measured deviation x~(t_k) (9), window REF_ROWS x (2N+1)."""
         t0 = time.perf_counter()
-        N = self.problem.horizon
-        H, A, lb, ub, la, ua, empty, zero = self._data(x, window)
-        if float(empty) > EMPTY_TOL:
-            return ShipPlan(np.full((N + 1, NX), np.nan), np.full((N, NU), np.nan), np.nan, "infeasible",
-                            (time.perf_counter() - t0) * 1e6, False)
-        if bool(zero):
+        pb, N = self.problem, self.problem.horizon
+        lo_x, hi_x, lo_u, hi_u, lo_g, hi_g = self.bounds(np.asarray(x, float), window)
+        lbv = np.concatenate([lo_x[0], lo_u.ravel()])
+        ubv = np.concatenate([hi_x[0], hi_u.ravel()])
+        lba = np.concatenate([lo_x[1:].ravel(), lo_g.ravel()])
+        uba = np.concatenate([hi_x[1:].ravel(), hi_g.ravel()])
+        empty = max(np.max(lbv - ubv), np.max(lba - uba))
+
+        def failed(status, called=True):
+            return ShipPlan(np.full((N + 1, NX), np.nan), np.full((N, NU), np.nan), np.nan, status,
+                            (time.perf_counter() - t0) * 1e6, called)
+
+        if empty > EMPTY_TOL:
+            return failed("infeasible", False)
+        if np.all(lbv <= 0) and np.all(ubv >= 0) and np.all(lba <= 0) and np.all(uba >= 0):
             return ShipPlan(np.zeros((N + 1, NX)), np.zeros((N, NU)), 0.0, "ok", (time.perf_counter() - t0) * 1e6, False)
-        sol = self._qp(h=H, a=A, lbx=lb, ubx=ub, lba=la, uba=ua)
-        z = np.asarray(sol["x"]).ravel()
-        Az = np.asarray(A @ sol["x"]).ravel()
-        lb, ub, la, ua = (np.asarray(v).ravel() for v in (lb, ub, la, ua))
-        viol = max(np.max(lb - z), np.max(z - ub), np.max(la - Az), np.max(Az - ua))
-        dt_us = (time.perf_counter() - t0) * 1e6
-        scale = max(1.0, float(np.max(self.problem.model.force_max)))  # bounds in N: a relative tolerance
-        if not (np.all(np.isfinite(z)) and viol <= VIOLATION_TOL * scale):
-            return ShipPlan(np.full((N + 1, NX), np.nan), np.full((N, NU), np.nan), np.nan, "failed", dt_us)
-        return ShipPlan(z[self.ix], z[self.iu], 0.5 * float(sol["cost"]), "ok", dt_us)
+        _, _, S = self.prediction(window)
+        G = np.concatenate([S[NX:], np.zeros((NU * N, self.nv))])  # state rows k >= 1, then the rate rows
+        for k in range(N):
+            G[NX * N + NU * k:NX * N + NU * (k + 1)] = -self._E @ S[k * NX:(k + 1) * NX]
+            G[NX * N + NU * k:NX * N + NU * (k + 1), NX + NU * k:NX + NU * (k + 1)] += np.eye(NU)
+        Qs = np.concatenate([np.tile(pb.dt * pb.Q, N), np.zeros(NX)])
+        F = np.eye(NX)
+        F[0:3, 0:3] = rotation(window[0, -1]).T
+        H = 2 * (S.T * Qs) @ S + 2 * S[N * NX:].T @ (F.T @ self.P0 @ F) @ S[N * NX:]
+        H[NX:, NX:] += 2 * np.diag(np.tile(pb.dt * pb.R, N))
+        # scaled: v = d v_s, rows divided by their scales, a small regularization (REGULARIZATION)
+        d = self._d
+        r = np.concatenate([np.tile(self._xs, N), np.tile(pb.model.force_max, N)])
+        Hs = (H * d).T * d + REGULARIZATION * np.eye(self.nv)
+        Gs = (G * d) / r[:, None]
+        sol = self._qp(h=Hs, a=Gs, lbx=lbv / d, ubx=ubv / d, lba=lba / r, uba=uba / r)
+        vs = np.asarray(sol["x"]).ravel()
+        Gv = Gs @ vs
+        viol = max(np.max(lbv / d - vs), np.max(vs - ubv / d), np.max(lba / r - Gv), np.max(Gv - uba / r))
+        if not (np.all(np.isfinite(vs)) and viol <= VIOLATION_TOL):
+            return failed("failed")
+        v = vs * d
+        X = (S @ v).reshape(N + 1, NX)
+        return ShipPlan(X, v[NX:].reshape(N, NU), float(sol["cost"]), "ok", (time.perf_counter() - t0) * 1e6)
 
 
 @dataclass
@@ -216,10 +230,29 @@ class ShipController:
     _nominal: np.ndarray | None = None  # x~_nom at the interval's points (S+1, 9)
     _u0: np.ndarray | None = None
 
+    last_deviation: np.ndarray | None = None  # x~ - x~_nom at the last communication point
+    first_command: np.ndarray | None = None  # tau_c at the interval's first point
+    first_b_hat: np.ndarray | None = None  # b_hat there (with an observer)
+
+    @property
+    def nominal_start(self) -> np.ndarray:
+        """x~_nom at the interval's start (the plan's x~_0, or the carried nominal state on a fallback)."""
+        return self._nominal[0]
+
+    @property
+    def nominal_end(self) -> np.ndarray:
+        return self._nominal[-1]
+
     def deviation(self, k: int, i: int, eta, nu) -> np.ndarray:
         """x~ at point i of interval k from the measured pose and body velocity and the actuator model."""
         g = (k * self.substeps + i) * 2
-        return np.concatenate([eta, nu, self.tau_hat]) - self.reference.state(g)
+        net = self.tau_hat if self.observer is None else self.tau_hat + self._b_hat()
+        return np.concatenate([eta, nu, net]) - self.reference.state(g)
+
+    def _b_hat(self) -> np.ndarray:
+        """The bias the law cancels: the observer's estimate clipped to b_max."""
+        b = self.mpc.problem.bias_max
+        return np.clip(self.observer.b_hat, -b, b)
 
     def decide(self, k: int, eta, nu) -> ShipPlan:
         pb = self.mpc.problem
@@ -241,15 +274,14 @@ class ShipController:
         return plan
 
     def _propagate(self, k: int, x0, u0) -> np.ndarray:
-        """x~_nom at the S+1 points of interval k (the linear model, one RK4 step per substep)."""
-        S, h = self.substeps, self.mpc.problem.dt / self.substeps
+        """x~_nom at the S+1 points of interval k (the linear model on each substep, usvx.control.ship.discretize)."""
+        S, pb = self.substeps, self.mpc.problem
+        win = self.reference.window(2 * S * k, 2 * S + 1, 1)
+        Ad, Bd = discretize(jacobians(pb.model, win[0], win[1:4].T), input_matrix(pb.model), pb.dt / S)
         out = np.empty((S + 1, NX))
         out[0] = x0
-        f = _substep_function(self.mpc.problem.model)
         for i in range(S):
-            g = (k * S + i) * 2
-            win = self.reference.window(g, 3, 1)
-            out[i + 1] = np.asarray(f(out[i], u0, win[0], win[1:4], h)).ravel()
+            out[i + 1] = Ad[i] @ out[i] + Bd[i] @ u0
         return out
 
     def command(self, k: int, i: int, eta, nu, h: float) -> np.ndarray:
@@ -258,29 +290,20 @@ class ShipController:
         x = self.deviation(k, i, eta, nu)
         K = self.mpc.gain(self.reference.eta_bar[g, 2])
         m = self.mpc.problem.model
-        tau_c = self.reference.tau_c_bar[g] + self._u0 + K @ (x - self._nominal[i])
+        self.last_deviation = x - self._nominal[i]
+        tau_c = self.reference.tau_c_bar[g] + self._u0 + K @ self.last_deviation
         if self.observer is not None:
+            tau_c = tau_c - self._b_hat()
             self.observer.update(nu, self.tau_hat, h)
-            tau_c = tau_c - np.clip(self.observer.b_hat, -self.mpc.problem.bias_max, self.mpc.problem.bias_max)
         tau_c = np.clip(tau_c, -m.force_max, m.force_max)
+        if i == 0:
+            self.first_command = tau_c
+            self.first_b_hat = None if self.observer is None else self.observer.b_hat.copy()
         tau_next = m.actuator_step(self.tau_hat, tau_c, h)
         if self.observer is not None:
             self.observer.predict(0.5 * (self.tau_hat + tau_next), h)
         self.tau_hat = tau_next
         return tau_c
-
-
-_SUBSTEP: dict = {}
-
-
-def _substep_function(model: ShipModel) -> ca.Function:
-    """(x~, u~, psi nodes (3), nu nodes (3x3), h) -> x~ after h: discretize_sym on one substep."""
-    key = tuple(np.concatenate([model.M.ravel(), model.D.ravel(), model.T]).tolist())
-    if key not in _SUBSTEP:
-        x, u, psi, nu, hs = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("psi", 3), ca.SX.sym("nu", 3, 3), ca.SX.sym("h")
-        Ad, Bd = discretize_sym(model, [(psi[j], nu[:, j]) for j in range(3)], hs)
-        _SUBSTEP[key] = ca.Function("ship_substep", [x, u, psi, nu, hs], [Ad @ x + Bd @ u])
-    return _SUBSTEP[key]
 
 
 @dataclass

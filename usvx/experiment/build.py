@@ -108,7 +108,7 @@ def build(sc: Scenario, solver: str | None = None, collect: bool = False) -> Exp
         raise FieldError("mpc.dt", f"the run's time grid would have {G:.3g} points, more than the limit "
                          f"{MAX_GRID_POINTS:.0e}: raise mpc.dt, or shorten simulation.duration")
     eta0 = np.asarray(sc.vessel.initial_pose, float)
-    t, ref = _reference(sc, G)
+    t, ref = reference_on_grid(sc, G)
     disturbance = disturbance_model(sc.disturbance)
     d = numeric("disturbance", "the disturbance on the time grid", disturbance.evaluate, t)
     Lambda = np.asarray(sc.gains.Lambda, float)
@@ -182,7 +182,7 @@ _REFERENCES: dict = {}  # (command, filter, start pose, grid) -> (t, Reference),
 _REFERENCES_SIZE = 16
 
 
-def _reference(sc: Scenario, G: int):
+def reference_on_grid(sc: Scenario, G: int):
     """The time grid of G points and the filtered reference, computed once per command, filter, start and
     grid in this process (a sweep over other numbers reuses them)."""
     m, S = sc.mpc, sc.simulation.substeps
@@ -192,9 +192,10 @@ def _reference(sc: Scenario, G: int):
         eta_com = numeric("command", "the command on the time grid", command_model(sc.command).evaluate, t)
         start = np.asarray(sc.vessel.initial_pose, float) if sc.filter.start == "vessel" else eta_com[0]
         ref = numeric("filter.wn", "the command filter (the reference)", reference.filter_command, t, eta_com,
-                      sc.filter.zeta, sc.filter.wn, start)
-        for a in (t, ref.t, ref.eta_com, ref.eta_bar, ref.eta_bar_dot, ref.nu_bar):
-            a.flags.writeable = False
+                      sc.filter.zeta, sc.filter.wn, start, sc.filter.order)
+        for a in (t, ref.t, ref.eta_com, ref.eta_bar, ref.eta_bar_dot, ref.nu_bar, ref.eta_bar_ddot, ref.eta_bar_dddot):
+            if a is not None:
+                a.flags.writeable = False
         if len(_REFERENCES) >= _REFERENCES_SIZE:
             _REFERENCES.pop(next(iter(_REFERENCES)))
         _REFERENCES[key] = (t, ref)

@@ -17,8 +17,12 @@ COLUMNS = {
     "w": ("w_x", "w_y", "w_psi"),
 }
 SCALARS = ("z_ratio", "qp_status", "solve_time_us", "cost")
-# signals only some controllers have: offset_free's disturbance estimate (earth frame)
-OPTIONAL = {"d_hat": ("dhat_x", "dhat_y", "dhat_psi")}
+# signals only some controllers have: offset_free's disturbance estimate (earth frame); the dynamic model's
+# forces, body frame (N, N, N m): commanded at the sample, delivered (its actuator model), the reference's, and
+# its bias estimate (docs/method.md section 10)
+OPTIONAL = {"d_hat": ("dhat_x", "dhat_y", "dhat_psi"), "tau_c": ("tauc_X", "tauc_Y", "tauc_N"),
+            "tau_hat": ("tauhat_X", "tauhat_Y", "tauhat_N"), "tau_bar": ("taubar_X", "taubar_Y", "taubar_N"),
+            "b_hat": ("bhat_X", "bhat_Y", "bhat_N")}
 
 
 def columns(signal: str) -> list[str]:

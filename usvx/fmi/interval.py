@@ -29,6 +29,7 @@ from typing import Protocol
 import numpy as np
 
 from ..control.law import ancillary as ancillary_law
+from ..control.linearization import lumped_w
 from ..control.velocity_loop import VelocityLoop, VelocityLoopDesign
 from ..errors import Failure
 
@@ -335,7 +336,7 @@ def run_interval(session, request: IntervalRequest, progress=None) -> IntervalRe
         if not np.all(np.isfinite(eta_next)):
             raise FloatingPointError(f"returned a non-finite pose {eta_next.tolist()} at t = {session.t:.6g} s")
         e_next = eta_next - r.eta_bar[:, i + 1]
-        out[3, :, i] = (e_next - e) / h - r.A_mid[i] @ (0.5 * (e + e_next)) - r.B_mid[i] @ omega
+        out[3, :, i] = lumped_w(e, e_next, h, r.A_mid[i], r.B_mid[i], omega)
         eta = eta_next
     out[3, :, S] = out[3, :, S - 1]
     nu_meas = None

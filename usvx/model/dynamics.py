@@ -76,6 +76,11 @@ class ShipModel:
                              f"{poles[np.argmax(poles.real)]:.4g}): a negative or zero damping")
         return cls(M, D, axes("T", T), axes("force_max", force_max), axes("force_rate_max", force_rate_max))
 
+    def key(self) -> tuple:
+        """The model's numbers as a hashable key (caches of Functions built from it)."""
+        return tuple(np.concatenate([self.M.ravel(), self.D.ravel(), self.T, self.force_max,
+                                     self.force_rate_max]).tolist())
+
     def coriolis(self, nu):
         """C(nu) nu, body frame (N, N, N m)."""
         m11, m22, m23 = self.M[0, 0], self.M[1, 1], self.M[1, 2]

@@ -162,6 +162,7 @@ class FmuPlant:
             if loop is not None:
                 self.session.set_loop(loop.as_dict(), self.vel_refs)
                 self._nu0 = loop.body_velocity(self.session.get_real(self.vel_refs), eta0[2])
+                self._nu = self._nu0.copy()  # the body velocity at the next sample (forces_interval)
             self._eta = np.asarray(eta0, float)  # the pose at the next sample, read with the last step
             self._extra = self.session.get_real(extra_refs) if self.extra else None
             self._nominal = nominal_function(float(dt), int(substeps))
@@ -222,6 +223,49 @@ class FmuPlant:
         if self.extra:
             self._extra = reply.extra
         return Interval(eta=reply.eta, e_bar=ebar, nu=reply.nu, omega=reply.omega, w=reply.w, held=True)
+
+    def forces_interval(self, command) -> tuple[np.ndarray, np.ndarray]:
+        """One sampling interval driven by forces (the ship's dynamic model, docs/method.md section 10): at each
+        communication point t_i, command(i, eta_i, nu_i) gives the body-frame force held over [t_i, t_i + h]
+        (rotated into the plant's force frame by the measured heading), from the measured pose eta_i and body
+        velocity nu_i. One `advance` per step (a round trip each with isolation: process). Returns the pose and
+        the body velocity at the S+1 points, (3, S+1) each."""
+        S, h, loop = self.S, self.h, self.loop
+        if loop is None:
+            raise FieldError("controller.model", "the dynamic model drives force inputs: give plant.velocity_loop")
+        etas, nus = np.zeros((3, S + 1)), np.zeros((3, S + 1))
+        eta, nu = self._eta, self._nu
+        step_refs = list(self.output_refs) + list(self.vel_refs)
+        if self.extra:
+            self.extra_log.append(self._extra)
+        for i in range(S):
+            etas[:, i], nus[:, i] = eta, nu
+            tau = np.asarray(command(i, eta, nu), float)
+            if loop.force_frame == "earth":
+                tau = rotation(eta[2]) @ tau
+            if i == 0:
+                self.loop_log.append(np.concatenate([tau, np.zeros(3)]))
+            last = i == S - 1
+            refs = step_refs + list(self.extra_refs) if last else step_refs
+            t = self.session.t
+            try:
+                y = self.session.advance(self.input_refs, tau, h, refs)
+            except FmuError:
+                raise
+            except Exception as err:  # in-process: fmpy's FMICallException, a ctypes error
+                raise FmuError(f"{self.label} failed in the step from t = {t:.6g} s to {t + h:.6g} s: "
+                               f"{type(err).__name__}: {err}") from None
+            eta = np.asarray(y[:3], float)
+            if not np.all(np.isfinite(y)) or np.any(np.abs(eta) > POSE_MAX):
+                raise FmuError(f"{self.label} returned a non-finite or diverged pose {eta.tolist()} at t = "
+                               f"{self.session.t:.6g} s (beyond {POSE_MAX:g} m, rad: the plant diverged)")
+            nu = loop.body_velocity(y[3:6], eta[2])
+            if last and self.extra:
+                self._extra = np.asarray(y[len(step_refs):], float)
+        etas[:, S], nus[:, S] = eta, nu
+        self.loop_log[-1][3:] = nu
+        self._eta, self._nu = eta.copy(), nu.copy()
+        return etas, nus
 
     def extra_columns(self, n: int) -> dict:
         """Logged extra outputs at the first n samples: {'fmu_<name>': array}; with a velocity loop also

@@ -256,7 +256,7 @@ Command = Annotated[Union[SetpointSpec, ScheduleSpec, WaypointsSpec, LineSpec, C
 
 # ---------------------------------------------------------------- filter and gains
 class Filter(Strict):
-    """Second-order command filter per channel (paper eq. 3)."""
+    """Command filter per channel: second order (paper eq. 3), or third order for the ship's dynamics."""
 
     zeta: Float = Field(default=0.5, gt=0, le=ZETA_MAX, description="Damping ratio (0 < zeta <= 100).")
     wn: Float = Field(default=4.0, gt=0, le=WN_MAX, description="Natural frequency, rad/s (0 < wn <= 1000).")
@@ -265,6 +265,9 @@ class Filter(Strict):
         description="Filter initial state: at the vessel's initial pose ('vessel') or at the command's initial value, "
         "both with zero rate.",
     )
+    order: Literal[2, 3] = Field(
+        default=2, description="2: the paper's filter; 3: the same poles and one more at -wn (continuous "
+        "acceleration, bounded jerk: the reference controller.model 'dynamic' needs, docs/method.md section 10.2).")
 
 
 def _matrix_shape(value):
@@ -412,6 +415,33 @@ class Mpc(Strict):
 
 class ControllerSpec(Strict):
     kind: Literal[tuple(KINDS)] = Field(default="tube", description=described())
+    model: Literal["kinematic", "dynamic"] = Field(
+        default="kinematic", description="The prediction model: 'kinematic' (the paper's, eq. 1), or 'dynamic' (the "
+        "ship's 3-DOF dynamics with its actuators, section `dynamics`, docs/method.md section 10; a plant with force "
+        "inputs, plant.velocity_loop, whose M, D, force_max, variables and frames it uses; kind 'tube' only).")
+
+
+class DynamicsSpec(Strict):
+    """The ship's dynamics as the prediction model (controller.model: dynamic; docs/method.md section 10). M, D,
+    force_max, the force and velocity variables and their frames are plant.velocity_loop's."""
+
+    actuator_lag: Union[num(gt=0, le=1e4), _vec(3, gt=0, le=1e4)] = Field(
+        description="Time constant T_i of each axis' first-order actuator lag, s (a number or per axis).")
+    force_rate_max: _vec(3, gt=0, le=1e15) = Field(
+        description="Actuator rate limit |d tau_i / dt| [N/s, N/s, N m/s], body frame.")
+    Q: _vec(9, ge=0, le=WEIGHT_MAX) = Field(
+        default=[1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0], description="Diagonal state weight on the "
+        "deviation [e_x, e_y, e_psi, u, v, r, X, Y, N] (SI units).")
+    R: _vec(3, gt=0, le=WEIGHT_MAX) = Field(default=[1.0, 1.0, 1.0], description="Diagonal weight on the "
+                                            "commanded-force deviation [X, Y, N].")
+    tube: _vec(9, ge=0, le=1e15) = Field(
+        default=[0.0] * 9, description="Half-widths of the box tube on the deviation from the nominal plan "
+        "[m, m, rad, m/s, m/s, rad/s, N, N, N m]: an empirical bound (given, or calibrated on runs); zeros: none.")
+    observer_bandwidth: Union[num(gt=0, le=WN_MAX), _vec(3, gt=0, le=WN_MAX), None] = Field(
+        default=None, description="Bandwidth wo (rad/s) of the bias observer per axis (section 10.7); null: no "
+        "bias estimate.")
+    bias_max: Union[num(ge=0, le=1e15), _vec(3, ge=0, le=1e15)] = Field(
+        default=0.0, description="Largest |b_hat_i| the law cancels [N, N, N m]; the force limits reserve it.")
 
 
 BandwidthVec = Union[num(gt=0, le=WN_MAX), _vec(3, gt=0, le=WN_MAX)]
@@ -692,6 +722,8 @@ class Scenario(Strict):
     tube: Tube = Tube()
     mpc: Mpc = Mpc()
     controller: ControllerSpec = ControllerSpec()
+    dynamics: Union[DynamicsSpec, None] = Field(default=None, description="The ship's dynamics, for "
+                                                "controller.model: dynamic (docs/method.md section 10).")
     observer: ObserverSpec = ObserverSpec()
     simulation: Simulation = Simulation()
     plant: PlantSpec = Field(default_factory=BuiltinPlantSpec)
