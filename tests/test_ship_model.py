@@ -179,3 +179,70 @@ def test_the_bias_observer_finds_the_bias_and_removes_the_offset(with_observer):
     # the hold before the yaw step (t in [16, 20] s: the surge move is over): the bias's offset is removed
     window = slice(32, 40)
     assert np.max(np.abs(with_observer["e"][window, 0])) < 0.3 * np.max(np.abs(without["e"][window, 0]))
+
+
+@pytest.mark.parametrize("order", [3, 4])
+def test_the_higher_order_filters_are_their_transfer_functions(order):
+    """eta_bar and its derivatives against scipy's step response of wn^n / ((s^2 + 2 zeta wn s + wn^2)(s + wn)^(n-2))."""
+    from scipy import signal
+
+    zeta, wn, amp = 0.8, 0.5, 2.0
+    t = np.arange(0.0, 30.0, 0.01)
+    ref = filter_command(t, np.tile([amp, 0.0, 0.0], (len(t), 1)), zeta, wn, np.zeros(3), order=order)
+    den = np.array([1.0, 2 * zeta * wn, wn**2])
+    for _ in range(order - 2):
+        den = np.convolve(den, [1.0, wn])
+    for j, got in enumerate([ref.eta_bar, ref.eta_bar_dot, ref.eta_bar_ddot, ref.eta_bar_dddot]):
+        num = np.zeros(j + 1)
+        num[0] = amp * wn**order  # s^j times the filter: the j-th derivative
+        _, y = signal.step(signal.lti(num, den), T=t)
+        assert np.max(np.abs(got[:, 0] - y)) < 1e-9 * max(1.0, np.max(np.abs(y))), j
+
+
+def test_the_condensed_qp_is_the_sparse_qp_solved_by_another_solver():
+    """The condensed, scaled QP (ShipMpc.solve, DAQP) against the same problem written with every state as a
+    variable and the dynamics as equality rows, solved by OSQP: the same plan."""
+    import casadi as ca
+
+    dt, S, N = 0.5, 5, 10
+    ref = reference(30.0, dt / S / 2)
+    sr = ship_reference(MODEL, ref)
+    pb = ShipMpcProblem.of(MODEL, N, dt, Q=[1] * 6 + [0.01] * 3, R=[1, 1, 1], error_max=[2, 2, 0.5],
+                           velocity_min=[-1, -1, -0.5], velocity_max=[1, 1, 0.5], tube=[0.01] * 9)
+    mpc = ShipMpc(pb, "daqp")
+    g = 2 * S * 10  # t = 5 s: the surge move under way
+    window = sr.window(g, 2 * N + 1, S)
+    x = np.array([0.3, -0.2, 0.05, 0.1, 0.0, 0.02, 0.2, -0.1, 0.0])
+    plan = mpc.solve(x, window)
+    assert plan.status == "ok" and plan.solver_called
+    Ad, Bd, _ = mpc.prediction(window)
+    lo_x, hi_x, lo_u, hi_u, lo_g, hi_g = mpc.bounds(x, window)
+    nx, nu = 9, 3
+    nv = nx * (N + 1) + nu * N
+    ix = [k * (nx + nu) for k in range(N + 1)]
+    H = np.zeros((nv, nv))
+    A = np.zeros((nx * N + nu * N, nv))
+    lbx, ubx = np.zeros(nv), np.zeros(nv)
+    F = np.eye(nx)
+    F[0:2, 0:2] = [[np.cos(window[0, -1]), np.sin(window[0, -1])], [-np.sin(window[0, -1]), np.cos(window[0, -1])]]
+    for k in range(N + 1):
+        sx = slice(ix[k], ix[k] + nx)
+        H[sx, sx] = 2 * dt * np.diag(pb.Q) if k < N else 2 * F.T @ mpc.P0 @ F
+        lbx[sx], ubx[sx] = lo_x[k], hi_x[k]
+        if k < N:
+            su = slice(ix[k] + nx, ix[k] + nx + nu)
+            H[su, su] = 2 * dt * np.diag(pb.R)
+            lbx[su], ubx[su] = lo_u[k], hi_u[k]
+            A[k * nx:(k + 1) * nx, sx], A[k * nx:(k + 1) * nx, su] = Ad[k], Bd[k]
+            A[k * nx:(k + 1) * nx, ix[k + 1]:ix[k + 1] + nx] = -np.eye(nx)
+            r = nx * N + k * nu
+            A[r:r + nu, su], A[r:r + nu, ix[k] + 6:ix[k] + 9] = np.eye(nu), -np.eye(nu)
+    lba = np.concatenate([np.zeros(nx * N), lo_g.ravel()])
+    uba = np.concatenate([np.zeros(nx * N), hi_g.ravel()])
+    qp = ca.conic("sparse", "osqp", {"h": ca.DM(H).sparsity(), "a": ca.DM(A).sparsity()},
+                  {"osqp": {"verbose": False, "eps_abs": 1e-12, "eps_rel": 1e-12, "polish": True, "max_iter": 200000}})
+    z = np.asarray(qp(h=H, a=A, lbx=lbx, ubx=ubx, lba=lba, uba=uba)["x"]).ravel()
+    xs = np.array([z[i:i + nx] for i in ix])
+    us = np.array([z[i + nx:i + nx + nu] for i in ix[:-1]])
+    assert np.max(np.abs(xs - plan.x) / np.maximum(1.0, np.abs(xs))) < 1e-4
+    assert np.max(np.abs(us - plan.u)) < 1e-4 * np.max(MODEL.force_max)

@@ -1,9 +1,10 @@
 """Stage 1: the command filter (docs/method.md section 2, paper eq. 2-3), the reference.
 
 Each channel obeys eta_bar_ddot = wn^2 (eta_com - eta_bar) - 2 zeta wn eta_bar_dot (order 2, the paper's),
-or, for a prediction model that needs a smoother reference (the ship dynamics, section 10), order 3:
-the same poles and one more at -wn, (s + wn)(s^2 + 2 zeta wn s + wn^2) eta_bar = wn^3 eta_com, whose
-acceleration is continuous and whose jerk is bounded for a step command.
+or, for a prediction model that needs a smoother reference (the ship dynamics, section 10), order 3 or
+4: the same poles and one or two more at -wn, (s + wn)^(n-2) (s^2 + 2 zeta wn s + wn^2) eta_bar =
+wn^n eta_com. Order 3: a continuous acceleration and a bounded jerk for a step command; order 4: a
+continuous jerk, which starts at 0 (what an actuator with a rate limit can follow).
 The filter is linear and time-invariant, so it is solved exactly on the grid
 (matrix exponential, the command linearly interpolated between grid points:
 exact for constant and ramp commands; scipy.signal.lsim's algorithm, without its 0.6 s import). nu_bar = R(psi_bar)^T eta_bar_dot.
@@ -26,7 +27,7 @@ class Reference:
     eta_bar_dot: np.ndarray  # its rate, earth frame [m/s, m/s, rad/s]
     nu_bar: np.ndarray  # nominal body velocity [u, v, r]
     eta_bar_ddot: np.ndarray | None = None  # acceleration, earth frame [m/s^2, m/s^2, rad/s^2]
-    eta_bar_dddot: np.ndarray | None = None  # jerk (order 3 only; order 2 has none for a step) [m/s^3, ...]
+    eta_bar_dddot: np.ndarray | None = None  # jerk (orders 3 and 4; order 2 has none for a step) [m/s^3, ...]
 
 
 def _lsim(A: np.ndarray, B: np.ndarray, U: np.ndarray, dt: float, x0: np.ndarray) -> np.ndarray:
@@ -70,12 +71,12 @@ CHUNK = 1 << 15  # rows per chunk of the scan
 
 def filter_coefficients(zeta: float, wn: float, order: int = 2) -> np.ndarray:
     """[a_0, ..., a_{n-1}] of the filter's characteristic polynomial s^n + a_{n-1} s^{n-1} + ... + a_0
-    (a_0 = wn^n: unit gain). Order 2: s^2 + 2 zeta wn s + wn^2; order 3: that times (s + wn)."""
+    (a_0 = wn^n: unit gain): (s^2 + 2 zeta wn s + wn^2) (s + wn)^(n - 2), n = 2, 3 or 4."""
+    if order not in (2, 3, 4):
+        raise ValueError(f"filter order {order} (allowed: 2, 3, 4)")
     poly = np.array([1.0, 2 * zeta * wn, wn**2])
-    if order == 3:
+    for _ in range(order - 2):
         poly = np.convolve(poly, [1.0, wn])
-    elif order != 2:
-        raise ValueError(f"filter order {order} (allowed: 2, 3)")
     return poly[:0:-1].copy()
 
 
@@ -103,4 +104,4 @@ def filter_command(t: np.ndarray, eta_com: np.ndarray, zeta: float, wn: float, e
     derivs.append(last)
     eta_bar, eta_bar_dot, eta_bar_ddot = derivs[0], derivs[1], derivs[2]
     nu_bar = np.einsum("nji,nj->ni", rotation(eta_bar[:, 2]), eta_bar_dot)
-    return Reference(t, eta_com, eta_bar, eta_bar_dot, nu_bar, eta_bar_ddot, derivs[3] if order == 3 else None)
+    return Reference(t, eta_com, eta_bar, eta_bar_dot, nu_bar, eta_bar_ddot, derivs[3] if order >= 3 else None)

@@ -77,8 +77,8 @@ def model_of(sc: Scenario) -> ShipModel:
     try:
         return ShipModel.of(design.M, design.D, dy.actuator_lag, fmax, dy.force_rate_max)
     except ModelError as err:
-        name = str(err).split(" ", 1)[0]
-        where = f"plant.velocity_loop.{name}" if name in ("M", "D") else "dynamics"
+        where = {"M": "plant.velocity_loop.M", "D": "plant.velocity_loop.D", "T": "dynamics.actuator_lag",
+                 "force_max": "plant.velocity_loop.force_max", "force_rate_max": "dynamics.force_rate_max"}[err.name]
         raise FieldError(where, str(err)) from None
 
 
@@ -89,9 +89,9 @@ def build(sc: Scenario, solver: str | None = None, collect: bool = False) -> Shi
     if sc.controller.kind != "tube":
         raise FieldError("controller.kind", f"'{sc.controller.kind}' with controller.model 'dynamic': only 'tube' "
                          "is built on the ship's dynamics")
-    if sc.filter.order != 3:
-        raise FieldError("filter.order", "controller.model 'dynamic' needs filter.order: 3 (the inverse dynamics "
-                         "differentiate the reference's acceleration)")
+    if sc.filter.order < 3:
+        raise FieldError("filter.order", "controller.model 'dynamic' needs filter.order 3 or 4 (the inverse "
+                         "dynamics differentiate the reference's acceleration)")
     if c.velocity_bounds_on != "absolute":
         raise FieldError("constraints.velocity_bounds_on", "controller.model 'dynamic' bounds the body velocity "
                          "itself: use 'absolute'")
@@ -110,20 +110,16 @@ def build(sc: Scenario, solver: str | None = None, collect: bool = False) -> Shi
     controller = ShipController(mpc, sref, S, observer)
     h = np.asarray(dy.tube[:3], float)
     tube = tube_stage.TubeDesign("box", np.full(3, np.inf), float("inf"), h, h, "dynamics.tube (empirical)")
-    plant = make_plant(sc, np.full(3, -1.0))
-    try:
-        x0 = controller.deviation(0, 0, np.asarray(sc.vessel.initial_pose, float), np.zeros(3))
-        window = sref.window(0, 2 * m.horizon + 1, S)
-        plan = mpc.solve(x0, window)
-        if plan.status != "ok":
-            why = "; ".join(mpc.empty_rows(x0, window)) or "no bound pair is crossed, but no plan meets them all"
-            raise FieldError("dynamics.tube", f"the first ship MPC problem is {plan.status}: {why}. The tube "
-                             "(dynamics.tube, with the gain's |K| h, from dynamics.Q and dynamics.R) and "
-                             "dynamics.bias_max take that room from the force and rate limits: shrink them, or "
-                             "lower the gains")
-    except BaseException:
-        plant.close()
-        raise
+    x0 = controller.deviation(0, 0, np.asarray(sc.vessel.initial_pose, float), np.zeros(3))  # at rest
+    window = sref.window(0, 2 * m.horizon + 1, S)
+    plan = mpc.solve(x0, window)
+    if plan.status != "ok":
+        why = "; ".join(mpc.empty_rows(x0, window)) or "no bound pair is crossed, but no plan meets them all"
+        raise FieldError("dynamics.tube", f"the first ship MPC problem is {plan.status}: {why}. The tube "
+                         "(dynamics.tube, with the gain's |K| h, from dynamics.Q and dynamics.R) and "
+                         "dynamics.bias_max take that room from the force and rate limits: shrink them, or "
+                         "lower the gains")
+    plant = make_plant(sc, np.full(3, -1.0))  # Lambda: unused by forces_interval
     return ShipExperiment(sc, t, ref, sref, tube, problem, mpc.P0, controller, plant, n_steps, [],
                           mpc.solver)
 

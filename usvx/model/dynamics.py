@@ -33,7 +33,12 @@ def _vector(parts, symbolic: bool):
 
 
 class ModelError(ValueError):
-    """A ship model whose numbers cannot describe a vessel (names the matrix and what is wrong)."""
+    """A ship model whose numbers cannot describe a vessel: `name` is the number at fault (M, D, T, force_max,
+    force_rate_max), the message what is wrong."""
+
+    def __init__(self, name: str, message: str):
+        super().__init__(message)
+        self.name = name
 
 
 @dataclass(frozen=True)
@@ -55,24 +60,24 @@ class ShipModel:
             m = np.asarray(m, float)
             m = np.diag(m) if m.ndim == 1 else m
             if m.shape != (3, 3) or not np.all(np.isfinite(m)):
-                raise ModelError(f"{name} must be 3 finite numbers (a diagonal) or a finite 3x3 matrix")
+                raise ModelError(name, f"{name} must be 3 finite numbers (a diagonal) or a finite 3x3 matrix")
             return m
 
         def axes(name, v):
             v = np.broadcast_to(np.asarray(v, float), (3,)).copy()
             if not np.all(np.isfinite(v)) or np.any(v <= 0):
-                raise ModelError(f"{name} must be positive and finite on every axis, got {v.tolist()}")
+                raise ModelError(name, f"{name} must be positive and finite on every axis, got {v.tolist()}")
             return v
 
         M, D = matrix("M", M), matrix("D", D)
         if not np.allclose(M, M.T, rtol=1e-12, atol=0) or M[0, 1] or M[0, 2]:
-            raise ModelError("M must be symmetric with m12 = m13 = 0 (a hull symmetric about its centre plane)")
+            raise ModelError("M", "M must be symmetric with m12 = m13 = 0 (a hull symmetric about its centre plane)")
         eig = np.linalg.eigvalsh(M)
         if eig.min() <= 0:
-            raise ModelError(f"M must be positive definite: its smallest eigenvalue is {eig.min():.4g}")
+            raise ModelError("M", f"M must be positive definite: its smallest eigenvalue is {eig.min():.4g}")
         poles = np.linalg.eigvals(-np.linalg.solve(M, D))
         if poles.real.max() >= 0:
-            raise ModelError(f"M and D give an open loop that is not stable at rest (a pole of -M^-1 D at "
+            raise ModelError("D", f"M and D give an open loop that is not stable at rest (a pole of -M^-1 D at "
                              f"{poles[np.argmax(poles.real)]:.4g}): a negative or zero damping")
         return cls(M, D, axes("T", T), axes("force_max", force_max), axes("force_rate_max", force_rate_max))
 

@@ -265,9 +265,10 @@ class Filter(Strict):
         description="Filter initial state: at the vessel's initial pose ('vessel') or at the command's initial value, "
         "both with zero rate.",
     )
-    order: Literal[2, 3] = Field(
-        default=2, description="2: the paper's filter; 3: the same poles and one more at -wn (continuous "
-        "acceleration, bounded jerk: the reference controller.model 'dynamic' needs, docs/method.md section 10.2).")
+    order: Literal[2, 3, 4] = Field(
+        default=2, description="2: the paper's filter; 3 or 4: the same poles and one or two more at -wn (3: a "
+        "continuous acceleration and a bounded jerk, the least controller.model 'dynamic' needs; 4: a continuous jerk "
+        "that starts at 0, for actuators with a rate limit; docs/method.md section 10.2).")
 
 
 def _matrix_shape(value):

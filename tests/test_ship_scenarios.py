@@ -1,0 +1,109 @@
+"""controller.model: dynamic from a scenario file (docs/method.md section 10): the force-driven CyberShip II
+FMU under the ship MPC, checked against the FMU's own model (the current's force the bias observer must
+find), and every bad input of the dynamic model named in one line with its field."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import usvx_in_process
+from usvx import experiment
+from usvx.io import metrics
+from usvx.spec.loader import load_model
+from usvx.spec.scenario import Scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIO = ROOT / "scenarios" / "cosim_vessel_dynamic.yaml"
+
+
+def _scenario(fmu) -> Scenario:
+    data = load_model(SCENARIO, Scenario).model_dump(mode="json")
+    data["plant"]["fmu"] = str(fmu)
+    return Scenario.model_validate(data)
+
+
+@pytest.fixture(scope="module")
+def run(vessel_fmu):
+    exp = experiment.build(_scenario(vessel_fmu))
+    res = experiment.run(exp)
+    return exp, res, metrics.compute(exp, res)
+
+
+def test_the_ship_mpc_holds_every_limit_on_the_force_driven_fmu(run):
+    exp, res, m = run
+    ts = res.timeseries
+    assert res.error is None and m["completed"]
+    assert set(ts["qp_status"][:-1]) == {"ok"}  # every QP solved: no fallback
+    assert m["constraint_violations"] == 0
+    assert m["tube_max_ratio"] <= 1.0  # the measured deviation stayed in the (given) box around the plan
+    fmax = np.asarray(exp.scenario.plant.velocity_loop.force_max)
+    sent = ts[["tau_X", "tau_Y", "tau_N"]].to_numpy()[:-1]
+    assert np.all(np.abs(sent) <= fmax + 1e-9)
+    assert np.max(np.abs(m["max_abs_error"])) < 0.02
+
+
+def test_the_bias_observer_finds_the_force_of_the_fmus_current(run):
+    """The FMU's current (0.02 m/s towards +y) acts on the hull as D nu_c - C(nu_c) nu_c in the body frame at
+    rest over ground (fmu/vessel3dof.py: the model is written in nu_r = nu - nu_c); at the final heading
+    pi/4, nu_c = 0.02 [cos(pi/2 - pi/4), sin(pi/2 - pi/4), 0]."""
+    exp, res, _ = run
+    ts = res.timeseries
+    b_hat = ts[["bhat_X", "bhat_Y", "bhat_N"]].to_numpy()[-2]
+    vl = exp.scenario.plant.velocity_loop
+    M, D = np.asarray(vl.M), np.asarray(vl.D)
+    psi = float(ts["psi"].iloc[-1])
+    uc, vc = 0.02 * np.cos(np.pi / 2 - psi), 0.02 * np.sin(np.pi / 2 - psi)
+    nu_c = np.array([uc, vc, 0.0])
+    a = M[1, 1] * vc
+    coriolis = np.array([0.0, 0.0, a * uc - M[0, 0] * uc * vc])
+    expected = D @ nu_c - coriolis
+    assert np.allclose(b_hat, expected, rtol=0.05, atol=2e-4)
+
+
+def _bad(tmp_path, change) -> str:
+    data = yaml.safe_load(SCENARIO.read_text())
+    data["plant"]["fmu"] = str(tmp_path / "absent.fmu")  # every check below comes before the plant is loaded
+    change(data)
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    res = usvx_in_process("validate", path, cwd=tmp_path)
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert "Traceback" not in res.stderr
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, res.stderr
+    return lines[0]
+
+
+def _set(path, value):
+    def change(data):
+        node = data
+        for key in path[:-1]:
+            node = node.setdefault(key, {})
+        node[path[-1]] = value
+    return change
+
+
+@pytest.mark.parametrize("path,value,field,words", [
+    (("plant", "velocity_loop", "M"), [[25.8, 0, 0], [0, 33.8, 40.0], [0, 40.0, 2.76]], "plant.velocity_loop.M",
+     "positive definite"),
+    (("plant", "velocity_loop", "D"), [-0.7, 0.9, 1.9], "plant.velocity_loop.D", "not stable at rest"),
+    (("filter", "order"), 2, "filter.order", "3 or 4"),
+    (("controller", "kind"), "offset_free", "controller.kind", "only 'tube'"),
+    (("constraints", "velocity_bounds_on"), "deviation", "constraints.velocity_bounds_on", "'absolute'"),
+    (("filter", "wn"), 5.0, "filter.wn", "on axis"),  # the reference asks more force or rate than the actuators have
+    (("dynamics", "tube"), [0.02] * 6 + [50.0, 50.0, 20.0], "dynamics.tube", "is empty (by"),
+])
+def test_a_bad_dynamic_model_is_refused_naming_its_field(tmp_path, path, value, field, words):
+    line = _bad(tmp_path, _set(path, value))
+    assert f": {field}: " in line and words in line, line
+    assert "bad.yaml:" in line
+
+
+def test_the_dynamic_model_needs_force_inputs_and_its_section(tmp_path):
+    def builtin(data):
+        data["plant"] = {"kind": "builtin"}
+    line = _bad(tmp_path, builtin)
+    assert ": controller.model: " in line and "force inputs" in line, line
+    line = _bad(tmp_path, lambda data: data.pop("dynamics"))
+    assert ": dynamics: " in line and "missing" in line, line
