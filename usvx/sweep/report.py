@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import json
 import math
+import textwrap
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -15,10 +17,21 @@ import pandas as pd
 from ..errors import InputError
 from ..io.atomic import atomic_write
 
-# metrics plotted against every axis (column names of the summary)
-PLOTTED = ["iae", "rms_error_x", "rms_error_y", "rms_error_psi", "max_abs_error_x", "max_abs_error_y",
-           "tube_max_ratio", "tube_size_radius", "w_norm_max_seen", "constraint_violations", "infeasible_steps",
-           "solve_time_us_median"]
+# the metrics the sweep plots draw (summary columns) and their axis labels with units; per axis, not
+# summed over axes (iae and w_norm_max_seen add metres to radians)
+PLOTTED = {
+    "rms_error_x": "RMS $e_x$ [m]", "rms_error_y": "RMS $e_y$ [m]", "rms_error_psi": r"RMS $e_\psi$ [rad]",
+    "max_abs_error_x": "max $|e_x|$ [m]", "max_abs_error_y": "max $|e_y|$ [m]",
+    "steady_error_xy": "steady planar error [m]",
+    "tube_max_ratio": r"max $|e-\bar e^*|$ / tube [-]",
+    "w_max_seen_x": "max $|w_x|$ [m/s]", "w_max_seen_y": "max $|w_y|$ [m/s]",
+    "w_max_seen_psi": r"max $|w_\psi|$ [rad/s]",
+    "constraint_violations": "constraint violations [steps]", "infeasible_steps": "fallback steps [steps]",
+    "solve_time_us_median": r"median QP solve time [$\mu$s]",
+}
+MAX_CATEGORIES = 24  # an axis with more distinct values is not drawn (its tick labels could not be read)
+MAX_GROUPS = 12  # per axis of the controller-by-scenario chart
+MAX_SCATTER = 2000  # a numeric axis with more distinct values than this is drawn as binned medians
 
 
 def flatten(metrics: dict | None) -> dict:
@@ -193,46 +206,221 @@ def _fmt(df: pd.DataFrame) -> str:
     return "\n".join("  " + "  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in cells)
 
 
-def plots(df: pd.DataFrame, axes: list[str], out_dir: Path) -> list[Path]:
-    """One figure per axis (and per seed for Monte-Carlo sweeps): each metric against it."""
-    import matplotlib
+@dataclass
+class Drawn:
+    """What `plots` drew: the files, and each figure it did not draw with the reason."""
+
+    folder: Path
+    paths: list[Path] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+
+    def line(self) -> str:
+        """The one line to print once the plots are written."""
+        text = f"plots: {len(self.paths)} written to {self.folder}"
+        return text + (f" (not drawn: {'; '.join(self.skipped)})" if self.skipped else "")
+
+
+def _values(x: pd.Series) -> list[str]:
+    """The distinct values of an axis column as text, in the order the points have them."""
+    return list(dict.fromkeys(x.astype(str)))
+
+
+def _tick(text: str, width: int = 18) -> str:
+    """A category's tick label, wrapped (never cut)."""
+    text = text[:-5] if text.endswith(".yaml") else text
+    return textwrap.fill(text, width, break_long_words=True) or "''"
+
+
+def _grid(n: int, ncol: int = 4) -> tuple[int, int]:
+    return max(1, math.ceil(n / ncol)), min(ncol, n)
+
+
+def _numeric(ok: pd.DataFrame, m: str) -> np.ndarray:
+    return pd.to_numeric(ok[m], errors="coerce").to_numpy(dtype=float)
+
+
+def _is_numeric(x: pd.Series) -> bool:
+    return pd.api.types.is_numeric_dtype(x) and not pd.api.types.is_bool_dtype(x)
+
+
+def plots(df: pd.DataFrame, axes: list[str], out_dir: Path) -> Drawn:
+    """The sweep's figures from its summary, aggregated (a few artists per panel, whatever the number
+    of points): each metric against each axis (box plots for a categorical axis, points and binned
+    medians for a numeric one); for a sweep of two axes, a chart of the first's values by the
+    second's (the controller-by-scenario comparison) instead of per-axis plots that would pool one;
+    for a Monte-Carlo sweep (seeds that vary), the empirical CDF of each metric. An axis with more
+    than MAX_CATEGORIES distinct non-numeric values is not drawn; `Drawn.skipped` says so."""
+    import matplotlib  # lazy: matplotlib, only when plots are drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: as above
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    drawn = Drawn(out_dir)
     ok = df[df.status == "ok"]
-    metrics = [m for m in PLOTTED if m in ok.columns and ok[m].notna().any()]
-    xs = list(axes) + (["seed"] if df["seed"].notna().any() and df["seed"].nunique() > 1 else [])
-    paths = []
-    for axis in xs:
-        if axis not in ok.columns or not metrics:
+    metrics = [m for m in PLOTTED if m in ok.columns and np.isfinite(_numeric(ok, m)).any()]
+    if not len(ok) or not metrics:
+        drawn.skipped.append("no finished point has metrics")
+        return drawn
+
+    def save(fig, name):
+        p = out_dir / name
+        try:
+            atomic_write(p, lambda tmp: fig.savefig(tmp, dpi=90, format="png"))
+        finally:
+            plt.close(fig)
+        drawn.paths.append(p)
+
+    usable = []
+    for a in axes:
+        if a not in ok.columns:
             continue
-        ncol = 4
-        nrow = math.ceil(len(metrics) / ncol)
-        fig, axs = plt.subplots(nrow, ncol, figsize=(4 * ncol, 3 * nrow), squeeze=False)
-        x = ok[axis]
-        numeric = pd.api.types.is_numeric_dtype(x)
-        cats = sorted(x.astype(str).unique()) if not numeric else None
-        for ax, m in zip(axs.flat, metrics):
-            y = ok[m].astype(float)
-            if numeric:
-                ax.plot(x, y, ".", alpha=0.5)
-                mean = ok.groupby(axis)[m].mean()
-                ax.plot(mean.index, mean.values, "-", lw=1.5, label="mean")
-            else:
-                data = [y[x.astype(str) == c].dropna().to_numpy() for c in cats]
-                ax.boxplot(data, tick_labels=[c if len(c) < 18 else c[:15] + "..." for c in cats])
-                ax.tick_params(axis="x", labelrotation=20, labelsize=7)
-            ax.set_title(m, fontsize=9)
-            ax.grid(alpha=0.3)
-        for ax in list(axs.flat)[len(metrics):]:
-            ax.axis("off")
-        fig.suptitle(f"metrics against {axis}")
-        fig.tight_layout()
-        p = out_dir / f"by_{axis.replace('.', '_')}.png"
-        atomic_write(p, lambda tmp: fig.savefig(tmp, dpi=100, format="png"))
-        plt.close(fig)
-        paths.append(p)
-    return paths
+        n = len(_values(ok[a]))
+        if _is_numeric(ok[a]) or n <= MAX_CATEGORIES:
+            usable.append(a)
+        else:
+            drawn.skipped.append(f"by_{_slug(a)}.png: {a} has {n} distinct values, more than {MAX_CATEGORIES} "
+                                 "can be labelled" + ("; see montecarlo.png for the spread" if _monte_carlo(ok) else ""))
+    if len(usable) == 2 and all(len(_values(ok[a])) <= MAX_GROUPS for a in usable):
+        save(_fig_grouped(plt, ok, metrics, *usable), f"by_{_slug(usable[0])}_and_{_slug(usable[1])}.png")
+        drawn.skipped.append(f"by_{_slug(usable[0])}.png, by_{_slug(usable[1])}.png: each would pool the other "
+                             "axis's values")
+    else:
+        for a in usable:
+            save(_fig_axis(plt, ok, metrics, a, [b for b in usable if b != a]), f"by_{_slug(a)}.png")
+    if _monte_carlo(ok):
+        save(_fig_ecdf(plt, ok, metrics, usable), "montecarlo.png")
+    keep = {p.name for p in drawn.paths}
+    for old in out_dir.glob("*.png"):  # figures of an earlier drawing that this one did not redraw
+        if old.name not in keep and (old.name.startswith("by_") or old.name == "montecarlo.png"):
+            old.unlink()
+    return drawn
+
+
+def _slug(axis: str) -> str:
+    return axis.replace(".", "_")
+
+
+def _monte_carlo(ok: pd.DataFrame) -> bool:
+    return "seed" in ok.columns and ok["seed"].nunique() > 1
+
+
+def _panels(plt, metrics, title):
+    nrow, ncol = _grid(len(metrics))
+    fig, axs = plt.subplots(nrow, ncol, figsize=(3.6 * ncol, 2.9 * nrow + 0.5), squeeze=False, layout="constrained")
+    for ax in list(axs.flat)[len(metrics):]:
+        ax.axis("off")
+    fig.suptitle(title)
+    return fig, list(axs.flat)[:len(metrics)]
+
+
+def _fig_axis(plt, ok, metrics, axis, others):
+    """Each metric against one axis: box plots per value (categorical), or the points with the median
+    in equal-count bins (numeric)."""
+    pooled = f" (pooled over {', '.join(others)})" if others else ""
+    fig, panels = _panels(plt, metrics, f"{len(ok)} points: metrics against {axis}{pooled}")
+    x = ok[axis]
+    cats = None if _is_numeric(x) else _values(x)
+    xs = x.astype(str).to_numpy()
+    for ax, m in zip(panels, metrics):
+        y = _numeric(ok, m)
+        if cats is None:
+            xv = x.to_numpy(dtype=float)
+            fin = np.isfinite(xv) & np.isfinite(y)
+            ax.plot(xv[fin], y[fin], ".", ms=2.5, alpha=0.35, color="tab:blue", rasterized=True, label="points")
+            if fin.sum() >= 2:
+                centers, med = _binned_median(xv[fin], y[fin])
+                ax.plot(centers, med, "-o", ms=3, lw=1.4, color="tab:orange", label="median per bin")
+            ax.set_xlabel(f"{axis} (scenario field)")
+        else:
+            data = [y[(xs == c) & np.isfinite(y)] for c in cats]
+            ax.boxplot([d if d.size else [np.nan] for d in data], showfliers=len(ok) <= 2000)
+            ax.set_xticks(range(1, len(cats) + 1), [_tick(c) for c in cats],
+                          rotation=0 if len(cats) <= 5 else 45, ha="center" if len(cats) <= 5 else "right", fontsize=7)
+            ax.set_xlabel(axis)
+        ax.set_ylabel(PLOTTED[m], fontsize=8)
+        ax.grid(alpha=0.3)
+        _all_zero(ax, y)
+    if cats is None:
+        panels[0].legend(fontsize=7, loc="best")
+    return fig
+
+
+def _all_zero(ax, y: np.ndarray) -> None:
+    """Say so on a panel whose metric is 0 at every point (its chart is empty)."""
+    fin = y[np.isfinite(y)]
+    if fin.size and not np.any(fin):
+        ax.text(0.5, 0.5, f"0 at all {fin.size} points", transform=ax.transAxes, ha="center", va="center",
+                fontsize=9, color="0.3")
+
+
+def _binned_median(x: np.ndarray, y: np.ndarray, bins: int = 20) -> tuple[np.ndarray, np.ndarray]:
+    """Medians of y in up to `bins` bins of equal count along x (or per distinct x when there are few)."""
+    ux = np.unique(x)
+    if ux.size <= bins:
+        return ux, np.array([np.median(y[x == v]) for v in ux])
+    order = np.argsort(x, kind="stable")
+    parts = np.array_split(order, bins)
+    return (np.array([np.median(x[p]) for p in parts]), np.array([np.median(y[p]) for p in parts]))
+
+
+def _fig_grouped(plt, ok, metrics, groups, bars):
+    """Each metric as bars: one group per value of `groups` (e.g. the base scenario), one bar per value of
+    `bars` (e.g. the controller) in it; the bar is the median over the cell's points, the whisker their
+    range when a cell has more than one."""
+    gvals, bvals = _values(ok[groups]), _values(ok[bars])
+    g, b = ok[groups].astype(str).to_numpy(), ok[bars].astype(str).to_numpy()
+    fig, panels = _panels(plt, metrics, f"{len(ok)} points: {bars} by {groups} (median per cell)")
+    width = 0.8 / len(bvals)
+    colours = plt.get_cmap("tab10")
+    for ax, m in zip(panels, metrics):
+        y = _numeric(ok, m)
+        for j, bv in enumerate(bvals):
+            med, lo, hi = [], [], []
+            for gv in gvals:
+                cell = y[(g == gv) & (b == bv) & np.isfinite(y)]
+                med.append(np.median(cell) if cell.size else np.nan)
+                lo.append(cell.min() if cell.size else np.nan)
+                hi.append(cell.max() if cell.size else np.nan)
+            pos = np.arange(len(gvals)) - 0.4 + width * (j + 0.5)
+            med, lo, hi = map(np.asarray, (med, lo, hi))
+            spread = np.nan_to_num(np.vstack([med - lo, hi - med]))
+            ax.bar(pos, med, width, color=colours(j % 10), label=bv,
+                   yerr=spread if np.any(spread > 0) else None, capsize=2)
+        ax.set_xticks(range(len(gvals)), [_tick(v) for v in gvals], fontsize=7)
+        ax.set_xlabel(groups)
+        ax.set_ylabel(PLOTTED[m], fontsize=8)
+        ax.grid(alpha=0.3, axis="y")
+        _all_zero(ax, y)
+    handles, labels = panels[0].get_legend_handles_labels()
+    fig.legend(handles, labels, title=bars, loc="outside lower center", ncol=min(len(bvals), 6), fontsize=8)
+    return fig
+
+
+def _fig_ecdf(plt, ok, metrics, usable):
+    """The empirical CDF of each metric over the Monte-Carlo points; one curve per value of the first
+    axis with at most 6 values (if any), else one for all."""
+    split = next((a for a in usable if len(_values(ok[a])) <= 6 and not _is_numeric(ok[a])), None)
+    fig, panels = _panels(plt, metrics, f"{len(ok)} Monte-Carlo points: empirical CDF of each metric"
+                          + (f" per {split}" if split else ""))
+    groups = [(None, np.ones(len(ok), bool))] if split is None else \
+        [(v, ok[split].astype(str).to_numpy() == v) for v in _values(ok[split])]
+    for ax, m in zip(panels, metrics):
+        y = _numeric(ok, m)
+        for name, sel in groups:
+            v = np.sort(y[sel & np.isfinite(y)])
+            if v.size:
+                ax.step(np.r_[v[0], v], np.r_[0.0, np.arange(1, v.size + 1) / v.size], where="post", lw=1.3,
+                        label=f"{name} ({v.size})" if name is not None else f"{v.size} points")
+        if m == "tube_max_ratio":
+            ax.axvline(1.0, color="tab:red", ls=":", lw=1.2, label="tube edge (1)")
+        ax.set_xlabel(PLOTTED[m], fontsize=8)
+        ax.set_ylabel("fraction of points [-]", fontsize=8)
+        ax.set_ylim(0, 1.02)
+        ax.grid(alpha=0.3)
+        _all_zero(ax, y)
+    panels[0].legend(fontsize=7, loc="lower right")
+    if "tube_max_ratio" in metrics:
+        panels[metrics.index("tube_max_ratio")].legend(fontsize=7, loc="lower right")
+    return fig
