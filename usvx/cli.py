@@ -295,6 +295,8 @@ def run(
     if not quiet:
         typer.echo(f"{sc.name}: {m['steps']} steps, controller {sc.controller.kind} -> {dest}")
         typer.echo(_summary(m))
+        if plots if plots is not None else sc.output.plots:
+            typer.echo(f"plots: {len(list((dest / 'plots').glob('*.png')))} written to {dest / 'plots'}")
     if res.error:
         typer.echo(f"error: the run stopped early: {res.error} (partial results in {dest})", err=True)
         raise typer.Exit(1)
@@ -557,7 +559,7 @@ def _sweep_locked(file, sw, points, dest, store, workers, scheduler, keep_runs, 
     if not quiet and len(df):
         typer.echo(report.table(df, axes, sort_by or sw.sort_by))
         if not interrupted:  # a stopped sweep ends now; `usvx report OUT` draws them
-            report.plots(df, axes, dest / "plots")
+            typer.echo(report.plots(df, axes, dest / "plots").line())
     if interrupted:
         _fail(f"the sweep stopped ({interrupted}); {len(records)} of {len(points)} points are saved in {dest}; run "
               "the same command again to finish it", code)
@@ -671,7 +673,7 @@ def report(
     try:
         typer.echo(rep.table(df, meta["axes"], sort_by or meta["sort_by"]))
         if plots:
-            rep.plots(df, meta["axes"], out / "plots")
+            typer.echo(rep.plots(df, meta["axes"], out / "plots").line())
     except bad_types as err:
         _fail(f"{summary}: not a summary written by usvx sweep ({type(err).__name__}: {str(err)[:200]})")
     except OSError as err:
