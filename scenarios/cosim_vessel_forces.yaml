@@ -41,6 +41,7 @@ plant:
     bandwidth: [5.0, 5.0, 10.0]
     integral_time: [0.8, 0.8, 0.4]
     force_max: [20.0, 15.0, 5.0]
+    realised_forces: {X: tau_X, Y: tau_Y, N: tau_N}  # the FMU's force after its own saturation
     # M and D: from `usvx identify scenarios/cosim_vessel_forces.yaml` (the identify section below):
     # a zero-force run and one body force step per axis of [0.1, 0.05, 0.02] N, N, N m, 60 s each,
     # fit of M nu_dot + D nu = tau + b (full 3x3, integrated form): fit error (relative RMS

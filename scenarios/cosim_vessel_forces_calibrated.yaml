@@ -42,6 +42,7 @@ plant:
     bandwidth: [5.0, 5.0, 10.0]
     integral_time: [0.8, 0.8, 0.4]
     force_max: [20.0, 15.0, 5.0]
+    realised_forces: {X: tau_X, Y: tau_Y, N: tau_N}  # the FMU's force after its own saturation
     M:
     - [25.6281, 0.467135, 6.40383]
     - [-0.673676, 33.7477, -1.24358]

@@ -24,6 +24,7 @@ plant:
   fmu_dir: ${USVX_DP_SHIP}
   outputs: {x: "NLPobserver.y_hat[1]", y: "NLPobserver.y_hat[2]", psi: "NLPobserver.y_hat[3]"}
   extra_outputs: [ThMPC.Fxg, ThMPC.Fyg, ThMPC.Mzg, "OSOM.q[1]", "OSOM.q[2]", "OSOM.q[3]"]
+  true_pose: {x: "OSOM.q[1]", y: "OSOM.q[2]", psi: "OSOM.q[3]"}  # outputs: the observer's estimate
   velocity_loop:
     forces: {X: ThMPC.refx, Y: ThMPC.refy, N: ThMPC.refMz}
     force_frame: earth
@@ -39,6 +40,7 @@ plant:
     bandwidth: [0.3, 0.1, 0.3]
     integral_time: [10.0, 30.0, 10.0]
     force_max: [1.0e6, 8.0e5, 5.0e7]
+    realised_forces: {X: ThMPC.Fxg, Y: ThMPC.Fyg, N: ThMPC.Mzg}  # what ThMPC's thrusters realise
     identify: {amplitude: [2.0e5, 2.0e5, 1.0e7], duration: 100.0}
 output: {dir: runs/dp_ship_calibration, plots: false}
 # calibrated on holds at other set points than the verified one (dp_ship_hold holds the origin):

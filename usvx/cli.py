@@ -621,6 +621,7 @@ def identify(
     file: Path = typer.Argument(..., help="Scenario YAML file with plant.velocity_loop.identify."),
     out: Optional[Path] = typer.Option(None, "--out", help="YAML file for M and D (default: print them)."),
     diagonal: bool = typer.Option(False, "--diagonal", help="Fit diagonal M and D (default: full 3x3)."),
+    strict: bool = typer.Option(False, "--strict", help="Exit 2, writing nothing, when the fit draws a warning."),
 ):
     """Estimate the velocity loop's M and D from step responses of the plant (docs/method.md section 6.6):
     one experiment with zero force and one force step per body axis, each on a fresh plant; prints
@@ -638,6 +639,10 @@ def identify(
         result = run_identify(sc, diagonal)
     except IdentifyFailed as err:
         _fail(f"{file}: {err}; nothing was written", 1)
+    for w in result.warnings:
+        typer.echo(f"warning: {w}", err=True)
+    if strict and result.warnings:
+        _fail(f"{file}: --strict: the fit drew {len(result.warnings)} warning(s); nothing was written")
     text = snippet(result, str(file))
     if out is None:
         typer.echo(text, nl=False)

@@ -114,6 +114,31 @@ def fit(records, diagonal: bool = False, field: str = "plant.velocity_loop.ident
     return Fit(M, D, b, error, worst, diagonal, len(t))
 
 
+def judge(f: Fit, max_error: float = 0.1, max_condition: float = 1e4) -> list[str]:
+    """What makes the fit untrustworthy, one message per finding naming the axis and what to do: a damping
+    D_ii <= 0 (the model would not settle), a fit error above max_error, a condition number above
+    max_condition (nearly dependent regressors: the numbers may be noise). Empty when none."""
+    out = []
+    names = ("surge (X)", "sway (Y)", "yaw (N)")
+    for i, name in enumerate(names):
+        if not f.D[i, i] > 0:
+            out.append(f"{name}: the fitted damping D{i + 1}{i + 1} = {f.D[i, i]:.4g} is not positive (a linear model "
+                       "that would not settle): the plant does not respond like M nu_dot + D nu = tau + b on this axis "
+                       "(a lag, a saturation, a nonlinearity); set D there by hand, or lengthen the experiment "
+                       "(duration) and lower the amplitude")
+    for i, name in enumerate(names):
+        if f.error[i] > max_error:
+            out.append(f"{name}: the fit error {f.error[i]:.3g} is above {max_error:g} (identify.max_fit_error): the "
+                       "linear model leaves that much of the response unexplained; check the axis for a lag or a "
+                       "saturation (lower the amplitude), or treat its M and D as rough and rely on the loop's "
+                       "integral action")
+    if f.condition > max_condition:
+        out.append(f"all axes: the condition number {f.condition:.3g} is above {max_condition:g} "
+                   "(identify.max_condition): the responses barely tell inertia, damping and bias apart, so M and "
+                   "D may be mostly noise; raise the amplitude or the duration, or fit --diagonal")
+    return out
+
+
 def _condition(A: np.ndarray) -> float:
     """2-norm condition number of A with its columns scaled to unit length (inf if a column is zero)."""
     norms = np.linalg.norm(A, axis=0)

@@ -112,4 +112,20 @@ def plot_info(exp: Experiment) -> dict:
         "tube_halfwidth": tube.halfwidth.tolist(),
         "w_bound": tube.w_axes.tolist(),
         "w_norm_bound": tube.w_norm,
+        **_plant_info(sc.plant),
     }
+
+
+def _plant_info(plant) -> dict:
+    """A force-driven plant's force limits and frame, and the columns of the realised force and the true
+    pose when the scenario names them (plant.velocity_loop.realised_forces, plant.true_pose)."""
+    info = {}
+    loop = getattr(plant, "velocity_loop", None)
+    if loop is not None:
+        info.update(force_max=list(loop.force_max), force_frame=loop.force_frame)
+        if loop.realised_forces:
+            info["realised_force_columns"] = [f"fmu_{loop.realised_forces[k]}" for k in ("X", "Y", "N")]
+    true_pose = getattr(plant, "true_pose", None)
+    if true_pose:
+        info["true_pose_columns"] = [f"fmu_{true_pose[k]}" for k in ("x", "y", "psi")]
+    return info

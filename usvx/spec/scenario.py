@@ -469,6 +469,12 @@ class Identify(Strict):
 
     amplitude: _vec(3, gt=0, le=1e12) = Field(description="Step force per axis [N, N, N m] (body frame), each > 0.")
     duration: num(gt=0, le=1e5) = Field(default=60.0, description="Length of each step experiment, s.")
+    max_fit_error: num(gt=0, le=100) = Field(
+        default=0.1, description="Fit error (relative RMS residual) per axis above which `usvx identify` warns "
+        "(and with --strict exits 2): the linear model does not describe that axis.")
+    max_condition: num(ge=1, le=1e7) = Field(
+        default=1e4, description="Condition number of the scaled regressors above which `usvx identify` warns "
+        "(above 1e7 it refuses the fit).")
 
 
 class VelocityLoopSpec(Strict):
@@ -502,6 +508,9 @@ class VelocityLoopSpec(Strict):
         default=None, description="Slew limit |d tau_i / dt| <= force_rate_max_i [N/s, N/s, N m/s], in force_frame "
         "(the rate a thrust allocation realises force changes at); null: none.")
     identify: Union[Identify, None] = Field(default=None, description="Step experiments for `usvx identify`.")
+    realised_forces: Union[dict[Literal["X", "Y", "N"], str], None] = Field(
+        default=None, description="The plant's outputs of the force it realised (force_frame; e.g. a thrust "
+        "allocation's): X, Y, N -> output names, each also in plant.extra_outputs; plotted against the demand.")
 
 
 class _MappedPlantSpec(Strict):
@@ -523,6 +532,9 @@ class _MappedPlantSpec(Strict):
         default={"x": "x", "y": "y", "psi": "psi"}, description="usvx's pose measurements -> FMU output names."
     )
     extra_outputs: list[str] = Field(default=[], description="Further FMU outputs to log (columns fmu_<name>).")
+    true_pose: Union[dict[Literal["x", "y", "psi"], str], None] = Field(
+        default=None, description="Where plant.outputs are an estimate (an observer's): the outputs of the true "
+        "pose, x, y, psi -> output names, each also in extra_outputs; plotted beside the estimate.")
     parameters: dict[str, Union[float, int, bool, str]] = Field(
         default={}, description="Parameter and start values set before initialization."
     )
@@ -547,6 +559,19 @@ class _MappedPlantSpec(Strict):
                 missing = [k for k in keys if k not in getattr(self.velocity_loop, group)]
                 if missing:
                     raise field_error(f"velocity_loop.{group}", f"must map {', '.join(missing)} as well")
+        logged = [("true_pose", self.true_pose, ("x", "y", "psi"))]
+        if self.velocity_loop is not None:
+            logged.append(("velocity_loop.realised_forces", self.velocity_loop.realised_forces, ("X", "Y", "N")))
+        for group, names, keys in logged:
+            if names is None:
+                continue
+            missing = [k for k in keys if k not in names]
+            if missing:
+                raise field_error(group, f"must map {', '.join(missing)} as well")
+            unlogged = [n for n in names.values() if n not in self.extra_outputs]
+            if unlogged:
+                raise field_error(group, f"{', '.join(map(repr, unlogged))} must also be in plant.extra_outputs "
+                                  "(to be logged)")
         for group, keys in (("inputs", "uvr"), ("outputs", ("x", "y", "psi"))):
             missing = [k for k in keys if k not in getattr(self, group)]
             if missing:

@@ -40,6 +40,7 @@ class Identification:
     amplitude: np.ndarray
     duration: float
     h: float
+    warnings: list  # what is doubtful about the fit (control.identify.judge): axis and what to do
 
 
 def check(sc: Scenario):
@@ -113,7 +114,8 @@ def identify(sc: Scenario, diagonal: bool = False) -> Identification:
         raise FieldError(FIELD, f"the fitted inertia has a diagonal {np.diag(fit.M).tolist()} that is not positive: "
                          "the step responses do not fit M nu_dot + D nu = tau + b (fit error per axis "
                          f"{fit.error.tolist()}); check the force and velocity mapping and their signs")
-    return Identification(fit, records, amp, float(vl.identify.duration), float(h))
+    warnings = fit_mod.judge(fit, float(vl.identify.max_fit_error), float(vl.identify.max_condition))
+    return Identification(fit, records, amp, float(vl.identify.duration), float(h), warnings)
 
 
 def _num(x: float) -> str:
@@ -139,6 +141,7 @@ def snippet(result: Identification, source: str) -> str:
         f"#   fit error (RMS residual / RMS of int tau, per axis): {err}",
         f"#   condition number (scaled regressors): {f.condition:.3g}",
         f"#   bias b [N, N, N m]: [{', '.join(_num(v) for v in f.b)}]",
+        *(f"#   WARNING: {w}" for w in result.warnings),
         "M:",
         _matrix(f.M, "  "),
         "D:",

@@ -11,8 +11,12 @@ import textwrap
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 import pandas as pd
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
 
 from ..errors import InputError
 from ..io.atomic import atomic_write
@@ -243,35 +247,53 @@ def _is_numeric(x: pd.Series) -> bool:
     return pd.api.types.is_numeric_dtype(x) and not pd.api.types.is_bool_dtype(x)
 
 
-def plots(df: pd.DataFrame, axes: list[str], out_dir: Path) -> Drawn:
+def figures(df: pd.DataFrame, axes: list[str]) -> tuple[dict, list[str]]:
     """The sweep's figures from its summary, aggregated (a few artists per panel, whatever the number
     of points): each metric against each axis (box plots for a categorical axis, points and binned
     medians for a numeric one); for a sweep of two axes, a chart of the first's values by the
     second's (the controller-by-scenario comparison) instead of per-axis plots that would pool one;
     for a Monte-Carlo sweep (seeds that vary), the empirical CDF of each metric. An axis with more
-    than MAX_CATEGORIES distinct non-numeric values is not drawn; `Drawn.skipped` says so."""
-    import matplotlib  # lazy: matplotlib, only when plots are drawn
+    than MAX_CATEGORIES distinct non-numeric values is not drawn. Returns file name -> matplotlib
+    Figure (the caller closes them) and, per figure not drawn, why."""
+    return _figures(df, axes, None)
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # lazy: as above
 
+def plots(df: pd.DataFrame, axes: list[str], out_dir: Path) -> Drawn:
+    """The figures of `figures` as PNG files in out_dir (each written whole, one at a time), and those of an
+    earlier drawing that this one did not redraw removed."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     drawn = Drawn(out_dir)
+    _, drawn.skipped = _figures(df, axes, lambda name, fig: drawn.paths.append(_save(fig, out_dir / name)))
+    keep = {p.name for p in drawn.paths}
+    for old in out_dir.glob("*.png"):
+        if old.name not in keep and (old.name.startswith("by_") or old.name == "montecarlo.png"):
+            old.unlink()
+    return drawn
+
+
+def _save(fig, path: Path) -> Path:
+    try:
+        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=90, format="png"))
+    finally:
+        plt.close(fig)
+    return path
+
+
+def _figures(df, axes, each):
+    """The figures, each passed to each(name, fig) as it is drawn (or collected when each is None)."""
+    out, skipped = {}, []
+
+    def emit(name, fig):
+        if each is None:
+            out[name] = fig
+        else:
+            each(name, fig)
+
     ok = df[df.status == "ok"]
     metrics = [m for m in PLOTTED if m in ok.columns and np.isfinite(_numeric(ok, m)).any()]
     if not len(ok) or not metrics:
-        drawn.skipped.append("no finished point has metrics")
-        return drawn
-
-    def save(fig, name):
-        p = out_dir / name
-        try:
-            atomic_write(p, lambda tmp: fig.savefig(tmp, dpi=90, format="png"))
-        finally:
-            plt.close(fig)
-        drawn.paths.append(p)
-
+        return out, ["no finished point has metrics"]
     usable = []
     for a in axes:
         if a not in ok.columns:
@@ -280,22 +302,18 @@ def plots(df: pd.DataFrame, axes: list[str], out_dir: Path) -> Drawn:
         if _is_numeric(ok[a]) or n <= MAX_CATEGORIES:
             usable.append(a)
         else:
-            drawn.skipped.append(f"by_{_slug(a)}.png: {a} has {n} distinct values, more than {MAX_CATEGORIES} "
-                                 "can be labelled" + ("; see montecarlo.png for the spread" if _monte_carlo(ok) else ""))
+            skipped.append(f"by_{_slug(a)}.png: {a} has {n} distinct values, more than {MAX_CATEGORIES} "
+                           "can be labelled" + ("; see montecarlo.png for the spread" if _monte_carlo(ok) else ""))
     if len(usable) == 2 and all(len(_values(ok[a])) <= MAX_GROUPS for a in usable):
-        save(_fig_grouped(plt, ok, metrics, *usable), f"by_{_slug(usable[0])}_and_{_slug(usable[1])}.png")
-        drawn.skipped.append(f"by_{_slug(usable[0])}.png, by_{_slug(usable[1])}.png: each would pool the other "
-                             "axis's values")
+        emit(f"by_{_slug(usable[0])}_and_{_slug(usable[1])}.png", _fig_grouped(ok, metrics, *usable))
+        skipped.append(f"by_{_slug(usable[0])}.png, by_{_slug(usable[1])}.png: each would pool the other "
+                       "axis's values")
     else:
         for a in usable:
-            save(_fig_axis(plt, ok, metrics, a, [b for b in usable if b != a]), f"by_{_slug(a)}.png")
+            emit(f"by_{_slug(a)}.png", _fig_axis(ok, metrics, a, [b for b in usable if b != a]))
     if _monte_carlo(ok):
-        save(_fig_ecdf(plt, ok, metrics, usable), "montecarlo.png")
-    keep = {p.name for p in drawn.paths}
-    for old in out_dir.glob("*.png"):  # figures of an earlier drawing that this one did not redraw
-        if old.name not in keep and (old.name.startswith("by_") or old.name == "montecarlo.png"):
-            old.unlink()
-    return drawn
+        emit("montecarlo.png", _fig_ecdf(ok, metrics, usable))
+    return out, skipped
 
 
 def _slug(axis: str) -> str:
@@ -306,7 +324,7 @@ def _monte_carlo(ok: pd.DataFrame) -> bool:
     return "seed" in ok.columns and ok["seed"].nunique() > 1
 
 
-def _panels(plt, metrics, title):
+def _panels(metrics, title):
     nrow, ncol = _grid(len(metrics))
     fig, axs = plt.subplots(nrow, ncol, figsize=(3.6 * ncol, 2.9 * nrow + 0.5), squeeze=False, layout="constrained")
     for ax in list(axs.flat)[len(metrics):]:
@@ -315,11 +333,11 @@ def _panels(plt, metrics, title):
     return fig, list(axs.flat)[:len(metrics)]
 
 
-def _fig_axis(plt, ok, metrics, axis, others):
+def _fig_axis(ok, metrics, axis, others):
     """Each metric against one axis: box plots per value (categorical), or the points with the median
     in equal-count bins (numeric)."""
     pooled = f" (pooled over {', '.join(others)})" if others else ""
-    fig, panels = _panels(plt, metrics, f"{len(ok)} points: metrics against {axis}{pooled}")
+    fig, panels = _panels(metrics, f"{len(ok)} points: metrics against {axis}{pooled}")
     x = ok[axis]
     cats = None if _is_numeric(x) else _values(x)
     xs = x.astype(str).to_numpy()
@@ -365,13 +383,13 @@ def _binned_median(x: np.ndarray, y: np.ndarray, bins: int = 20) -> tuple[np.nda
     return (np.array([np.median(x[p]) for p in parts]), np.array([np.median(y[p]) for p in parts]))
 
 
-def _fig_grouped(plt, ok, metrics, groups, bars):
+def _fig_grouped(ok, metrics, groups, bars):
     """Each metric as bars: one group per value of `groups` (e.g. the base scenario), one bar per value of
     `bars` (e.g. the controller) in it; the bar is the median over the cell's points, the whisker their
     range when a cell has more than one."""
     gvals, bvals = _values(ok[groups]), _values(ok[bars])
     g, b = ok[groups].astype(str).to_numpy(), ok[bars].astype(str).to_numpy()
-    fig, panels = _panels(plt, metrics, f"{len(ok)} points: {bars} by {groups} (median per cell)")
+    fig, panels = _panels(metrics, f"{len(ok)} points: {bars} by {groups} (median per cell)")
     width = 0.8 / len(bvals)
     colours = plt.get_cmap("tab10")
     for ax, m in zip(panels, metrics):
@@ -398,11 +416,11 @@ def _fig_grouped(plt, ok, metrics, groups, bars):
     return fig
 
 
-def _fig_ecdf(plt, ok, metrics, usable):
+def _fig_ecdf(ok, metrics, usable):
     """The empirical CDF of each metric over the Monte-Carlo points; one curve per value of the first
     axis with at most 6 values (if any), else one for all."""
     split = next((a for a in usable if len(_values(ok[a])) <= 6 and not _is_numeric(ok[a])), None)
-    fig, panels = _panels(plt, metrics, f"{len(ok)} Monte-Carlo points: empirical CDF of each metric"
+    fig, panels = _panels(metrics, f"{len(ok)} Monte-Carlo points: empirical CDF of each metric"
                           + (f" per {split}" if split else ""))
     groups = [(None, np.ones(len(ok), bool))] if split is None else \
         [(v, ok[split].astype(str).to_numpy() == v) for v in _values(ok[split])]
