@@ -831,16 +831,19 @@ def test_report_reprints_the_table_and_redraws_the_plots(tmp_path, s12_reference
 
     res = usvx("report", out)
     assert res.returncode == 0, _explain(res)
-    table = res.stdout.rstrip("\n")
+    *lines, drawn = res.stdout.rstrip("\n").splitlines()
+    table = "\n".join(lines)
     assert table == report.table(df, list(S12_AXES), "iae")
-    assert ref_stdout.rstrip("\n").endswith(table)  # the sweep printed the same table
+    assert drawn.startswith(f"plots: 1 written to {out / 'plots'} (not drawn: ")  # one line naming the folder
+    assert ref_stdout.rstrip("\n").splitlines()[-1].startswith(f"plots: 1 written to {ref_out / 'plots'}")
+    assert "\n".join(ref_stdout.rstrip("\n").splitlines()[:-1]).endswith(table)  # the sweep printed the same table
     assert table.splitlines()[0].startswith("12 points: 12 ran, 0 failed; tube held in ")
     assert "best by iae:" in table and "worst by iae:" in table
     assert _best_points(table, "iae") == list(df.sort_values("iae", kind="stable").point[:5])
     header = table.splitlines()[table.splitlines().index("best by iae:") + 1].split()
     assert header == ["point", "gains.Lambda", "tube.shape", "iae", "tube_max_ratio", "constraint_violations"]
     pngs = sorted(p.name for p in (out / "plots").glob("*.png"))
-    assert pngs == ["by_gains_Lambda.png", "by_tube_shape.png"]
+    assert pngs == ["by_gains_Lambda_and_tube_shape.png"]  # two axes: the one chart of both
     for p in (out / "plots").glob("*.png"):
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10000
 
@@ -918,7 +921,9 @@ def test_monte_carlo_robustness_summary(tmp_path):
     assert "best by tube_max_ratio:" in rep.stdout
     worst = rep.stdout.splitlines()[rep.stdout.splitlines().index("worst by tube_max_ratio:") + 2]
     assert int(worst.split()[0]) == int(df.point[df.tube_max_ratio.idxmax()])
-    assert (out / "plots" / "by_disturbance_amplitude.png").is_file() and (out / "plots" / "by_seed.png").is_file()
+    # a random draw per point: no per-axis plot, the empirical CDFs instead
+    assert sorted(p.name for p in (out / "plots").iterdir()) == ["montecarlo.png"]
+    assert "by_disturbance_amplitude.png: each value of disturbance.amplitude is one point's random draw" in rep.stdout
 
 
 # ----------------------------------------------------------- point records are written atomically

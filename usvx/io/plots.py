@@ -100,7 +100,7 @@ def _style(ax, ylabel: str, legend: bool = True) -> None:
     if legend:
         handles, labels = ax.get_legend_handles_labels()
         if handles:
-            ax.legend(loc="best", fontsize=8, framealpha=0.85)
+            ax.legend(loc="upper right", fontsize=8, framealpha=0.85)
 
 
 def _suptitle(fig, title: str, what: str) -> None:
@@ -315,7 +315,7 @@ def _fig_path(ts, info, title):
     ax.set_xlabel("x [m] (earth frame)")
     ax.set_ylabel("y [m] (earth frame)")
     ax.grid(True, alpha=0.4, linewidth=0.6)
-    ax.legend(loc="best", fontsize=8, framealpha=0.85)
+    ax.legend(loc="upper right", fontsize=8, framealpha=0.85)
     _suptitle(fig, title, "path in the x-y plane")
     return fig
 

@@ -299,7 +299,10 @@ def _figures(df, axes, each):
         if a not in ok.columns:
             continue
         n = len(_values(ok[a]))
-        if _is_numeric(ok[a]) or n <= MAX_CATEGORIES:
+        if not _is_numeric(ok[a]) and _monte_carlo(ok) and n == len(ok) > 1:
+            skipped.append(f"by_{_slug(a)}.png: each value of {a} is one point's random draw; see montecarlo.png "
+                           "for the spread")
+        elif _is_numeric(ok[a]) or n <= MAX_CATEGORIES:
             usable.append(a)
         else:
             skipped.append(f"by_{_slug(a)}.png: {a} has {n} distinct values, more than {MAX_CATEGORIES} "
@@ -361,7 +364,7 @@ def _fig_axis(ok, metrics, axis, others):
         ax.grid(alpha=0.3)
         _all_zero(ax, y)
     if cats is None:
-        panels[0].legend(fontsize=7, loc="best")
+        panels[0].legend(fontsize=7, loc="upper right")
     return fig
 
 
