@@ -13,7 +13,7 @@ import yaml
 from scipy.integrate import solve_ivp
 
 from conftest import console_script
-from usvx.control.identify import StepRecord, fit
+from usvx.control.identify import StepRecord, fit, judge
 from usvx.errors import FieldError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -109,6 +109,53 @@ def test_steps_alone_cannot_tell_the_bias_from_the_damping():
     fit(_records(M_FULL, D_FULL, B, T, zero=True))
 
 
+# ------------------------------------------------------------------ judging the fit
+
+
+def test_a_good_fit_draws_no_warning():
+    assert judge(fit(_records(M_FULL, D_FULL, B, T))) == []
+
+
+def test_a_negative_damping_is_named_with_its_axis():
+    """Data of a model whose surge damping is negative (it accelerates away): the fit recovers D11 < 0 exactly
+    (the data are the model's), and judge names surge and D11, and nothing else."""
+    D = D_FULL.copy()
+    D[0, 0] = -0.05
+    res = fit(_records(M_FULL, D, B, T))
+    assert res.D[0, 0] == pytest.approx(-0.05, abs=1e-6)
+    (msg,) = judge(res)
+    assert msg.startswith("surge (X): the fitted damping D11 = -0.05 is not positive") and "set D there by hand" in msg
+
+
+def test_a_fit_error_above_the_threshold_names_exactly_the_axes_above_it():
+    rng = np.random.default_rng(11)
+    noisy = [StepRecord(r.t, r.nu + rng.normal(0.0, [1e-3, 1e-5, 1e-5], r.nu.shape), r.tau)
+             for r in _records(M_FULL, D_FULL, B, T)]
+    res = fit(noisy)
+    threshold = float(np.sort(res.error)[1]) * 0.999  # between the smallest error and the others
+    names = ("surge (X)", "sway (Y)", "yaw (N)")
+    above = [n for n, e in zip(names, res.error) if e > threshold]
+    assert len(above) == 2
+    msgs = [m for m in judge(res, max_error=threshold) if "fit error" in m]
+    assert [m.split(":")[0] for m in msgs] == above
+    assert all(f"is above {threshold:g} (identify.max_fit_error)" in m for m in msgs)
+    assert not [m for m in judge(res, max_error=float(res.error.max()) * 1.001) if "fit error" in m]
+
+
+def test_nearly_dependent_velocities_are_an_ill_conditioned_warning():
+    """The yaw rate nearly a multiple of the sway velocity, r = 0.5 v + delta r_true: the scaled regressors'
+    condition number grows as 1/delta (1.27e5 at delta = 1e-4); between max_condition and the refusal (1e7)
+    the fit is made, with a warning; the same data pass with a higher max_condition."""
+    recs = [StepRecord(r.t, np.column_stack([r.nu[:, 0], r.nu[:, 1], 0.5 * r.nu[:, 1] + 1e-4 * r.nu[:, 2]]), r.tau)
+            for r in _records(M_FULL, D_FULL, B, T)]
+    res = fit(recs)
+    assert 1e5 < res.condition < 2e5
+    msgs = [m for m in judge(res) if "condition number" in m]
+    assert len(msgs) == 1 and msgs[0].startswith("all axes (the full fit's share their regressors): the condition number")
+    assert "raise the amplitude or the duration" in msgs[0]
+    assert not [m for m in judge(res, max_condition=1e6) if "condition number" in m]
+
+
 # ------------------------------------------------------------------ on the CyberShip II FMU
 
 
@@ -155,8 +202,9 @@ def test_identify_recovers_the_fmu_linear_model(vessel_fmu, tmp_path):
     the second part shows they are C's: halving the amplitudes halves the deviation."""
     scenario = _scenario(tmp_path, vessel_fmu, identify={"amplitude": SMALL, "duration": 60.0})
     out = tmp_path / "md.yaml"
-    p = _usvx("identify", scenario, "--out", out, cwd=tmp_path)
+    p = _usvx("identify", scenario, "--out", out, "--strict", cwd=tmp_path)
     assert p.returncode == 0, p.stderr
+    assert "warning" not in p.stderr and "WARNING" not in out.read_text()  # a good fit: --strict passes
     assert sorted(x.name for x in tmp_path.iterdir()) == ["md.yaml", "s.yaml"]  # nothing else written
     text = out.read_text()
     assert "usvx identify" in text and "fit error" in text and "condition number" in text
@@ -239,4 +287,31 @@ def test_a_plant_that_ignores_the_forces_is_a_singular_fit(vessel_fmu, tmp_path)
     assert p.returncode == 2 and "Traceback" not in p.stderr
     assert f"{FIELD}: the fit of M and D is singular or ill-conditioned" in p.stderr
     assert f"{scenario}:{_line_of(scenario, 'identify:')}" in p.stderr
+    assert not out.exists()
+
+
+def test_a_bad_fit_warns_and_strict_exits_2(vessel_fmu, tmp_path):
+    """A plant the linear model cannot describe: a 0.2 m/s current while the yaw step spins the vessel, so the
+    current in the body frame (the bias b) changes all the time. The yaw fit error is 0.3 (seen), above
+    identify.max_fit_error 0.1: a warning naming yaw, also written above M and D; --strict exits 2 writing
+    nothing."""
+    scenario = _scenario(tmp_path, vessel_fmu, identify={"amplitude": [0.5, 0.5, 0.02], "duration": 30.0})
+    data = yaml.safe_load(scenario.read_text())
+    data["plant"]["parameters"]["current_speed"] = 0.2
+    scenario.write_text(yaml.safe_dump(data, sort_keys=False))
+    out = tmp_path / "md.yaml"
+    p = _usvx("identify", scenario, "--out", out, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    warnings = [ln for ln in p.stderr.splitlines() if ln.startswith("warning: ")]
+    assert warnings and all("Traceback" not in w for w in warnings)
+    yaw = [w for w in warnings if w.startswith("warning: yaw (N): the fit error ")]
+    assert len(yaw) == 1 and "is above 0.1 (identify.max_fit_error)" in yaw[0]
+    error_n = float(re.search(r"fit error .*: X \S+, Y \S+, N (\S+)", out.read_text())[1])
+    assert error_n > 0.1 and f"the fit error {error_n:.3g} is above" in yaw[0]  # the number it judged is the one written
+    assert f"#   WARNING: {yaw[0].removeprefix('warning: ')}" in out.read_text().splitlines()
+    out.unlink()
+    p = _usvx("identify", scenario, "--out", out, "--strict", cwd=tmp_path)
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert p.stderr.splitlines()[-1] == (f"error: {scenario}: --strict: the fit drew {len(warnings)} warning(s); "
+                                         "nothing was written")
     assert not out.exists()

@@ -43,7 +43,8 @@ class StepRecord:
 
 @dataclass(frozen=True)
 class Fit:
-    """M, D (3x3), b (3,), the relative RMS residual per axis, the condition number, and the structure."""
+    """M, D (3x3), b (3,), the relative RMS residual per axis, the condition number (the worst axis's), and
+    the structure; conditions: per axis (the full fit's axes share one regressor matrix)."""
 
     M: np.ndarray
     D: np.ndarray
@@ -52,6 +53,7 @@ class Fit:
     condition: float
     diagonal: bool
     samples: int
+    conditions: np.ndarray | None = None
 
 
 def regressors(rec: StepRecord) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -86,15 +88,14 @@ def fit(records, diagonal: bool = False, field: str = "plant.velocity_loop.ident
         raise FieldError(field, "the step responses contain non-finite values")
     M, D, b = np.zeros((3, 3)), np.zeros((3, 3)), np.zeros(3)
     error = np.zeros(3)
-    worst = 0.0
+    conds = np.zeros(3)
     axes = ("surge", "sway", "yaw")
     for i in range(3):
         if diagonal:
             A = np.column_stack([dnu[:, i], inu[:, i], -t])
         else:
             A = np.column_stack([dnu, inu, -t])
-        cond = _condition(A)
-        worst = max(worst, cond)
+        cond = conds[i] = _condition(A)
         if not cond <= max_condition:
             what = (f"the {axes[i]} velocity" if diagonal else "the velocities u, v, r")
             raise FieldError(field, f"the fit of M and D is singular or ill-conditioned (condition number "
@@ -111,7 +112,7 @@ def fit(records, diagonal: bool = False, field: str = "plant.velocity_loop.ident
         if scale == 0.0:
             raise FieldError(field, f"no {axes[i]} force was applied: each amplitude must be > 0")
         error[i] = np.sqrt(np.mean((A @ theta - y[:, i]) ** 2)) / scale
-    return Fit(M, D, b, error, worst, diagonal, len(t))
+    return Fit(M, D, b, error, float(conds.max()), diagonal, len(t), conds)
 
 
 def judge(f: Fit, max_error: float = 0.1, max_condition: float = 1e4) -> list[str]:
@@ -132,8 +133,12 @@ def judge(f: Fit, max_error: float = 0.1, max_condition: float = 1e4) -> list[st
                        "linear model leaves that much of the response unexplained; check the axis for a lag or a "
                        "saturation (lower the amplitude), or treat its M and D as rough and rely on the loop's "
                        "integral action")
-    if f.condition > max_condition:
-        out.append(f"all axes: the condition number {f.condition:.3g} is above {max_condition:g} "
+    conds = f.conditions if f.conditions is not None else np.full(3, f.condition)
+    high = [name for name, c in zip(names, conds) if c > max_condition]
+    if high:
+        shared = not f.diagonal and len(high) == 3
+        which = "all axes (the full fit's share their regressors)" if shared else ", ".join(high)
+        out.append(f"{which}: the condition number {max(conds):.3g} is above {max_condition:g} "
                    "(identify.max_condition): the responses barely tell inertia, damping and bias apart, so M and "
                    "D may be mostly noise; raise the amplitude or the duration, or fit --diagonal")
     return out

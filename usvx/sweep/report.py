@@ -372,7 +372,7 @@ def _all_zero(ax, y: np.ndarray) -> None:
     """Say so on a panel whose metric is 0 at every point (its chart is empty)."""
     fin = y[np.isfinite(y)]
     if fin.size and not np.any(fin):
-        ax.text(0.5, 0.5, f"0 at all {fin.size} points", transform=ax.transAxes, ha="center", va="center",
+        ax.text(0.5, 0.85, f"0 at all {fin.size} points", transform=ax.transAxes, ha="center", va="center",
                 fontsize=9, color="0.3")
 
 
