@@ -108,8 +108,8 @@ def test_a_comparison_sweep_gets_one_controller_by_scenario_chart_of_the_cell_va
         table = df.pivot(index="base", columns="controller.kind", values="rms_error_x")  # a second computation
         for kind in KINDS:
             np.testing.assert_allclose(heights[kind], table.loc[BASES, kind].to_numpy())
-        ticks = [t.get_text() for t in ax.get_xticklabels()]
-        assert ticks == ["paper", "circle_current", "lemniscate_current"]  # whole names, not cut
+        ticks = [t.get_text().replace("\n", "") for t in ax.get_xticklabels()]
+        assert ticks == ["paper", "circle_current", "lemniscate_current"]  # whole names (wrapped), not cut
         legend = fig.legends[0]
         assert [t.get_text() for t in legend.get_texts()] == KINDS and legend.get_title().get_text() == "controller.kind"
     finally:

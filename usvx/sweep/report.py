@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import json
 import math
-import textwrap
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -229,10 +229,17 @@ def _values(x: pd.Series) -> list[str]:
     return list(dict.fromkeys(x.astype(str)))
 
 
-def _tick(text: str, width: int = 18) -> str:
-    """A category's tick label, wrapped (never cut)."""
+def _tick(text: str, width: int = 11) -> str:
+    """A category's tick label, wrapped after '_', ',', a space or a '.' before a letter, to lines of about
+    `width` characters (never cut)."""
     text = text[:-5] if text.endswith(".yaml") else text
-    return textwrap.fill(text, width, break_long_words=True) or "''"
+    parts = re.split(r"(?<=[_, ])|(?<=\.)(?=[A-Za-z])", text)
+    lines = [""]
+    for part in filter(None, parts):
+        if lines[-1] and len(lines[-1]) + len(part.rstrip()) > width:
+            lines.append("")
+        lines[-1] += part
+    return "\n".join(ln.strip() for ln in lines) or "''"
 
 
 def _grid(n: int, ncol: int = 4) -> tuple[int, int]:
@@ -329,7 +336,11 @@ def _monte_carlo(ok: pd.DataFrame) -> bool:
 
 def _panels(metrics, title):
     nrow, ncol = _grid(len(metrics))
-    fig, axs = plt.subplots(nrow, ncol, figsize=(3.6 * ncol, 2.9 * nrow + 0.5), squeeze=False, layout="constrained")
+    height = 2.9 * nrow + 1.0
+    fig, axs = plt.subplots(nrow, ncol, figsize=(3.6 * ncol, height), squeeze=False)
+    # fixed margins (a layout engine would measure every tick label: most of the drawing time)
+    fig.subplots_adjust(left=0.07, right=0.985, top=1 - 0.45 / height, bottom=0.9 / height, wspace=0.38,
+                        hspace=0.55)
     for ax in list(axs.flat)[len(metrics):]:
         ax.axis("off")
     fig.suptitle(title)
@@ -415,7 +426,7 @@ def _fig_grouped(ok, metrics, groups, bars):
         ax.grid(alpha=0.3, axis="y")
         _all_zero(ax, y)
     handles, labels = panels[0].get_legend_handles_labels()
-    fig.legend(handles, labels, title=bars, loc="outside lower center", ncol=min(len(bvals), 6), fontsize=8)
+    fig.legend(handles, labels, title=bars, loc="lower center", ncol=min(len(bvals), 6), fontsize=8)
     return fig
 
 
