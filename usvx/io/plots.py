@@ -304,7 +304,11 @@ def _fig_path(ts, info, title):
     ax.plot(x_bar, y_bar, color=_C_REF, lw=1.4, ls="--", label=r"reference $\bar\eta$", zorder=4)
     ax.plot(x_nom, y_nom, color=_C_NOMINAL, lw=1.2, ls="-.", label=r"nominal $\bar\eta + \bar e^*$", zorder=4)
     x, y = _col(ts, "x"), _col(ts, "y")
-    ax.plot(x, y, color=_C_VESSEL, lw=1.6, label="vessel", zorder=5)
+    true = info.get("true_pose_columns") or []
+    if true and all(c in ts.columns for c in true[:2]):  # the plant's outputs are an estimate of the pose
+        ax.plot(_col(ts, true[0]), _col(ts, true[1]), color="k", lw=1.0, alpha=0.7, zorder=5,
+                label=f"true path ({true[0].removeprefix('fmu_')}, {true[1].removeprefix('fmu_')})")
+    ax.plot(x, y, color=_C_VESSEL, lw=1.6, label="vessel (estimate)" if true else "vessel", zorder=5)
     okv = np.flatnonzero(np.isfinite(x) & np.isfinite(y))
     if okv.size:
         ax.plot(x[okv[0]], y[okv[0]], "o", color=_C_VESSEL, ms=7, mec="k", label="start", zorder=6)

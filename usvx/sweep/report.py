@@ -339,7 +339,7 @@ def _panels(metrics, title):
     height = 2.9 * nrow + 1.0
     fig, axs = plt.subplots(nrow, ncol, figsize=(3.6 * ncol, height), squeeze=False)
     # fixed margins (a layout engine would measure every tick label: most of the drawing time)
-    fig.subplots_adjust(left=0.07, right=0.985, top=1 - 0.45 / height, bottom=0.9 / height, wspace=0.38,
+    fig.subplots_adjust(left=0.07, right=0.985, top=1 - 0.6 / height, bottom=0.9 / height, wspace=0.38,
                         hspace=0.55)
     for ax in list(axs.flat)[len(metrics):]:
         ax.axis("off")
