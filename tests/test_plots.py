@@ -315,3 +315,46 @@ def test_disturbance_norm_only_for_a_ball_tube_and_labelled_as_mixed_units():
         assert [ax.get_ylabel() for ax in ball.axes[:3]] == [r"$w_{x}$ [m/s]", r"$w_{y}$ [m/s]", r"$w_{\psi}$ [rad/s]"]
     finally:
         plt.close("all")
+
+
+# ------------------------------------------------------------------ the scenario fields the force and pose figures read
+import yaml  # noqa: E402
+
+from usvx.errors import InputError  # noqa: E402
+from usvx.io.metrics import _plant_info  # noqa: E402
+from usvx.spec.scenario import load_scenario  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def test_the_shipped_force_driven_scenarios_name_their_realised_force_and_true_pose(monkeypatch):
+    monkeypatch.setenv("USVX_DP_SHIP", "/nonexistent")  # the fields only: nothing is loaded
+    sc, _ = load_scenario(ROOT / "scenarios" / "dp_ship_hold.yaml")
+    info = _plant_info(sc.plant)
+    assert info["realised_force_columns"] == ["fmu_ThMPC.Fxg", "fmu_ThMPC.Fyg", "fmu_ThMPC.Mzg"]
+    assert info["true_pose_columns"] == ["fmu_OSOM.q[1]", "fmu_OSOM.q[2]", "fmu_OSOM.q[3]"]
+    assert info["force_max"] == [1.0e6, 8.0e5, 5.0e7] and info["force_frame"] == "earth"
+    sc, _ = load_scenario(ROOT / "scenarios" / "cosim_vessel_forces.yaml")
+    assert _plant_info(sc.plant)["realised_force_columns"] == ["fmu_tau_X", "fmu_tau_Y", "fmu_tau_N"]
+    sc, _ = load_scenario(ROOT / "scenarios" / "paper.yaml")
+    assert _plant_info(sc.plant) == {}
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda d: d["plant"].update(true_pose={"x": "OSOM.q[1]", "y": "OSOM.q[2]"}),
+     "plant.true_pose: must map psi as well"),
+    (lambda d: d["plant"].update(true_pose={"x": "OSOM.q[1]", "y": "OSOM.q[2]", "psi": "OSOM.psi"}),
+     "plant.true_pose: 'OSOM.psi' must also be in plant.extra_outputs (to be logged)"),
+    (lambda d: d["plant"]["velocity_loop"].update(realised_forces={"X": "ThMPC.Fxg", "Y": "nope", "N": "ThMPC.Mzg"}),
+     "plant.velocity_loop.realised_forces: 'nope' must also be in plant.extra_outputs (to be logged)"),
+])
+def test_true_pose_and_realised_forces_must_be_complete_and_logged(tmp_path, monkeypatch, edit, message):
+    monkeypatch.setenv("USVX_DP_SHIP", "/nonexistent")
+    data = yaml.safe_load((ROOT / "scenarios" / "dp_ship_hold.yaml").read_text())
+    data["plant"]["structure"] = str(ROOT / "fmu" / "dp_ship" / "OspSystemStructure.xml")
+    edit(data)
+    path = tmp_path / "s.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    with pytest.raises(InputError) as err:
+        load_scenario(path)
+    assert message in str(err.value) and str(err.value).startswith(f"{path}:")

@@ -28,7 +28,9 @@ FROM_OTHER_SECTIONS = {
     "compensated",  # controller.kind: offset_free, whose law cancels the controller's d_hat (BuiltinPlant)
 }
 SCHEMA_ONLY = {
-    "system": {"interface"},  # 'auto' or 'cs' only (libcosim runs Co-Simulation): nothing left to choose
+    # true_pose: columns that are logged through extra_outputs; read by the plots (io.metrics.plot_info)
+    "fmu": {"true_pose"},
+    "system": {"interface", "true_pose"},  # interface: 'auto' or 'cs' only (libcosim runs Co-Simulation)
 }
 
 # kind -> (runtime class, options class or None); the plants make_plant builds
