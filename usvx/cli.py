@@ -295,6 +295,8 @@ def run(
     if not quiet:
         typer.echo(f"{sc.name}: {m['steps']} steps, controller {sc.controller.kind} -> {dest}")
         typer.echo(_summary(m))
+        if plots if plots is not None else sc.output.plots:
+            typer.echo(f"plots: {len(list((dest / 'plots').glob('*.png')))} written to {dest / 'plots'}")
     if res.error:
         typer.echo(f"error: the run stopped early: {res.error} (partial results in {dest})", err=True)
         raise typer.Exit(1)
@@ -557,7 +559,7 @@ def _sweep_locked(file, sw, points, dest, store, workers, scheduler, keep_runs, 
     if not quiet and len(df):
         typer.echo(report.table(df, axes, sort_by or sw.sort_by))
         if not interrupted:  # a stopped sweep ends now; `usvx report OUT` draws them
-            report.plots(df, axes, dest / "plots")
+            typer.echo(report.plots(df, axes, dest / "plots").line())
     if interrupted:
         _fail(f"the sweep stopped ({interrupted}); {len(records)} of {len(points)} points are saved in {dest}; run "
               "the same command again to finish it", code)
@@ -619,6 +621,7 @@ def identify(
     file: Path = typer.Argument(..., help="Scenario YAML file with plant.velocity_loop.identify."),
     out: Optional[Path] = typer.Option(None, "--out", help="YAML file for M and D (default: print them)."),
     diagonal: bool = typer.Option(False, "--diagonal", help="Fit diagonal M and D (default: full 3x3)."),
+    strict: bool = typer.Option(False, "--strict", help="Exit 2, writing nothing, when the fit draws a warning."),
 ):
     """Estimate the velocity loop's M and D from step responses of the plant (docs/method.md section 6.6):
     one experiment with zero force and one force step per body axis, each on a fresh plant; prints
@@ -636,6 +639,10 @@ def identify(
         result = run_identify(sc, diagonal)
     except IdentifyFailed as err:
         _fail(f"{file}: {err}; nothing was written", 1)
+    for w in result.warnings:
+        typer.echo(f"warning: {w}", err=True)
+    if strict and result.warnings:
+        _fail(f"{file}: --strict: the fit drew {len(result.warnings)} warning(s); nothing was written")
     text = snippet(result, str(file))
     if out is None:
         typer.echo(text, nl=False)
@@ -671,7 +678,7 @@ def report(
     try:
         typer.echo(rep.table(df, meta["axes"], sort_by or meta["sort_by"]))
         if plots:
-            rep.plots(df, meta["axes"], out / "plots")
+            typer.echo(rep.plots(df, meta["axes"], out / "plots").line())
     except bad_types as err:
         _fail(f"{summary}: not a summary written by usvx sweep ({type(err).__name__}: {str(err)[:200]})")
     except OSError as err:
