@@ -39,6 +39,7 @@ plant:
     velocity: {u: u, v: v, r: r}
     velocity_frame: body
     force_max: [20.0, 15.0, 5.0]
+    realised_forces: {X: tau_X, Y: tau_Y, N: tau_N}  # the FMU's force after its own saturation
     # the FMU's own linear model (fmu/vessel3dof.py)
     M: [[25.8, 0.0, 0.0], [0.0, 33.8, 1.0948], [0.0, 1.0948, 2.76]]
     D: [[0.7225, 0.0, 0.0], [0.0, 0.8612, 0.1079], [0.0, -0.1052, 1.9]]

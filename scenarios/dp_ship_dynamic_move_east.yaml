@@ -40,6 +40,7 @@ plant:
   fmu_dir: ${USVX_DP_SHIP}
   outputs: {x: "NLPobserver.y_hat[1]", y: "NLPobserver.y_hat[2]", psi: "NLPobserver.y_hat[3]"}
   extra_outputs: [ThMPC.Fxg, ThMPC.Fyg, ThMPC.Mzg, "OSOM.q[1]", "OSOM.q[2]", "OSOM.q[3]"]
+  true_pose: {x: "OSOM.q[1]", y: "OSOM.q[2]", psi: "OSOM.q[3]"}  # outputs: the observer's estimate
   velocity_loop:
     forces: {X: ThMPC.refx, Y: ThMPC.refy, N: ThMPC.refMz}
     force_frame: earth
@@ -49,5 +50,6 @@ plant:
     M: [5.05e6, 9.85e6, 1.11e10]
     D: [5.0e4, 7.37e4, 7.76e7]
     force_max: [1.0e6, 8.0e5, 5.0e7]
+    realised_forces: {X: ThMPC.Fxg, Y: ThMPC.Fyg, N: ThMPC.Mzg}  # what ThMPC's thrusters realise
 simulation: {duration: 700.0, substeps: 5, steady_window: 100.0}
 output: {dir: runs/dp_ship_dynamic_move_east, plots: true}
