@@ -167,12 +167,14 @@ def structure(folder: Path) -> tuple[list, list, dict]:
     return to_ctrl, to_plant, values
 
 
-def fmpy_master(folder: Path, n: int, h: float, jacobi: bool, every: int = 1, controller: Path | None = None):
+def fmpy_master(folder: Path, n: int, h: float, jacobi: bool, every: int = 1, controller: Path | None = None,
+                record: tuple = ()):
     """Step the exported controller and plant of `folder` n times, wired as its OspSystemStructure.xml says;
-    the plant's pose every `every` steps and the controller's status after each step."""
+    the plant's pose every `every` steps and the controller's status after each step; with `record` (names of
+    controller outputs, Gauss-Seidel only) also those outputs every `every` steps, read with the command."""
     to_ctrl, to_plant, values = structure(folder)
     c, p = Slave(controller or folder / "controller.fmu", "controller"), Slave(folder / "plant.fmu", "plant", values=values)
-    traj, status = [], []
+    traj, status, recorded = [], [], []
     command = c.get(*(b for b, _ in to_plant))
     try:
         for i in range(n + 1):
@@ -184,6 +186,8 @@ def fmpy_master(folder: Path, n: int, h: float, jacobi: bool, every: int = 1, co
             c.set([b for _, b in to_ctrl], meas)
             if not jacobi:
                 command = c.get(*(b for b, _ in to_plant))
+                if record and i % every == 0:
+                    recorded.append(c.get(*record))
             p.set([b for _, b in to_plant], command)
             c.step(i * h, h)
             p.step(i * h, h)
@@ -193,6 +197,8 @@ def fmpy_master(folder: Path, n: int, h: float, jacobi: bool, every: int = 1, co
     finally:
         c.close()
         p.close()
+    if record:
+        return np.array(traj), np.array(status), np.array(recorded)
     return np.array(traj), np.array(status)
 
 
@@ -277,6 +283,33 @@ def test_the_baseline_controllers_reproduce_usvx_run(kind, tmp_path):
     S = sc.simulation.substeps
     traj, status = fmpy_master(tmp_path / "system", 50 * S, sc.mpc.dt / S, jacobi=False, every=S)
     assert np.abs(traj - res.timeseries[list(POSE)].to_numpy()).max() <= 1e-9
+    assert set(status) == {0.0}
+
+
+def test_the_offset_free_controller_reproduces_usvx_run_with_its_observer(tmp_path):
+    """controller.kind offset_free (docs/method.md section 5.6) on circle_current (a 0.2 m/s current at 45
+    degrees), 10 s: the FMU's observer (Q_k from the poses at its communication points and the command it held,
+    the update at each sample, R(psi_bar)^T d_hat cancelled before the saturation) against usvx's Estimator in
+    `usvx run` with the exported plant FMU: the pose to 1e-9 m (measured 1.8e-15 m) and d_hat at every sample
+    to 1e-12; the estimate has reached the current."""
+    data = scenario_data("circle_current")
+    data["controller"] = {"kind": "offset_free"}
+    data["simulation"]["duration"] = 10.0
+    path = tmp_path / "offset_free.yaml"
+    path.write_text(yaml.safe_dump(data))
+    proc = usvx("export-system", path, "--out", tmp_path / "system")
+    assert proc.returncode == 0, proc.stderr
+    data["plant"] = {"kind": "fmu", "fmu": str(tmp_path / "system" / "plant.fmu"), "interface": "cs", "isolation": "none"}
+    sc = Scenario.model_validate(data)
+    res = run(build(sc))
+    assert res.error is None
+    S = sc.simulation.substeps
+    d_hat = ("d_hat_x", "d_hat_y", "d_hat_psi")
+    traj, status, est = fmpy_master(tmp_path / "system", 100 * S, sc.mpc.dt / S, jacobi=False, every=S, record=d_hat)
+    assert np.abs(traj - res.timeseries[list(POSE)].to_numpy()).max() <= 1e-9
+    ours = res.timeseries[["dhat_x", "dhat_y", "dhat_psi"]].to_numpy()[:-1]  # the last row: the end, no decision
+    assert np.abs(est - ours).max() <= 1e-12
+    assert np.abs(est[-1] - 0.2 * np.array([np.sqrt(0.5), np.sqrt(0.5), 0.0])).max() <= 1e-3
     assert set(status) == {0.0}
 
 
@@ -468,14 +501,14 @@ def test_fmu_state_restores_the_controller_exactly(systems):
 
 # ------------------------------------------------------------------------------ the commands
 def test_what_cannot_be_exported_exits_2_naming_the_field(tmp_path):
-    proc = usvx("export-controller", ROOT / "scenarios" / "paper_random_offset_free.yaml", "--out", tmp_path / "c.fmu")
-    assert proc.returncode == 2 and "Traceback" not in proc.stderr
-    assert "controller.kind" in proc.stderr and "allowed: tube, nominal, nmpc" in proc.stderr
     data = scenario_data("paper")
     data["controller"] = {"kind": "feedback"}
     bad = tmp_path / "in" / "feedback.yaml"
     bad.parent.mkdir()
     bad.write_text(yaml.safe_dump(data))
+    proc = usvx("export-controller", bad, "--out", tmp_path / "c.fmu")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert "controller.kind" in proc.stderr and "allowed: tube, offset_free, nominal, nmpc" in proc.stderr
     proc = usvx("export-system", bad, "--out", tmp_path / "sys")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert re.search(r"feedback\.yaml:\d+: controller\.kind: 'feedback' cannot be exported", proc.stderr), proc.stderr

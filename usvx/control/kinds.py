@@ -42,8 +42,7 @@ class Kind:
 KINDS: dict[str, Kind] = {
     "tube": Kind("the paper's tube MPC", tube=True, ancillary=True, observer=False, mpc=TubeMpc, exportable=True),
     "offset_free": Kind("the tube MPC with a disturbance observer whose estimate the ancillary law cancels (section "
-                        "`observer`)", tube=True, ancillary=True, observer=True, mpc=TubeMpc, exportable=False,
-                        not_exported="needs its disturbance observer inside the FMU"),
+                        "`observer`)", tube=True, ancillary=True, observer=True, mpc=TubeMpc, exportable=True),
     "nominal": Kind("the same LTV MPC with e_bar_0 = e, no tightening, omega_bar held over each interval", tube=False,
                     ancillary=False, observer=False, mpc=TubeMpc, exportable=True),
     "nmpc": Kind("nonlinear MPC of the kinematic model, same cost and constraints, by SQP (mpc.nmpc_iterations) on "

@@ -136,11 +136,33 @@ class Estimator:
         eta = np.asarray(eta, float)
         if self.eta_hat is None:
             self.eta_hat = eta[:, 0].copy()
-        predicted = self.eta_hat + kinematic_increment(eta, nu, o.dt, held) + o.dt * self.d_hat
-        innovation = eta[:, -1] - predicted
-        self.eta_hat = predicted + o.g1 * innovation
-        self.d_hat = self.d_hat + (o.g2 / o.dt) * innovation
+        self.eta_hat, self.d_hat = observer_update(self.eta_hat, self.d_hat, kinematic_increment(eta, nu, o.dt, held),
+                                                   eta[:, -1], o.g1, o.g2, o.dt)
         return self.d_hat.copy()
+
+
+def observer_update(eta_hat, d_hat, Q, eta, g1, g2, dt: float):
+    """One update of the sampled observer (the current-estimator form of the module's docstring) after an
+    interval of dt s with kinematic increment Q and end pose eta (earth frame): (eta_hat_k+1, d_hat_k+1).
+    Arithmetic only: numpy arrays and CasADi expressions alike (the controller FMU's C is generated from it)."""
+    predicted = eta_hat + Q + dt * d_hat
+    innovation = eta - predicted
+    return predicted + g1 * innovation, d_hat + (g2 / dt) * innovation
+
+
+def held_rates(psi_a, psi_b, u, v, r, cos, sin, sinc):
+    """The mean of R(psi) nu over a step with nu = (u, v, r) held (body frame) and the heading linear from psi_a
+    to psi_b (rad): [sinc(dpsi / 2) R(psi_mid) (u, v); r], earth frame (m/s, m/s, rad/s); sinc(x) = sin(x) / x.
+    Arithmetic only, on the given cos, sin and sinc (numpy's or CasADi's)."""
+    mid, half = 0.5 * (psi_a + psi_b), 0.5 * (psi_b - psi_a)
+    k = sinc(half)
+    c, s = cos(mid), sin(mid)
+    return k * (c * u - s * v), k * (s * u + c * v), r
+
+
+def np_sinc(x):
+    """sin(x) / x, 1 at 0 (numpy's sinc is sin(pi x) / (pi x))."""
+    return np.sinc(x / np.pi)
 
 
 def kinematic_increment(eta, nu, dt: float, held: bool) -> np.ndarray:
@@ -156,12 +178,8 @@ def kinematic_increment(eta, nu, dt: float, held: bool) -> np.ndarray:
     h = dt / S
     psi = eta[2]
     if held:
-        a, b = psi[:-1], psi[1:]
-        mid, half = 0.5 * (a + b), 0.5 * (b - a)
-        k = np.sinc(half / np.pi)  # numpy's sinc is sin(pi x) / (pi x)
-        c, s = np.cos(mid), np.sin(mid)
-        u, v, r = nu[0, :-1], nu[1, :-1], nu[2, :-1]
-        return h * np.array([np.sum(k * (c * u - s * v)), np.sum(k * (s * u + c * v)), np.sum(r)])
+        fx, fy, fr = held_rates(psi[:-1], psi[1:], nu[0, :-1], nu[1, :-1], nu[2, :-1], np.cos, np.sin, np_sinc)
+        return h * np.array([np.sum(fx), np.sum(fy), np.sum(fr)])
     c, s = np.cos(psi), np.sin(psi)
     f = np.array([c * nu[0] - s * nu[1], s * nu[0] + c * nu[1], nu[2]])
     return h * (f @ quadrature_weights(S))

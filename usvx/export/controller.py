@@ -27,14 +27,15 @@ import casadi as ca
 import numpy as np
 
 from ..control.kinds import KINDS, named
-from ..control.law import ancillary as ancillary_law
+from ..control.law import ancillary as ancillary_law, compensate
 from ..control.linearization import K_sym
 from ..control.mpc import EMPTY_TOL, NX, VIOLATION_TOL, TubeMpc, window_width
 from ..control.nmpc import COLD_ROUNDS, DEFECT_TOL, Nmpc
+from ..control.observer import SampledObserver, held_rates, observer_update
 from ..control.velocity_loop import loop_function
 from ..errors import FieldError
 from ..experiment.build import velocity_loop_design
-from ..model.vessel import UNITS
+from ..model.vessel import UNITS, rotation_sym
 from ..plant.builtin import nominal_function
 from .plant import (PLATFORM, TEMPLATES, ExportError, Var, compile_c, copy_fmi_headers, identifier_of, token_of,
                     unit_definitions, zip_fmu)
@@ -51,9 +52,10 @@ def velocity_inputs(loop) -> tuple[str, ...]:
     return ("x_dot", "y_dot", "psi_dot") if loop.velocity_frame == "earth" else ("u_meas", "v_meas", "r_meas")
 
 
-def variables(pose0, dt: float, loop=None) -> list[Var]:
+def variables(pose0, dt: float, loop=None, observer: bool = False) -> list[Var]:
     """All variables, in value-reference order (usvx_config.h gets the same numbering); loop: the
-    VelocityLoopDesign of a force-driven plant, or None."""
+    VelocityLoopDesign of a force-driven plant, or None; observer: the kind has a disturbance observer
+    (outputs d_hat_x, d_hat_y, d_hat_psi)."""
     ax_units = [UNITS[a] for a in AXES]
     nu_units = [UNITS[n] for n in ("u", "v", "r")]
     frame = loop.force_frame if loop else ""
@@ -78,16 +80,23 @@ def variables(pose0, dt: float, loop=None) -> list[Var]:
         Var("solve_time", "output", "discrete", "s", "Wall time of the last QP (data and DAQP)"),
         Var("cost", "output", "discrete", "", "Optimal cost of the last QP (NaN when it failed)"),
         *forces,
+        *(Var(f"d_hat_{a}", "output", "discrete", un + "/s", f"Disturbance estimate d_hat on {a}, earth frame: the "
+              "offset-free law's, updated at each sample and held over the interval")
+          for a, un in zip(AXES, ax_units) if observer),
         Var("dt", "parameter", "fixed", "s", "Sample time of the MPC (fixed at export)", float(dt)),
     ]
 
 
-def functions(mpc: TubeMpc | Nmpc, substeps: int, loop=None) -> list[ca.Function]:
+def functions(mpc: TubeMpc | Nmpc, substeps: int, loop=None, observer: SampledObserver | None = None) -> list[ca.Function]:
     """usvx_ctrl_step(e, ref) -> (x, cost, viol, empty): the QP's data and its solve (for the NMPC
     usvx_ctrl_sqp(e, ref, x0) -> (x, cost, viol, empty, defect): its SQP iterations); usvx_ctrl_zero(e, ref):
     1 when x = 0 is feasible, hence the QP's solution (TubeMpc.zero_feasible); usvx_ctrl_nominal
     (e_bar0, omega_bar, nodes) -> e_bar*(t) at the substeps; usvx_ctrl_law(omega_bar, e, e_bar, on,
-    (psi_bar, u_bar, v_bar)) -> omega of eq. 27; with a loop design, usvx_ctrl_loop (loop_function)."""
+    (psi_bar, u_bar, v_bar), d_hat, psi_c) -> omega of eq. 27 minus the offset-free cancellation
+    R(psi_c)^T d_hat (d_hat = 0 for the kinds without an observer); with a loop design, usvx_ctrl_loop
+    (loop_function); with an observer (docs/method.md section 5.6) usvx_ctrl_held(psi_a, psi_b, nu, h) -> the
+    step's kinematic increment h held_rates and usvx_ctrl_observe(eta_hat, d_hat, Q, eta) -> (eta_hat, d_hat)
+    (observer_update with the design's g1, g2, dt)."""
     e, ref = ca.MX.sym("e", NX), ca.MX.sym("ref", 4, window_width(mpc.problem.horizon))
     if isinstance(mpc, Nmpc):
         x0 = ca.MX.sym("x0", mpc.nv)
@@ -101,12 +110,29 @@ def functions(mpc: TubeMpc | Nmpc, substeps: int, loop=None) -> list[ca.Function
     args = [ca.MX.sym(n, nom.size1_in(i), nom.size2_in(i)) for i, n in enumerate(nom.name_in())]
     nominal = ca.Function("usvx_ctrl_nominal", args, [nom(*args)], nom.name_in(), ["e_bar"])
     wbar, ev, ebar, ref3 = (ca.SX.sym(n, 3) for n in ("omega_bar", "e", "e_bar", "ref3"))
-    on = ca.SX.sym("on")
-    omega = ancillary_law(wbar, K_sym(mpc.problem.Lambda, ref3[0], ref3[1], ref3[2]), ev, ebar, on)
-    law = ca.Function("usvx_ctrl_law", [wbar, ev, ebar, on, ref3], [omega], ["omega_bar", "e", "e_bar", "on", "ref3"],
-                      ["omega"])
+    on, d_hat, psi_c = ca.SX.sym("on"), ca.SX.sym("d_hat", 3), ca.SX.sym("psi_c")
+    omega = compensate(ancillary_law(wbar, K_sym(mpc.problem.Lambda, ref3[0], ref3[1], ref3[2]), ev, ebar, on),
+                       rotation_sym(psi_c), d_hat)
+    law = ca.Function("usvx_ctrl_law", [wbar, ev, ebar, on, ref3, d_hat, psi_c], [omega],
+                      ["omega_bar", "e", "e_bar", "on", "ref3", "d_hat", "psi_c"], ["omega"])
     return ([step, nominal, law] + ([] if isinstance(mpc, Nmpc) else [zero])
-            + ([loop_function(loop, "usvx_ctrl_loop")] if loop is not None else []))
+            + ([loop_function(loop, "usvx_ctrl_loop")] if loop is not None else [])
+            + (observer_functions(observer) if observer is not None else []))
+
+
+def observer_functions(o: SampledObserver) -> list[ca.Function]:
+    """The sampled observer of docs/method.md section 5.6 as CasADi Functions for the C: usvx_ctrl_held (one
+    held step's part of Q_k) and usvx_ctrl_observe (the update at a sample)."""
+    pa, pb, h = ca.SX.sym("psi_a"), ca.SX.sym("psi_b"), ca.SX.sym("h")
+    nu = ca.SX.sym("nu", 3)
+    sinc = lambda x: ca.if_else(x == 0, 1.0, ca.sin(x) / x)  # noqa: E731 - numpy's np_sinc, in CasADi
+    rates = held_rates(pa, pb, nu[0], nu[1], nu[2], ca.cos, ca.sin, sinc)
+    held = ca.Function("usvx_ctrl_held", [pa, pb, nu, h], [h * ca.vertcat(*rates)], ["psi_a", "psi_b", "nu", "h"], ["dQ"])
+    eta_hat, d_hat, Q, eta = (ca.SX.sym(n, 3) for n in ("eta_hat", "d_hat", "Q", "eta"))
+    new = observer_update(eta_hat, d_hat, Q, eta, ca.DM(o.g1), ca.DM(o.g2), float(o.dt))
+    observe = ca.Function("usvx_ctrl_observe", [eta_hat, d_hat, Q, eta], list(new), ["eta_hat", "d_hat", "Q", "eta"],
+                          ["eta_hat_next", "d_hat_next"])
+    return [held, observe]
 
 
 # ------------------------------------------------------------------------------ XML
@@ -169,7 +195,7 @@ def generate_c(exp, mpc: TubeMpc | Nmpc, loop, fmi_version: int, dest: Path) -> 
     """Write the C sources into dest: the FMI wrapper, the controller, the generated functions and the
     reference table (the identity and value references follow in usvx_config.h: write_config)."""
     cg = ca.CodeGenerator("usvx_ctrl.c", {"with_header": True})
-    for f in functions(mpc, exp.scenario.simulation.substeps, loop):
+    for f in functions(mpc, exp.scenario.simulation.substeps, loop, exp.observer):
         cg.add(f)
     cg.generate(str(dest) + "/")
     table = np.column_stack([exp.ref.eta_bar, exp.ref.nu_bar])
@@ -212,6 +238,8 @@ def write_config(exp, mpc: TubeMpc | Nmpc, loop, vars_: list[Var], identifier: s
         f"#define UC_N_OUT {n_out}", f"#define UC_VR_DT {vr['dt']}", f"#define UC_LOOP {int(loop is not None)}",
         *([f"#define UC_VR_VEL {vr[velocity_inputs(loop)[0]]}", f"#define UC_OUT_TAU {vr['tau_X'] - vr['u']}"]
           if loop is not None else []),
+        *([f"#define UC_D_HAT0 {vec(exp.observer.d_hat0)}", f"#define UC_OUT_DHAT {vr['d_hat_x'] - vr['u']}"]
+          if exp.observer is not None else []),
         *(f"#define UC_OUT_{k} {vr[n] - vr['u']}" for k, n in
           (("NU", "u"), ("EBAR", "ebar_x"), ("REF", "ref_x"), ("STATUS", "status"), ("SOLVE", "solve_time"),
            ("COST", "cost"))),
@@ -225,6 +253,7 @@ def kind_header(kind: str) -> str:
     the C holds no copy of them."""
     k = KINDS[kind]
     defines = {"UC_TUBE": int(k.tube), "UC_ANCILLARY": float(k.ancillary), "UC_NMPC": int(k.mpc is Nmpc),
+               "UC_OBSERVER": int(k.observer),
                "UC_EMPTY_TOL": EMPTY_TOL, "UC_VIOLATION_TOL": VIOLATION_TOL, "UC_DEFECT_TOL": DEFECT_TOL,
                "UC_COLD_ROUNDS": COLD_ROUNDS}
     return "\n".join([f"/* Generated by usvx.export.controller: the flags of controller kind '{kind}' and the tolerances "
@@ -257,7 +286,7 @@ def export_controller(exp, out: Path, fmi_version: int = 2, model_name: str | No
     mpc = KINDS[sc.controller.kind].make_mpc(exp.problem, "daqp", sc.mpc.nmpc_iterations)
     vl = getattr(sc.plant, "velocity_loop", None)  # the built-in plant has none
     loop = velocity_loop_design(vl) if vl is not None else None
-    vars_ = variables(sc.vessel.initial_pose, exp.problem.dt, loop)
+    vars_ = variables(sc.vessel.initial_pose, exp.problem.dt, loop, exp.observer is not None)
     step = exp.problem.dt / sc.simulation.substeps
     description = (f"usvx {sc.controller.kind} MPC of scenario '{sc.name}' (N = {exp.problem.horizon}, "
                    f"dt = {exp.problem.dt:g} s, DAQP): pose in, "

@@ -108,14 +108,59 @@ static long substep_of(double t) {
     return (r >= 0 && fabs(n - (double)r) <= 1e-6 * (1.0 + fabs(n))) ? r : -1;
 }
 
-/* omega = omega_bar + on K(node) (e - e_bar): the law of eq. 27 at one node (usvx_ctrl_law). */
+/* omega = omega_bar + on K(node) (e - e_bar) - R(psi_bar(held))^T d_hat: the law of eq. 27 at one node, with the
+ * offset-free cancellation taken where the feedforward is, at node `held` (usvx_ctrl_law; d_hat NULL: none). */
 static int law(const double omega_bar[3], const double e[3], const double e_bar[3], double on, long node,
-               double omega[3]) {
+               const double *d_hat, long held, double omega[3]) {
     const double ref3[3] = {usvx_reference[node][2], usvx_reference[node][3], usvx_reference[node][4]};
-    const double *in[5] = {omega_bar, e, e_bar, &on, ref3};
+    const double zero[3] = {0.0, 0.0, 0.0}, psi_c = usvx_reference[held][2];
+    const double *in[7] = {omega_bar, e, e_bar, &on, ref3, d_hat ? d_hat : zero, &psi_c};
     double *out[1] = {omega};
-    return CALL(usvx_ctrl_law, 5, 1, in, out);
+    return CALL(usvx_ctrl_law, 7, 1, in, out);
 }
+
+#if UC_OBSERVER
+/* The pending step's part of Q_k: h [sinc(dpsi / 2) R(psi_mid) (u, v); r] from its start heading to the pose's
+ * heading now, with the command held over it (usvx_ctrl_held; docs/method.md section 5.6). */
+static int held_step(const UsvxModel *m, double dQ[3]) {
+    const double *in[4] = {&m->pend_psi, &m->pose[2], m->pend_nu, &m->pend_h};
+    double *out[1] = {dQ};
+    return CALL(usvx_ctrl_held, 4, 1, in, out);
+}
+
+/* The sampled observer at the sample of m->cur (usvx.control.observer.Estimator.update): from the estimate of
+ * the decision before, the interval's Q (the committed steps plus the pending one, which ends at the pose now)
+ * and the pose. The first sample, one after a jump in time or after a non-finite pose starts eta_hat at the pose
+ * (A3 of section 5.6) and keeps d_hat (d_hat0 at first). Reads the committed state only: re-deciding at the same
+ * sample gives the same estimate from the same pose. */
+static int observe(UsvxModel *m) {
+    static const double D_HAT0[3] = UC_D_HAT0;
+    UcDecision *d = &m->cur;
+    const UcDecision *p = &m->prev;
+    double Q[3], eh[3], dh[3];
+    int c, finite = finite3(m->pose);
+    memcpy(d->d_hat, p->has_estimate ? p->d_hat : D_HAT0, sizeof(d->d_hat));
+    d->has_estimate = 1;
+    if (finite && p->valid && p->has_estimate && p->eta_hat_ok && m->obs_pending) {
+        if (held_step(m, Q)) return -1;
+        for (c = 0; c < 3; c++) Q[c] += m->obs_acc[c];
+        {
+            const double *in[4] = {p->eta_hat, p->d_hat, Q, m->pose};
+            double *out[2] = {eh, dh};
+            if (CALL(usvx_ctrl_observe, 4, 2, in, out)) return -1;
+        }
+        if (finite3(eh) && finite3(dh)) {
+            memcpy(d->eta_hat, eh, sizeof(eh));
+            memcpy(d->d_hat, dh, sizeof(dh));
+            d->eta_hat_ok = 1;
+            return 0;
+        }
+    }
+    memcpy(d->eta_hat, m->pose, sizeof(d->eta_hat));
+    d->eta_hat_ok = finite;
+    return 0;
+}
+#endif
 
 /* The decision at sample k from the pose now and the decision before it (the fallback of Theorem 1). */
 static int decide(UsvxModel *m, long k) {
@@ -128,6 +173,9 @@ static int decide(UsvxModel *m, long k) {
     struct timespec t0, t1;
 
     for (c = 0; c < 3; c++) e[c] = m->pose[c] - usvx_reference[j0][c];
+#if UC_OBSERVER
+    if (observe(m)) return -1;
+#endif
     d->has_plan = p->valid && p->has_plan;
     d->shift = p->valid ? p->shift : 0;
     if (d->has_plan) memcpy(d->plan, p->plan, sizeof(d->plan));
@@ -191,7 +239,7 @@ static int decide(UsvxModel *m, long k) {
         d->shift += 1;
         memcpy(d->e_bar0, (UC_TUBE || !finite) ? carried : e, 3 * sizeof(double));
         if (d->shift < UC_N) memcpy(d->omega_bar, d->plan + 3 * d->shift, 3 * sizeof(double));
-        else if (law(zero, d->e_bar0, zero, 1.0, j0, d->omega_bar)) return -1;  /* K(t) e_bar beyond the horizon */
+        else if (law(zero, d->e_bar0, zero, 1.0, j0, NULL, j0, d->omega_bar)) return -1;  /* K(t) e_bar beyond the horizon */
         m->out[UC_OUT_STATUS] = finite ? 1.0 : 2.0;
         m->out[UC_OUT_COST] = NAN;
         if (!finite) say(m, "t = %g s: the pose input is not finite (%s); applying the shifted previous plan", m->time,
@@ -260,7 +308,12 @@ static int evaluate(UsvxModel *m, const char **msg) {
             "on %s: the tube's guarantee no longer holds; the command is kept within the velocity limits (logged once "
             "per excursion)", m->time, e[0], e[1], e[2], ERROR_MAX[0], ERROR_MAX[1], ERROR_MAX[2], AXES[axis]);
     }
-    if (law(m->cur.omega_bar, finite ? e : zero, m->cur.traj + 3 * i, finite ? UC_ANCILLARY : 0.0, j, omega)) {
+#if UC_OBSERVER
+    if (law(m->cur.omega_bar, finite ? e : zero, m->cur.traj + 3 * i, finite ? UC_ANCILLARY : 0.0, j, m->cur.d_hat, jm,
+            omega)) {
+#else
+    if (law(m->cur.omega_bar, finite ? e : zero, m->cur.traj + 3 * i, finite ? UC_ANCILLARY : 0.0, j, NULL, jm, omega)) {
+#endif
         *msg = "a generated function failed (out of memory?)";
         return -1;
     }
@@ -300,6 +353,9 @@ static int evaluate(UsvxModel *m, const char **msg) {
         m->out[UC_OUT_NU + c] = nu[c];
         m->out[UC_OUT_EBAR + c] = m->cur.traj[3 * i + c];
         m->out[UC_OUT_REF + c] = usvx_reference[j][c];
+#if UC_OBSERVER
+        m->out[UC_OUT_DHAT + c] = m->cur.d_hat[c];
+#endif
     }
     m->evaluated_at = m->time;
     m->dirty = 0;
@@ -308,6 +364,9 @@ static int evaluate(UsvxModel *m, const char **msg) {
 
 int usvx_do_step(UsvxModel *m, double t0, double h, const char **msg) {
     long n0 = substep_of(t0), nh = substep_of(h);
+#if UC_OBSERVER
+    int c;
+#endif
     if (!(h > 0.0) || !isfinite(h) || nh <= 0) {
         *msg = "the communication step must be a positive multiple of dt / substeps (the controller's grid)";
         return -1;
@@ -328,6 +387,21 @@ int usvx_do_step(UsvxModel *m, double t0, double h, const char **msg) {
         m->h = h;
         if (evaluate(m, msg)) return -1;
     }
+#if UC_OBSERVER
+    {   /* the step before this one ends at this point's pose, now committed: it joins Q_k unless this point is a
+         * sample (its decision used it); the step taken now is pending until the next point's pose */
+        double dQ[3];
+        if (n0 % UC_S == 0) memset(m->obs_acc, 0, sizeof(m->obs_acc));
+        else if (m->obs_pending) {
+            if (held_step(m, dQ)) { *msg = "a generated function failed (out of memory?)"; return -1; }
+            for (c = 0; c < 3; c++) m->obs_acc[c] += dQ[c];
+        }
+        m->obs_pending = 1;
+        m->pend_psi = m->pose[2];
+        memcpy(m->pend_nu, m->out + UC_OUT_NU, sizeof(m->pend_nu));
+        m->pend_h = h;
+    }
+#endif
     m->time = (double)(n0 + nh) * HSUB;
     m->h = h;
 #if UC_LOOP

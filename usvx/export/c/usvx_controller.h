@@ -12,6 +12,11 @@
  * omega = nu - nu_bar, or with UC_BOUNDS_ABSOLUTE on nu itself) and is never NaN or infinite; a tracking error
  * outside error_max (UC_ERROR_MAX) is logged once per excursion, with status Warning.
  *
+ * With UC_OBSERVER (controller.kind offset_free, docs/method.md section 5.6) the sampled disturbance observer runs
+ * here: each doStep adds the held step's kinematic increment (usvx_ctrl_held, from the headings at its ends and
+ * the saturated command held over it) to Q_k; at a sample it updates (eta_hat, d_hat) (usvx_ctrl_observe), and
+ * the law subtracts R(psi_bar)^T d_hat before the saturation (usvx_ctrl_law).
+ *
  * At a sample t_k = k dt the controller solves the QP from e = eta - eta_bar(t_k) (usvx_ctrl_step, data and
  * DAQP in CasADi-generated C) and propagates e_bar*(t) over the interval (usvx_ctrl_nominal); at every
  * communication point t_i of the interval it applies eq. 27 (usvx_ctrl_law):
@@ -39,6 +44,11 @@ typedef struct {
     double e_bar0[3], omega_bar[3];
     double traj[3 * (UC_S + 1)];    /* e_bar*(t) at the S + 1 substep instants of the interval */
     int valid;                      /* 0 before the first decision */
+#if UC_OBSERVER
+    int has_estimate;               /* d_hat holds an estimate (d_hat0 before the first update) */
+    int eta_hat_ok;                 /* eta_hat can be advanced (0 after a non-finite pose: re-started from the pose) */
+    double eta_hat[3], d_hat[3];    /* the sampled observer after its update at this sample: d_hat held over the interval */
+#endif
 #if UC_NMPC
     int has_guess;                  /* the NMPC's warm start: the last accepted plan shifted by one interval */
     double guess[UC_NV];
@@ -53,6 +63,11 @@ typedef struct {
     double loop_state[9];           /* with UC_LOOP: integral of e, last e, last force, after the last step */
     double loop_next[9];            /* ... and after the step from the current point (committed by doStep) */
     int loop_started;               /* a step has been taken: e_dot exists */
+#if UC_OBSERVER
+    double obs_acc[3];              /* Q of the interval so far: the steps whose both ends are committed */
+    int obs_pending;                /* the last doStep's step, whose end is the current pose */
+    double pend_psi, pend_nu[3], pend_h;  /* ... its start heading, the command held over it, its length */
+#endif
     double out[UC_N_OUT];           /* outputs, in value-reference order */
     double h;                       /* the communication step the hold assumes: the last doStep's, first dt/S */
     double evaluated_at;            /* time of the outputs in out[], NAN before any */
