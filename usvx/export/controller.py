@@ -10,7 +10,9 @@ Variables (value reference = position in variables()): time; inputs x, y, psi; o
 ebar_y, ebar_psi, ref_x, ref_y, ref_psi, status, solve_time, cost; the fixed parameter dt. With the scenario's
 plant.velocity_loop (a force-driven plant, docs/method.md section 6.4) the FMU holds the loop too: further
 inputs, the measured velocity (x_dot, y_dot, psi_dot in the earth frame or u_meas, v_meas, r_meas in the
-body frame), and outputs tau_X, tau_Y, tau_N (the force demand, in the loop's force frame).
+body frame), and outputs tau_X, tau_Y, tau_N (the force demand, in the loop's force frame). With
+controller.kind offset_free the sampled disturbance observer (docs/method.md section 5.6) runs in the FMU,
+generated from usvx.control.observer, and its estimate is the outputs d_hat_x, d_hat_y, d_hat_psi.
 
 The command is saturated at the scenario's velocity limits (on nu - nu_bar, or on nu itself with
 velocity_bounds_on: absolute), and a tracking error outside constraints.error_max is logged once per excursion;
