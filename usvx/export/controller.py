@@ -29,11 +29,12 @@ import casadi as ca
 import numpy as np
 
 from ..control.kinds import KINDS, named
-from ..control.law import ancillary as ancillary_law, compensate
-from ..control.linearization import K_sym
+from ..control.law import ancillary as ancillary_law, compensate, nominal_rate
+from ..control.linearization import A_sym, K_sym
 from ..control.mpc import EMPTY_TOL, NX, VIOLATION_TOL, TubeMpc, window_width
 from ..control.nmpc import COLD_ROUNDS, DEFECT_TOL, Nmpc
 from ..control.observer import SampledObserver, held_rates, observer_update
+from ..control.reference import hermite
 from ..control.velocity_loop import loop_function
 from ..errors import FieldError
 from ..experiment.build import velocity_loop_design
@@ -97,8 +98,9 @@ def functions(mpc: TubeMpc | Nmpc, substeps: int, loop=None, observer: SampledOb
     (psi_bar, u_bar, v_bar), d_hat, psi_c) -> omega of eq. 27 minus the offset-free cancellation
     R(psi_c)^T d_hat (d_hat = 0 for the kinds without an observer); with a loop design, usvx_ctrl_loop
     (loop_function); with an observer (docs/method.md section 5.6) usvx_ctrl_held(psi_a, psi_b, nu, h) -> the
-    step's kinematic increment h held_rates and usvx_ctrl_observe(eta_hat, d_hat, Q, eta) -> (eta_hat, d_hat)
-    (observer_update with the design's g1, g2, dt)."""
+    step's kinematic increment h held_rates and usvx_ctrl_observe(eta_hat, d_hat, Q, eta, T) -> (eta_hat, d_hat)
+    (observer_update with the design's g1, g2 over an interval of T s: dt on usvx's grid); the reference and
+    e_bar*(t) between nodes (between_functions)."""
     e, ref = ca.MX.sym("e", NX), ca.MX.sym("ref", 4, window_width(mpc.problem.horizon))
     if isinstance(mpc, Nmpc):
         x0 = ca.MX.sym("x0", mpc.nv)
@@ -119,7 +121,26 @@ def functions(mpc: TubeMpc | Nmpc, substeps: int, loop=None, observer: SampledOb
                       ["omega_bar", "e", "e_bar", "on", "ref3", "d_hat", "psi_c"], ["omega"])
     return ([step, nominal, law] + ([] if isinstance(mpc, Nmpc) else [zero])
             + ([loop_function(loop, "usvx_ctrl_loop")] if loop is not None else [])
-            + (observer_functions(observer) if observer is not None else []))
+            + (observer_functions(observer) if observer is not None else []) + between_functions(mpc.problem.dt, substeps))
+
+
+def between_functions(dt: float, substeps: int) -> list[ca.Function]:
+    """What a communication point between usvx's nodes needs (docs/method.md section 7.2, any step):
+    usvx_ctrl_refat(row0, row1, x) -> (eta_bar, nu_bar), the reference between two table rows (eta_bar,
+    nu_bar, eta_bar_dot) by cubic Hermite of eta_bar on its rate, nu_bar = R(psi_bar)^T eta_bar_dot of the
+    interpolant; usvx_ctrl_ebar(e0, e1, omega_bar, ref0, ref1, x) -> e_bar*(t) between two substeps, cubic
+    Hermite on the nominal rate A e_bar + B omega_bar at both ends (ref: psi_bar, u_bar, v_bar there)."""
+    S = int(substeps)
+    r0, r1 = ca.SX.sym("row0", 9), ca.SX.sym("row1", 9)
+    x = ca.SX.sym("x")
+    p, p_dot = hermite(r0[0:3], r1[0:3], r0[6:9], r1[6:9], x, dt / (2 * S))
+    refat = ca.Function("usvx_ctrl_refat", [r0, r1, x], [p, rotation_sym(p[2]).T @ p_dot], ["row0", "row1", "x"],
+                        ["eta_bar", "nu_bar"])
+    e0, e1, wbar, q0, q1 = (ca.SX.sym(n, 3) for n in ("e0", "e1", "omega_bar", "ref0", "ref1"))
+    m0, m1 = (nominal_rate(A_sym(q[0], q[1], q[2]), rotation_sym(q[0]), e, wbar) for q, e in ((q0, e0), (q1, e1)))
+    ebar = ca.Function("usvx_ctrl_ebar", [e0, e1, wbar, q0, q1, x], [hermite(e0, e1, m0, m1, x, dt / S)[0]],
+                       ["e0", "e1", "omega_bar", "ref0", "ref1", "x"], ["e_bar"])
+    return [refat, ebar]
 
 
 def observer_functions(o: SampledObserver) -> list[ca.Function]:
@@ -131,9 +152,10 @@ def observer_functions(o: SampledObserver) -> list[ca.Function]:
     rates = held_rates(pa, pb, nu[0], nu[1], nu[2], ca.cos, ca.sin, sinc)
     held = ca.Function("usvx_ctrl_held", [pa, pb, nu, h], [h * ca.vertcat(*rates)], ["psi_a", "psi_b", "nu", "h"], ["dQ"])
     eta_hat, d_hat, Q, eta = (ca.SX.sym(n, 3) for n in ("eta_hat", "d_hat", "Q", "eta"))
-    new = observer_update(eta_hat, d_hat, Q, eta, ca.DM(o.g1), ca.DM(o.g2), float(o.dt))
-    observe = ca.Function("usvx_ctrl_observe", [eta_hat, d_hat, Q, eta], list(new), ["eta_hat", "d_hat", "Q", "eta"],
-                          ["eta_hat_next", "d_hat_next"])
+    T = ca.SX.sym("T")  # the interval's length: dt, or the time between two decisions off the sample times
+    new = observer_update(eta_hat, d_hat, Q, eta, ca.DM(o.g1), ca.DM(o.g2), T)
+    observe = ca.Function("usvx_ctrl_observe", [eta_hat, d_hat, Q, eta, T], list(new),
+                          ["eta_hat", "d_hat", "Q", "eta", "T"], ["eta_hat_next", "d_hat_next"])
     return [held, observe]
 
 
@@ -200,11 +222,12 @@ def generate_c(exp, mpc: TubeMpc | Nmpc, loop, fmi_version: int, dest: Path) -> 
     for f in functions(mpc, exp.scenario.simulation.substeps, loop, exp.observer):
         cg.add(f)
     cg.generate(str(dest) + "/")
-    table = np.column_stack([exp.ref.eta_bar, exp.ref.nu_bar])
+    table = np.column_stack([exp.ref.eta_bar, exp.ref.nu_bar, exp.ref.eta_bar_dot])
     rows = ",\n".join(vec(row) for row in table)
     (dest / "usvx_reference.c").write_text(
-        "/* The scenario's reference on usvx's grid of dt / (2 substeps): eta_bar (x, y, psi), nu_bar (u, v, r). */\n"
-        f'#include "usvx_config.h"\nconst double usvx_reference[UC_N_NODES][6] = {{\n{rows}\n}};\n')
+        "/* The scenario's reference on usvx's grid of dt / (2 substeps): eta_bar (x, y, psi), nu_bar (u, v, r), "
+        "eta_bar_dot. */\n"
+        f'#include "usvx_config.h"\nconst double usvx_reference[UC_N_NODES][9] = {{\n{rows}\n}};\n')
     for f in (f"fmi{fmi_version}.c", "usvx_controller.c", "usvx_controller.h"):
         shutil.copy(TEMPLATES / f, dest / f)
     (dest / "usvx_kind.h").write_text(kind_header(exp.scenario.controller.kind))

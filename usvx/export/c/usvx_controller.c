@@ -9,7 +9,7 @@
 #include "usvx_controller.h"
 #include "usvx_ctrl.h"
 
-extern const double usvx_reference[UC_N_NODES][6]; /* eta_bar (x, y, psi), nu_bar (u, v, r) per node */
+extern const double usvx_reference[UC_N_NODES][9]; /* eta_bar (x, y, psi), nu_bar (u, v, r), eta_bar_dot per node */
 
 static const double POSE0[3] = UC_POSE0;
 static const double VMIN[3] = UC_VMIN, VMAX[3] = UC_VMAX;  /* the scenario's velocity limits */
@@ -101,19 +101,77 @@ static void saturate(const double nu_bar[3], const double omega[3], double nu[3]
 #endif
 }
 
-/* The substep index of time t, or -1 if t is not on the substep grid. */
-static long substep_of(double t) {
-    double n = t / HSUB;
+/* The index of the point of the grid of spacing `step` that t is on (within 1e-6 of a spacing, relative), or -1. */
+static long on_grid(double t, double step) {
+    double n = t / step;
     long r = lround(n);
     return (r >= 0 && fabs(n - (double)r) <= 1e-6 * (1.0 + fabs(n))) ? r : -1;
 }
 
-/* omega = omega_bar + on K(node) (e - e_bar) - R(psi_bar(held))^T d_hat: the law of eq. 27 at one node, with the
- * offset-free cancellation taken where the feedforward is, at node `held` (usvx_ctrl_law; d_hat NULL: none). */
-static int law(const double omega_bar[3], const double e[3], const double e_bar[3], double on, long node,
-               const double *d_hat, long held, double omega[3]) {
-    const double ref3[3] = {usvx_reference[node][2], usvx_reference[node][3], usvx_reference[node][4]};
-    const double zero[3] = {0.0, 0.0, 0.0}, psi_c = usvx_reference[held][2];
+static long substep_of(double t) { return on_grid(t, HSUB); }
+
+/* The last sample index k with k dt <= t (a time within 1e-9 of a sample, relative, counts as on it). */
+static long sample_due(double t) {
+    double x = t / UC_DT;
+    return (long)floor(x + 1e-9 * (1.0 + fabs(x)));
+}
+
+/* The reference eta_bar, nu_bar at time t, clamped to the table: on a node its row (bit for bit), between two
+ * nodes usvx_ctrl_refat (cubic Hermite of eta_bar on eta_bar_dot, nu_bar = R(psi_bar)^T eta_bar_dot). */
+static int reference_at(double t, double eta_bar[3], double nu_bar[3]) {
+    long j = on_grid(t, HNODE);
+    double s, x;
+    if (j < 0 && t > 0.0) {
+        s = t / HNODE;
+        j = (long)floor(s);
+        if (j < UC_N_NODES - 1) {
+            const double *in[3] = {usvx_reference[j], usvx_reference[j + 1], &x};
+            double *out[2] = {eta_bar, nu_bar};
+            x = s - (double)j;
+            return CALL(usvx_ctrl_refat, 3, 2, in, out);
+        }
+    }
+    if (j < 0) j = 0;
+    if (j > UC_N_NODES - 1) j = UC_N_NODES - 1;
+    memcpy(eta_bar, usvx_reference[j], 3 * sizeof(double));
+    memcpy(nu_bar, usvx_reference[j] + 3, 3 * sizeof(double));
+    return 0;
+}
+
+/* e_bar*(t) of the decision d for sample k, t in [t_k, t_k+1]: on a substep its point of d->traj (bit for bit),
+ * between two substeps usvx_ctrl_ebar (cubic Hermite on the nominal rate A e_bar + B omega_bar at both ends). */
+static int ebar_at(const UcDecision *d, long k, double t, double e_bar[3]) {
+    double tau = t - (double)k * UC_DT, s, x;
+    long i = on_grid(tau, HSUB), j;
+    if (i < 0 && tau > 0.0) {
+        s = tau / HSUB;
+        i = (long)floor(s);
+        if (i < UC_S) {
+            double r0[3], r1[3];
+            const double *in[6] = {d->traj + 3 * i, d->traj + 3 * (i + 1), d->omega_bar, r0, r1, &x};
+            double *out[1] = {e_bar};
+            int c;
+            j = 2 * (k * UC_S + i);
+            for (c = 0; c < 3; c++) {
+                r0[c] = usvx_reference[j][2 + c];
+                r1[c] = usvx_reference[j + 2][2 + c];
+            }
+            x = s - (double)i;
+            return CALL(usvx_ctrl_ebar, 6, 1, in, out);
+        }
+    }
+    if (i < 0) i = 0;
+    if (i > UC_S) i = UC_S;
+    memcpy(e_bar, d->traj + 3 * i, 3 * sizeof(double));
+    return 0;
+}
+
+/* omega = omega_bar + on K(ref3) (e - e_bar) - R(psi_c)^T d_hat: the law of eq. 27 with K at the reference
+ * ref3 = (psi_bar, u_bar, v_bar) of the point, and the offset-free cancellation at the heading psi_c where the
+ * feedforward is taken (usvx_ctrl_law; d_hat NULL: none). */
+static int law(const double omega_bar[3], const double e[3], const double e_bar[3], double on, const double ref3[3],
+               const double *d_hat, double psi_c, double omega[3]) {
+    const double zero[3] = {0.0, 0.0, 0.0};
     const double *in[7] = {omega_bar, e, e_bar, &on, ref3, d_hat ? d_hat : zero, &psi_c};
     double *out[1] = {omega};
     return CALL(usvx_ctrl_law, 7, 1, in, out);
@@ -145,9 +203,12 @@ static int observe(UsvxModel *m) {
         if (held_step(m, Q)) return -1;
         for (c = 0; c < 3; c++) Q[c] += m->obs_acc[c];
         {
-            const double *in[4] = {p->eta_hat, p->d_hat, Q, m->pose};
+            /* the interval's length: dt, or the time between two decisions made off the sample times */
+            double T = m->time - p->t_dec;
+            const double *in[5] = {p->eta_hat, p->d_hat, Q, m->pose, &T};
             double *out[2] = {eh, dh};
-            if (CALL(usvx_ctrl_observe, 4, 2, in, out)) return -1;
+            if (fabs(T - UC_DT) <= 1e-9 * UC_DT) T = UC_DT;
+            if (CALL(usvx_ctrl_observe, 5, 2, in, out)) return -1;
         }
         if (finite3(eh) && finite3(dh)) {
             memcpy(d->eta_hat, eh, sizeof(eh));
@@ -172,7 +233,11 @@ static int decide(UsvxModel *m, long k) {
     int finite = finite3(m->pose), ok = 0, flag;
     struct timespec t0, t1;
 
-    for (c = 0; c < 3; c++) e[c] = m->pose[c] - usvx_reference[j0][c];
+    {   /* e at the decision's point (the first communication point at or after t_k), on the reference there */
+        double eta_bar[3], nu_bar[3];
+        if (reference_at(m->time, eta_bar, nu_bar)) return -1;
+        for (c = 0; c < 3; c++) e[c] = m->pose[c] - eta_bar[c];
+    }
 #if UC_OBSERVER
     if (observe(m)) return -1;
 #endif
@@ -239,7 +304,7 @@ static int decide(UsvxModel *m, long k) {
         d->shift += 1;
         memcpy(d->e_bar0, (UC_TUBE || !finite) ? carried : e, 3 * sizeof(double));
         if (d->shift < UC_N) memcpy(d->omega_bar, d->plan + 3 * d->shift, 3 * sizeof(double));
-        else if (law(zero, d->e_bar0, zero, 1.0, j0, NULL, j0, d->omega_bar)) return -1;  /* K(t) e_bar beyond the horizon */
+        else if (law(zero, d->e_bar0, zero, 1.0, usvx_reference[j0] + 2, NULL, 0.0, d->omega_bar)) return -1;  /* K(t) e_bar beyond the horizon */
         m->out[UC_OUT_STATUS] = finite ? 1.0 : 2.0;
         m->out[UC_OUT_COST] = NAN;
         if (!finite) say(m, "t = %g s: the pose input is not finite (%s); applying the shifted previous plan", m->time,
@@ -267,36 +332,34 @@ static int decide(UsvxModel *m, long k) {
         m->out[UC_OUT_STATUS] = 2.0;
     }
     d->valid = 1;
+    d->t_dec = m->time;
     return 0;
 }
 
-/* The outputs at the current communication point (deciding first at a sample). */
+/* The outputs at the current communication point (deciding first at the first point at or after a sample). */
 static int evaluate(UsvxModel *m, const char **msg) {
-    long n = substep_of(m->time), k, i, j, jm, c;
-    double e[3], omega[3], nu_bar[3], nu[3];
+    double t = m->time, e[3], omega[3], eta_bar[3], nu_bar[3], eta_mid[3], nu_mid[3], e_bar[3], nu[3], ref3[3];
     const double zero[3] = {0.0, 0.0, 0.0};
-    int finite = finite3(m->pose), axis;
-    if (n < 0) { *msg = "the communication point is not on the controller's grid of dt / substeps"; return -1; }
-    k = n / UC_S;
-    i = n % UC_S;
+    long k = sample_due(t), c;
+    int finite = finite3(m->pose), axis, at_decision;
+    const char *failed = "a generated function failed (out of memory?)";
     if (k > UC_N_SAMPLES) { *msg = "the time is past the end of the exported reference (simulation.duration)"; return -1; }
-    if (i == 0 && (k != m->k || m->dirty)) {
-        if (k != m->k) {
-            m->prev = m->cur;
-            if (m->k >= 0 && k != m->k + 1) m->prev.valid = 0;  /* a jump in time: no carried state */
-            m->k = k;
-            m->nan_logged = 0;
-        }
-        if (decide(m, k)) { *msg = "a generated function failed (out of memory?)"; return -1; }
-    } else if (k != m->k) {
-        *msg = "the first communication point must be a sample time (a multiple of dt)";
-        return -1;
+    if (k != m->k) {  /* the first point at or after sample k: decide */
+        m->prev = m->cur;
+        if (m->k >= 0 && k != m->k + 1) m->prev.valid = 0;  /* a jump in time: no carried state */
+        m->k = k;
+        m->nan_logged = 0;
+        if (decide(m, k)) { *msg = failed; return -1; }
+    } else if (m->dirty && m->cur.t_dec == t) {  /* a new pose at the decision's point: decide again */
+        if (decide(m, k)) { *msg = failed; return -1; }
     }
-    j = 2 * n;
-    jm = j + lround(m->h / HNODE / 2.0);  /* the held step's midpoint */
-    if (jm >= UC_N_NODES) jm = UC_N_NODES - 1;
-    for (c = 0; c < 3; c++) e[c] = m->pose[c] - usvx_reference[j][c];
-    if (!finite && i != 0) {
+    at_decision = m->cur.t_dec == t;
+    /* the reference at t (e, K) and at the held step's midpoint t + h/2 (the feedforward); e_bar*(t) */
+    if (reference_at(t, eta_bar, nu_bar) || reference_at(t + 0.5 * m->h, eta_mid, nu_mid)
+        || ebar_at(&m->cur, k, t, e_bar)) { *msg = failed; return -1; }
+    for (c = 0; c < 3; c++) e[c] = m->pose[c] - eta_bar[c];
+    ref3[0] = eta_bar[2]; ref3[1] = nu_bar[0]; ref3[2] = nu_bar[1];
+    if (!finite && !at_decision) {
         m->out[UC_OUT_STATUS] = 2.0;
         if (!m->nan_logged) say(m, "t = %g s: the pose input is not finite (%s); holding omega_bar without feedback",
                                 m->time, "NaN or inf");
@@ -309,12 +372,12 @@ static int evaluate(UsvxModel *m, const char **msg) {
             "per excursion)", m->time, e[0], e[1], e[2], ERROR_MAX[0], ERROR_MAX[1], ERROR_MAX[2], AXES[axis]);
     }
 #if UC_OBSERVER
-    if (law(m->cur.omega_bar, finite ? e : zero, m->cur.traj + 3 * i, finite ? UC_ANCILLARY : 0.0, j, m->cur.d_hat, jm,
+    if (law(m->cur.omega_bar, finite ? e : zero, e_bar, finite ? UC_ANCILLARY : 0.0, ref3, m->cur.d_hat, eta_mid[2],
             omega)) {
 #else
-    if (law(m->cur.omega_bar, finite ? e : zero, m->cur.traj + 3 * i, finite ? UC_ANCILLARY : 0.0, j, NULL, jm, omega)) {
+    if (law(m->cur.omega_bar, finite ? e : zero, e_bar, finite ? UC_ANCILLARY : 0.0, ref3, NULL, eta_mid[2], omega)) {
 #endif
-        *msg = "a generated function failed (out of memory?)";
+        *msg = failed;
         return -1;
     }
     if (!finite3(omega)) {  /* K (e - e_bar*) overflowed (a pose near the largest double), or e_bar* did */
@@ -324,21 +387,20 @@ static int evaluate(UsvxModel *m, const char **msg) {
                                      "holding omega_bar without feedback (logged once per excursion)", m->time);
         m->overflow_logged = 1;
     }
-    for (c = 0; c < 3; c++) nu_bar[c] = usvx_reference[jm][3 + c];
-    saturate(nu_bar, omega, nu);
+    saturate(nu_mid, omega, nu);
 #if UC_LOOP
-    {   /* the force that the velocity loop holds over the coming step: usvx.fmi.session.run_interval's rule */
-        long nh = lround(m->h / HSUB), jn = ((n + nh) % UC_S == 0) ? j + 2 * nh : j + 3 * nh;
-        double nu_c[3], nu_c_dot[3], first = m->loop_started ? 0.0 : 1.0, hh = m->h;
-        if (jn >= UC_N_NODES) jn = UC_N_NODES - 1;
-        for (c = 0; c < 3; c++) {
-            nu_c[c] = nu[c];  /* the saturated command */
-            nu_c_dot[c] = (usvx_reference[jn][3 + c] - usvx_reference[jm][3 + c]) / hh;
+    {   /* the force that the velocity loop holds over the coming step: usvx.fmi.session.run_interval's rule, the
+         * next feedforward at the next point's midpoint, or at the next point itself when that is a sample */
+        double nu_c_dot[3], first = m->loop_started ? 0.0 : 1.0, hh = m->h, t_next = t + hh, eta_n[3], nu_n[3];
+        if (reference_at(on_grid(t_next, UC_DT) >= 0 ? t_next : t_next + 0.5 * hh, eta_n, nu_n)) {
+            *msg = failed;
+            return -1;
         }
-        if (finite && finite3(m->vel)) {
-            const double *in[7] = {nu_c, nu_c_dot, m->vel, &m->pose[2], &hh, &first, m->loop_state};
+        for (c = 0; c < 3; c++) nu_c_dot[c] = (nu_n[c] - nu_mid[c]) / hh;
+        if (finite && finite3(m->vel)) {  /* with the saturated command */
+            const double *in[7] = {nu, nu_c_dot, m->vel, &m->pose[2], &hh, &first, m->loop_state};
             double *out[2] = {m->out + UC_OUT_TAU, m->loop_next};
-            if (CALL(usvx_ctrl_loop, 7, 2, in, out)) { *msg = "a generated function failed (out of memory?)"; return -1; }
+            if (CALL(usvx_ctrl_loop, 7, 2, in, out)) { *msg = failed; return -1; }
         } else {  /* hold the last force, freeze the loop */
             memcpy(m->loop_next, m->loop_state, sizeof(m->loop_next));
             memcpy(m->out + UC_OUT_TAU, m->loop_state + 6, 3 * sizeof(double));
@@ -351,8 +413,8 @@ static int evaluate(UsvxModel *m, const char **msg) {
 #endif
     for (c = 0; c < 3; c++) {
         m->out[UC_OUT_NU + c] = nu[c];
-        m->out[UC_OUT_EBAR + c] = m->cur.traj[3 * i + c];
-        m->out[UC_OUT_REF + c] = usvx_reference[j][c];
+        m->out[UC_OUT_EBAR + c] = e_bar[c];
+        m->out[UC_OUT_REF + c] = eta_bar[c];
 #if UC_OBSERVER
         m->out[UC_OUT_DHAT + c] = m->cur.d_hat[c];
 #endif
@@ -363,23 +425,26 @@ static int evaluate(UsvxModel *m, const char **msg) {
 }
 
 int usvx_do_step(UsvxModel *m, double t0, double h, const char **msg) {
-    long n0 = substep_of(t0), nh = substep_of(h);
+    double t1 = m->time + h;
+    long n1 = substep_of(t1);
 #if UC_OBSERVER
     int c;
 #endif
-    if (!(h > 0.0) || !isfinite(h) || nh <= 0) {
-        *msg = "the communication step must be a positive multiple of dt / substeps (the controller's grid)";
+    if (!(h > 0.0) || !isfinite(h)) {
+        *msg = "the communication step must be a positive finite number";
         return -1;
     }
-    if (n0 < 0 || fabs(t0 - m->time) > 1e-9 * (1.0 + fabs(t0))) {
+    if (h > UC_DT * (1.0 + 1e-9)) {
+        *msg = "the communication step is longer than the controller's sample time dt: it decides only from a measured "
+               "pose, at least once per dt, so it does not sub-sample without one; use a step <= dt";
+        return -1;
+    }
+    if (fabs(t0 - m->time) > 1e-9 * (1.0 + fabs(t0))) {
         *msg = "the step does not start at the controller's current communication point";
         return -1;
     }
-    if (n0 % UC_S + nh > UC_S) {
-        *msg = "the communication step crosses a sample time: it must divide dt (steps must end at every multiple of dt)";
-        return -1;
-    }
-    if ((n0 + nh) > UC_N_SAMPLES * UC_S) {
+    if (n1 >= 0) t1 = (double)n1 * HSUB;  /* on usvx's grid: exactly its point */
+    if (n1 >= 0 ? n1 > UC_N_SAMPLES * UC_S : t1 > (double)UC_N_SAMPLES * UC_DT) {
         *msg = "the step ends past the end of the exported reference (simulation.duration): re-export with a longer duration";
         return -1;
     }
@@ -388,10 +453,10 @@ int usvx_do_step(UsvxModel *m, double t0, double h, const char **msg) {
         if (evaluate(m, msg)) return -1;
     }
 #if UC_OBSERVER
-    {   /* the step before this one ends at this point's pose, now committed: it joins Q_k unless this point is a
-         * sample (its decision used it); the step taken now is pending until the next point's pose */
+    {   /* the step before this one ends at this point's pose, now committed: it joins Q_k unless this point is the
+         * decision's (which used it); the step taken now is pending until the next point's pose */
         double dQ[3];
-        if (n0 % UC_S == 0) memset(m->obs_acc, 0, sizeof(m->obs_acc));
+        if (m->cur.t_dec == m->time) memset(m->obs_acc, 0, sizeof(m->obs_acc));
         else if (m->obs_pending) {
             if (held_step(m, dQ)) { *msg = "a generated function failed (out of memory?)"; return -1; }
             for (c = 0; c < 3; c++) m->obs_acc[c] += dQ[c];
@@ -402,7 +467,7 @@ int usvx_do_step(UsvxModel *m, double t0, double h, const char **msg) {
         m->pend_h = h;
     }
 #endif
-    m->time = (double)(n0 + nh) * HSUB;
+    m->time = t1;
     m->h = h;
 #if UC_LOOP
     memcpy(m->loop_state, m->loop_next, sizeof(m->loop_state));

@@ -44,6 +44,7 @@ typedef struct {
     double e_bar0[3], omega_bar[3];
     double traj[3 * (UC_S + 1)];    /* e_bar*(t) at the S + 1 substep instants of the interval */
     int valid;                      /* 0 before the first decision */
+    double t_dec;                   /* the communication point it was made at: the first at or after its sample */
 #if UC_OBSERVER
     int has_estimate;               /* d_hat holds an estimate (d_hat0 before the first update) */
     int eta_hat_ok;                 /* eta_hat can be advanced (0 after a non-finite pose: re-started from the pose) */
