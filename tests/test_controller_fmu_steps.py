@@ -1,0 +1,192 @@
+"""The controller FMU at any communication step (docs/method.md section 7.2, "Any step").
+
+usvx's simulator steps on its own grid (dt / substeps) only, so it cannot express the FMU's rule for other
+steps. The reference here is a second implementation of that rule, written in this file: a closed loop in
+numpy around usvx's Controller (the same QP, DAQP) and the plant FMU through fmpy, with its own interpolation
+of the reference and of e_bar*(t) (scipy's CubicHermiteSpline, not the FMU's generated C). The rule:
+- the decision of sample k is made at the first communication point t_i >= k dt, from e(t_i) = eta(t_i) -
+  eta_bar(t_i), on the QP of sample k (its window at k dt); e_bar*(t) is propagated from k dt on usvx's grid;
+- at every point t_i: nu_i = nu_bar(t_i + h'/2) + omega_bar + K(t_i) (e(t_i) - e_bar*(t_i)), h' the last
+  step size (dt / substeps before the first), held by the plant over the step.
+The FMU in a Gauss-Seidel fmpy loop must equal it to 1e-9 m, with every status 0, at h = 1, 3 and 7 ms and
+a variable step; against `usvx run` (0.01 s) the deviation is measured and bounded.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+from scipy.interpolate import CubicHermiteSpline
+
+from conftest import ROOT
+from test_controller_fmu import POSE, Slave, scenario_data, structure, usvx
+
+from usvx.control.linearization import A_matrix, K_matrix  # noqa: E402
+from usvx.experiment.build import build  # noqa: E402
+from usvx.experiment.run import run  # noqa: E402
+from usvx.model.vessel import rotation  # noqa: E402
+from usvx.plant.builtin import nominal_function  # noqa: E402
+from usvx.spec.scenario import Scenario  # noqa: E402
+
+DURATION = 2.0  # s of paper.yaml: its fast start (the reference reaches 6 m/s), short enough for the CI
+
+
+@pytest.fixture(scope="module")
+def paper(tmp_path_factory):
+    """`usvx export-system` of paper.yaml cut to DURATION: (folder, scenario data with the exported plant)."""
+    folder = tmp_path_factory.mktemp("steps")
+    data = scenario_data("paper")
+    data["simulation"]["duration"] = DURATION
+    data.pop("output", None)
+    path = folder / "paper.yaml"
+    path.write_text(yaml.safe_dump(data))
+    proc = usvx("export-system", path, "--out", folder / "system")
+    assert proc.returncode == 0, proc.stderr
+    data["plant"] = {"kind": "fmu", "fmu": str(folder / "system" / "plant.fmu"), "interface": "cs", "isolation": "none"}
+    return folder / "system", data
+
+
+@pytest.fixture(scope="module")
+def usvx_run(paper):
+    """`usvx run` with the exported plant FMU: the pose at the samples (its grid of 0.01 s)."""
+    _, data = paper
+    res = run(build(Scenario.model_validate(data)))
+    assert res.error is None
+    return res.timeseries[["t", *POSE]].to_numpy()
+
+
+def steps_of(h, duration=DURATION):
+    """The communication steps of a fixed h up to duration (the last one shortened to end there)."""
+    n = int(np.floor(duration / h + 1e-9))
+    steps = [h] * n
+    if duration - n * h > 1e-12:
+        steps.append(duration - n * h)
+    return steps
+
+
+def variable_steps(duration=DURATION):
+    """A deterministic variable step: cycling 1, 4, 2.5, 7, 3 ms, the last one shortened."""
+    cycle, steps, t = (0.001, 0.004, 0.0025, 0.007, 0.003), [], 0.0
+    while duration - t > 1e-12:
+        h = min(cycle[len(steps) % len(cycle)], duration - t)
+        steps.append(h)
+        t += h
+    return steps
+
+
+def fmu_loop(folder, steps):
+    """The exported controller and plant in fmpy, Gauss-Seidel (pose in, command out, both step) at the given
+    steps: (times, poses at every point, statuses after every step)."""
+    to_ctrl, to_plant, values = structure(folder)
+    c, p = Slave(folder / "controller.fmu", "controller"), Slave(folder / "plant.fmu", "plant", values=values)
+    t, times, poses, status = 0.0, [0.0], [], []
+    try:
+        poses.append(p.get(*POSE))
+        for h in steps:
+            c.set([b for _, b in to_ctrl], p.get(*(a for a, _ in to_ctrl)))
+            p.set([b for _, b in to_plant], c.get(*(b for b, _ in to_plant)))
+            c.step(t, h)
+            p.step(t, h)
+            status.append(c.get("status")[0])
+            t += h
+            times.append(t)
+            poses.append(p.get(*POSE))
+    finally:
+        c.close()
+        p.close()
+    return np.array(times), np.array(poses), np.array(status)
+
+
+def second_loop(folder, data, steps):
+    """The same closed loop with the hold rule written here (see the module's docstring): (times, poses)."""
+    exp = build(Scenario.model_validate({k: v for k, v in data.items() if k != "plant"}))  # usvx's Controller
+    pb, S, ref = exp.problem, exp.substeps, exp.ref
+    dt, hs = pb.dt, pb.dt / exp.substeps
+    eta_bar = CubicHermiteSpline(ref.t, ref.eta_bar, ref.eta_bar_dot)
+    eta_bar_dot = eta_bar.derivative()
+
+    def reference(t):  # eta_bar, nu_bar = R(psi_bar)^T eta_bar_dot at any t
+        e, ed = eta_bar(t), eta_bar_dot(t)
+        return e, rotation(e[2]).T @ ed
+
+    nominal = nominal_function(dt, S)
+    _, to_plant, values = structure(folder)
+    command = {a: b for a, b in to_plant}  # controller output -> plant input
+    plant = Slave(folder / "plant.fmu", "plant", values=values)
+    t, k, h_last, carried, times, poses = 0.0, -1, hs, None, [0.0], []
+    try:
+        eta = np.array(plant.get(*POSE))
+        poses.append(eta)
+        for h in steps:
+            due = int(np.floor(t / dt + 1e-9 * (1 + t / dt)))
+            if due != k:  # the first point at or after sample `due`
+                k = due
+                e = eta - reference(t)[0]
+                dec = exp.controller.decide(e, exp.window(k), carried)
+                traj = np.asarray(nominal(dec.e_bar0, dec.omega_bar, exp.nodes(k)), float)  # (3, S + 1)
+                ts = k * dt + hs * np.arange(S + 1)
+                nodes = exp.nodes(k)[:, 0::2]  # eta_bar, nu_bar at the substeps
+                rates = np.array([A_matrix(nodes[2, i], nodes[3, i], nodes[4, i]) @ traj[:, i]
+                                  + rotation(nodes[2, i]) @ dec.omega_bar for i in range(S + 1)]).T
+                e_bar = CubicHermiteSpline(ts, traj.T, rates.T)
+                carried = traj[:, -1]
+            eb, nb = reference(t)
+            K = K_matrix(pb.Lambda, eb[2], nb[0], nb[1])
+            nu = reference(t + h_last / 2)[1] + dec.omega_bar + K @ (eta - eb - e_bar(t))
+            plant.set([command[n] for n in ("u", "v", "r")], nu)
+            plant.step(t, h)
+            t += h
+            h_last = h
+            eta = np.array(plant.get(*POSE))
+            times.append(t)
+            poses.append(eta)
+    finally:
+        plant.close()
+    return np.array(times), np.array(poses)
+
+
+CASES = {"1 ms": steps_of(0.001), "3 ms": steps_of(0.003), "7 ms": steps_of(0.007), "variable": variable_steps()}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_any_step_equals_the_hold_rule_written_independently(paper, case):
+    folder, data = paper
+    steps = CASES[case]
+    t, ours, status = fmu_loop(folder, steps)
+    t2, theirs = second_loop(folder, data, steps)
+    assert np.allclose(t, t2, rtol=0, atol=1e-12)
+    print(f"{case}: {len(steps)} steps, largest deviation from the second implementation {np.abs(ours - theirs).max():.3g}")
+    assert np.abs(ours - theirs).max() <= 1e-9
+    assert set(status) == {0.0}
+
+
+# the largest deviation from `usvx run` (0.01 s) at the samples common to both, per case: measured, with margin
+USVX_BOUND = {"1 ms": 0.05, "3 ms": 0.05, "7 ms": 0.05}
+
+
+@pytest.mark.parametrize("case", list(USVX_BOUND))
+def test_any_step_stays_near_usvx_run(paper, usvx_run, case):
+    folder, _ = paper
+    t, ours, status = fmu_loop(folder, CASES[case])
+    common = [(i, j) for i, ti in enumerate(usvx_run[:, 0]) for j in np.flatnonzero(np.abs(t - ti) <= 1e-9)]
+    assert len(common) >= 2
+    dev = max(np.abs(ours[j] - usvx_run[i, 1:]).max() for i, j in common)
+    print(f"{case}: largest deviation from usvx run at {len(common)} common samples {dev:.3g}")
+    assert dev <= USVX_BOUND[case]
+    assert set(status) == {0.0}
+
+
+def test_a_step_longer_than_dt_is_refused_with_a_message(paper):
+    folder, _ = paper
+    from fmpy.fmi1 import FMICallException
+
+    log = []
+    c = Slave(folder / "controller.fmu", "c", log)
+    try:
+        with pytest.raises(FMICallException):
+            c.step(0.0, 0.15)
+        c.step(0.0, 0.1)  # dt itself runs
+        assert c.get("status") == [0.0]
+    finally:
+        c.close()
+    assert any("longer than the controller's sample time dt" in m for m in log), log
