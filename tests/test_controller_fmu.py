@@ -450,11 +450,13 @@ def test_nan_pose_is_logged_and_the_plan_shifts(systems):
     assert any("holding omega_bar without feedback" in m for m in log), log
 
 
-def test_communication_steps_that_miss_the_grid_are_refused_with_a_message(systems):
+def test_steps_longer_than_dt_or_not_positive_are_refused_with_a_message(systems):
+    """Any step up to dt runs (tests/test_controller_fmu_steps.py); longer ones, zero and negative ones do not."""
     S, n, h = scenario_steps("paper")
     from fmpy.fmi1 import FMICallException
 
-    for bad, expected in ((1.5 * h, "multiple of dt / substeps"), ((S + 1) * h, "crosses a sample time")):
+    for bad, expected in (((S + 1) * h, "longer than the controller's sample time dt"),
+                          (0.0, "must be a positive finite number"), (-h, "must be a positive finite number")):
         log = []
         c = Slave(systems["paper"] / "controller.fmu", "c", log)
         try:

@@ -19,7 +19,7 @@ import yaml
 from scipy.interpolate import CubicHermiteSpline
 
 from conftest import ROOT
-from test_controller_fmu import POSE, Slave, scenario_data, structure, usvx
+from test_controller_fmu import POSE, Slave, fmpy_master, libcosim_run, scenario_data, structure, usvx
 
 from usvx.control.linearization import A_matrix, K_matrix  # noqa: E402
 from usvx.experiment.build import build  # noqa: E402
@@ -161,10 +161,11 @@ def test_any_step_equals_the_hold_rule_written_independently(paper, case):
 
 
 # the largest deviation from `usvx run` (0.01 s) at the samples common to both, per case: measured, with margin
-USVX_BOUND = {"1 ms": 0.05, "3 ms": 0.05, "7 ms": 0.05}
+# (measured: 1 ms 1.06e-3 m, 3 ms 1.74e-3 m, 7 ms 1.51e-3 m; libcosim at 1 ms, with its step of delay, 4.67e-3 m)
+USVX_BOUND = {"1 ms": 2e-3, "3 ms": 3e-3, "7 ms": 3e-3, "libcosim 1 ms": 8e-3}
 
 
-@pytest.mark.parametrize("case", list(USVX_BOUND))
+@pytest.mark.parametrize("case", ["1 ms", "3 ms", "7 ms"])
 def test_any_step_stays_near_usvx_run(paper, usvx_run, case):
     folder, _ = paper
     t, ours, status = fmu_loop(folder, CASES[case])
@@ -190,3 +191,23 @@ def test_a_step_longer_than_dt_is_refused_with_a_message(paper):
     finally:
         c.close()
     assert any("longer than the controller's sample time dt" in m for m in log), log
+
+
+def test_libcosim_at_a_1_ms_base_step(paper, usvx_run):
+    """libcosim (a Jacobi master: it steps both FMUs, then exchanges) with the exported structure's base step set
+    to 1 ms: equal to an fmpy Jacobi loop at 1 ms to 1e-9 m, every status 0, and near `usvx run` (the one-step
+    delay of such a master is now 1 ms)."""
+    folder, _ = paper
+    xml = (folder / "OspSystemStructure.xml").read_text()
+    assert "<BaseStepSize>0.01</BaseStepSize>" in xml
+    fast = folder / "OspSystemStructure_1ms.xml"  # beside the original: the FMUs' relative paths hold
+    fast.write_text(xml.replace("<BaseStepSize>0.01</BaseStepSize>", "<BaseStepSize>0.001</BaseStepSize>"))
+    n = int(round(DURATION / 0.001))
+    osp, status = libcosim_run(fast, n)
+    ours, _ = fmpy_master(folder, n, 0.001, jacobi=True)
+    dev = np.abs(osp - ours[1:]).max()
+    assert dev <= 1e-9
+    assert set(status) == {0.0}
+    off = np.abs(osp[9::10][9::10][:len(usvx_run) - 1] - usvx_run[1:, 1:]).max()  # at t = 0.1, 0.2, ... s
+    print(f"libcosim 1 ms: {n} steps, against fmpy Jacobi {dev:.3g}, against usvx run at the samples {off:.3g}")
+    assert off <= USVX_BOUND["libcosim 1 ms"]

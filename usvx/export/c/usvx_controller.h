@@ -17,11 +17,14 @@
  * the saturated command held over it) to Q_k; at a sample it updates (eta_hat, d_hat) (usvx_ctrl_observe), and
  * the law subtracts R(psi_bar)^T d_hat before the saturation (usvx_ctrl_law).
  *
- * At a sample t_k = k dt the controller solves the QP from e = eta - eta_bar(t_k) (usvx_ctrl_step, data and
- * DAQP in CasADi-generated C) and propagates e_bar*(t) over the interval (usvx_ctrl_nominal); at every
- * communication point t_i of the interval it applies eq. 27 (usvx_ctrl_law):
+ * At the first communication point t_i at or after a sample t_k = k dt the controller solves the QP of sample k
+ * from e = eta - eta_bar(t_i) (usvx_ctrl_step, data and DAQP in CasADi-generated C) and propagates e_bar*(t)
+ * from t_k over the interval (usvx_ctrl_nominal); at every communication point t_i it applies eq. 27
+ * (usvx_ctrl_law):
  *     nu = nu_bar(t_i + h/2) + omega_bar*_k + K(t_i) (e(t_i) - e_bar*(t_i)),
- * held by the plant over the next step h (the hold rule of usvx's FMU plants). Outputs have direct
+ * held by the plant over the next step h (the hold rule of usvx's FMU plants), with the reference and e_bar*
+ * between usvx's nodes by cubic Hermite (usvx_ctrl_refat, usvx_ctrl_ebar). Any step 0 < h <= dt; a longer
+ * one is refused (a sample inside it would have no measured pose). Outputs have direct
  * feedthrough: set the pose, then read the command (a Gauss-Seidel master); a master that steps all FMUs
  * before exchanging values (libcosim, ecos) applies each command one communication step later.
  * The reference eta_bar, nu_bar is the scenario's command filter, tabulated at export on usvx's grid of
