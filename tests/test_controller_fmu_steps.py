@@ -74,17 +74,20 @@ def variable_steps(duration=DURATION):
     return steps
 
 
-def fmu_loop(folder, steps):
+def fmu_loop(folder, steps, record=()):
     """The exported controller and plant in fmpy, Gauss-Seidel (pose in, command out, both step) at the given
-    steps: (times, poses at every point, statuses after every step)."""
+    steps: (times, poses at every point, statuses after every step[, the controller outputs `record` at every
+    point but the last, read with the command])."""
     to_ctrl, to_plant, values = structure(folder)
     c, p = Slave(folder / "controller.fmu", "controller"), Slave(folder / "plant.fmu", "plant", values=values)
-    t, times, poses, status = 0.0, [0.0], [], []
+    t, times, poses, status, recorded = 0.0, [0.0], [], [], []
     try:
         poses.append(p.get(*POSE))
         for h in steps:
             c.set([b for _, b in to_ctrl], p.get(*(a for a, _ in to_ctrl)))
             p.set([b for _, b in to_plant], c.get(*(b for b, _ in to_plant)))
+            if record:
+                recorded.append(c.get(*record))
             c.step(t, h)
             p.step(t, h)
             status.append(c.get("status")[0])
@@ -94,13 +97,20 @@ def fmu_loop(folder, steps):
     finally:
         c.close()
         p.close()
+    if record:
+        return np.array(times), np.array(poses), np.array(status), np.array(recorded)
     return np.array(times), np.array(poses), np.array(status)
 
 
 def second_loop(folder, data, steps):
-    """The same closed loop with the hold rule written here (see the module's docstring): (times, poses)."""
+    """The same closed loop with the hold rule written here (see the module's docstring): (times, poses,
+    d_hat at every point, or None without an observer). The command is saturated at the velocity limits as
+    the FMU does (docs/method.md 7.2). With offset_free the observer of docs/method.md 5.6 is written here
+    too: Q summed over the held steps between two decisions, h [sinc(dpsi / 2) R(psi_mid) (u, v); r] per
+    step, and the update over the time T between them; the law subtracts R(psi_bar(t + h'/2))^T d_hat."""
     exp = build(Scenario.model_validate({k: v for k, v in data.items() if k != "plant"}))  # usvx's Controller
-    pb, S, ref = exp.problem, exp.substeps, exp.ref
+    pb, S, ref, obs = exp.problem, exp.substeps, exp.ref, exp.observer
+    d_hat, eta_hat, Q, t_dec, d_log = (None if obs is None else np.array(obs.d_hat0, float)), None, np.zeros(3), 0.0, []
     dt, hs = pb.dt, pb.dt / exp.substeps
     eta_bar = CubicHermiteSpline(ref.t, ref.eta_bar, ref.eta_bar_dot)
     eta_bar_dot = eta_bar.derivative()
@@ -121,6 +131,16 @@ def second_loop(folder, data, steps):
             due = int(np.floor(t / dt + 1e-9 * (1 + t / dt)))
             if due != k:  # the first point at or after sample `due`
                 k = due
+                if obs is not None:
+                    if eta_hat is None:
+                        eta_hat = eta.copy()
+                    else:
+                        T = t - t_dec
+                        T = dt if abs(T - dt) <= 1e-9 * dt else T
+                        predicted = eta_hat + Q + T * d_hat
+                        eta_hat = predicted + obs.g1 * (eta - predicted)
+                        d_hat = d_hat + obs.g2 / T * (eta - predicted)
+                    Q, t_dec = np.zeros(3), t
                 e = eta - reference(t)[0]
                 dec = exp.controller.decide(e, exp.window(k), carried)
                 traj = np.asarray(nominal(dec.e_bar0, dec.omega_bar, exp.nodes(k)), float)  # (3, S + 1)
@@ -132,17 +152,31 @@ def second_loop(folder, data, steps):
                 carried = traj[:, -1]
             eb, nb = reference(t)
             K = K_matrix(pb.Lambda, eb[2], nb[0], nb[1])
-            nu = reference(t + h_last / 2)[1] + dec.omega_bar + K @ (eta - eb - e_bar(t))
+            em, nm = reference(t + h_last / 2)
+            omega = dec.omega_bar + K @ (eta - eb - e_bar(t))
+            if obs is not None:
+                omega = omega - rotation(em[2]).T @ d_hat
+                d_log.append(d_hat)
+            if pb.bounds_on == "absolute":
+                nu = np.clip(nm + omega, pb.velocity_min, pb.velocity_max)
+            else:
+                nu = nm + np.clip(omega, pb.velocity_min, pb.velocity_max)
             plant.set([command[n] for n in ("u", "v", "r")], nu)
             plant.step(t, h)
             t += h
             h_last = h
-            eta = np.array(plant.get(*POSE))
+            eta_next = np.array(plant.get(*POSE))
+            if obs is not None:  # the held step's exact increment for a heading linear over it
+                half, mid = (eta_next[2] - eta[2]) / 2, (eta_next[2] + eta[2]) / 2
+                sinc = np.sin(half) / half if half != 0 else 1.0
+                Q = Q + h * np.array([sinc * (np.cos(mid) * nu[0] - np.sin(mid) * nu[1]),
+                                      sinc * (np.sin(mid) * nu[0] + np.cos(mid) * nu[1]), nu[2]])
+            eta = eta_next
             times.append(t)
             poses.append(eta)
     finally:
         plant.close()
-    return np.array(times), np.array(poses)
+    return np.array(times), np.array(poses), (np.array(d_log) if obs is not None else None)
 
 
 CASES = {"1 ms": steps_of(0.001), "3 ms": steps_of(0.003), "7 ms": steps_of(0.007), "variable": variable_steps()}
@@ -153,7 +187,7 @@ def test_any_step_equals_the_hold_rule_written_independently(paper, case):
     folder, data = paper
     steps = CASES[case]
     t, ours, status = fmu_loop(folder, steps)
-    t2, theirs = second_loop(folder, data, steps)
+    t2, theirs, _ = second_loop(folder, data, steps)
     assert np.allclose(t, t2, rtol=0, atol=1e-12)
     print(f"{case}: {len(steps)} steps, largest deviation from the second implementation {np.abs(ours - theirs).max():.3g}")
     assert np.abs(ours - theirs).max() <= 1e-9
@@ -211,3 +245,37 @@ def test_libcosim_at_a_1_ms_base_step(paper, usvx_run):
     off = np.abs(osp[9::10][9::10][:len(usvx_run) - 1] - usvx_run[1:, 1:]).max()  # at t = 0.1, 0.2, ... s
     print(f"libcosim 1 ms: {n} steps, against fmpy Jacobi {dev:.3g}, against usvx run at the samples {off:.3g}")
     assert off <= USVX_BOUND["libcosim 1 ms"]
+
+
+@pytest.fixture(scope="module")
+def current(tmp_path_factory):
+    """circle_current.yaml (a 0.2 m/s current at 45 degrees) with controller.kind offset_free, 6 s, exported:
+    (folder, scenario data)."""
+    folder = tmp_path_factory.mktemp("offset_free_steps")
+    data = scenario_data("circle_current")
+    data["controller"] = {"kind": "offset_free"}
+    data["simulation"]["duration"] = 6.0
+    data.pop("output", None)
+    path = folder / "offset_free.yaml"
+    path.write_text(yaml.safe_dump(data))
+    proc = usvx("export-system", path, "--out", folder / "system")
+    assert proc.returncode == 0, proc.stderr
+    return folder / "system", data
+
+
+@pytest.mark.parametrize("case", ["7 ms", "variable"])
+def test_the_offset_free_observer_at_any_step(current, case):
+    """offset_free at steps that do not divide dt: the FMU equals the second implementation (with its observer)
+    to 1e-9 m and its d_hat to 1e-9, every status 0, and the estimate reaches the current (0.2 m/s at 45
+    degrees) as on usvx's grid."""
+    folder, data = current
+    steps = steps_of(0.007, 6.0) if case == "7 ms" else variable_steps(6.0)
+    d_names = ("d_hat_x", "d_hat_y", "d_hat_psi")
+    t, ours, status, d_ours = fmu_loop(folder, steps, record=d_names)
+    _, theirs, d_theirs = second_loop(folder, data, steps)
+    print(f"offset_free {case}: {len(steps)} steps, pose {np.abs(ours - theirs).max():.3g}, "
+          f"d_hat {np.abs(d_ours - d_theirs).max():.3g}, final d_hat {d_ours[-1]}")
+    assert np.abs(ours - theirs).max() <= 1e-9
+    assert np.abs(d_ours - d_theirs).max() <= 1e-9
+    assert np.abs(d_ours[-1] - 0.2 * np.array([np.sqrt(0.5), np.sqrt(0.5), 0.0])).max() <= 1e-3
+    assert set(status) == {0.0}

@@ -448,7 +448,7 @@ int usvx_do_step(UsvxModel *m, double t0, double h, const char **msg) {
         *msg = "the step ends past the end of the exported reference (simulation.duration): re-export with a longer duration";
         return -1;
     }
-    if (m->dirty || !(m->evaluated_at == t0)) {
+    if (m->dirty || !(m->evaluated_at == m->time)) {  /* not yet evaluated here (t0 is the master's m->time) */
         m->h = h;
         if (evaluate(m, msg)) return -1;
     }
