@@ -22,7 +22,8 @@ from conftest import ROOT
 from test_controller_fmu import POSE, Slave, fmpy_master, libcosim_run, scenario_data, structure, usvx
 
 from usvx.control.linearization import A_matrix, K_matrix  # noqa: E402
-from usvx.experiment.build import build  # noqa: E402
+from usvx.control.velocity_loop import VelocityLoop  # noqa: E402
+from usvx.experiment.build import build, velocity_loop_design  # noqa: E402
 from usvx.experiment.run import run  # noqa: E402
 from usvx.model.vessel import rotation  # noqa: E402
 from usvx.plant.builtin import nominal_function  # noqa: E402
@@ -107,7 +108,11 @@ def second_loop(folder, data, steps):
     d_hat at every point, or None without an observer). The command is saturated at the velocity limits as
     the FMU does (docs/method.md 7.2). With offset_free the observer of docs/method.md 5.6 is written here
     too: Q summed over the held steps between two decisions, h [sinc(dpsi / 2) R(psi_mid) (u, v); r] per
-    step, and the update over the time T between them; the law subtracts R(psi_bar(t + h'/2))^T d_hat."""
+    step, and the update over the time T between them; the law subtracts R(psi_bar(t + h'/2))^T d_hat. With
+    plant.velocity_loop the force is usvx's VelocityLoop of the saturated command, with nu_c_dot =
+    (nu_bar(t + h' + h'/2) - nu_bar(t + h'/2)) / h' (to nu_bar(t + h') when t + h' is a sample) and step h'."""
+    vl = getattr(Scenario.model_validate(data).plant, "velocity_loop", None)
+    loop = VelocityLoop(velocity_loop_design(vl)) if vl is not None else None
     exp = build(Scenario.model_validate({k: v for k, v in data.items() if k != "plant"}))  # usvx's Controller
     pb, S, ref, obs = exp.problem, exp.substeps, exp.ref, exp.observer
     d_hat, eta_hat, Q, t_dec, d_log = (None if obs is None else np.array(obs.d_hat0, float)), None, np.zeros(3), 0.0, []
@@ -120,8 +125,9 @@ def second_loop(folder, data, steps):
         return e, rotation(e[2]).T @ ed
 
     nominal = nominal_function(dt, S)
-    _, to_plant, values = structure(folder)
+    to_ctrl, to_plant, values = structure(folder)
     command = {a: b for a, b in to_plant}  # controller output -> plant input
+    measured = [a for a, b in to_ctrl if b not in POSE]  # the plant's velocity outputs, in the loop's order
     plant = Slave(folder / "plant.fmu", "plant", values=values)
     t, k, h_last, carried, times, poses = 0.0, -1, hs, None, [0.0], []
     try:
@@ -161,7 +167,14 @@ def second_loop(folder, data, steps):
                 nu = np.clip(nm + omega, pb.velocity_min, pb.velocity_max)
             else:
                 nu = nm + np.clip(omega, pb.velocity_min, pb.velocity_max)
-            plant.set([command[n] for n in ("u", "v", "r")], nu)
+            if loop is None:
+                plant.set([command[n] for n in ("u", "v", "r")], nu)
+            else:
+                t_next = t + h_last
+                sample = abs(t_next / dt - round(t_next / dt)) <= 1e-6 * (1 + t_next / dt)
+                nu_dot = (reference(t_next if sample else t_next + h_last / 2)[1] - nm) / h_last
+                tau = loop.force(nu, nu_dot, loop.body_velocity(plant.get(*measured), eta[2]), eta[2], h_last)
+                plant.set([command[n] for n in ("tau_X", "tau_Y", "tau_N")], tau)
             plant.step(t, h)
             t += h
             h_last = h
@@ -278,4 +291,33 @@ def test_the_offset_free_observer_at_any_step(current, case):
     assert np.abs(ours - theirs).max() <= 1e-9
     assert np.abs(d_ours - d_theirs).max() <= 1e-9
     assert np.abs(d_ours[-1] - 0.2 * np.array([np.sqrt(0.5), np.sqrt(0.5), 0.0])).max() <= 1e-3
+    assert set(status) == {0.0}
+
+
+@pytest.fixture(scope="module")
+def forces(vessel_fmu, tmp_path_factory):
+    """cosim_vessel_forces.yaml (CyberShip II behind the velocity loop inside the FMU; dt 0.1 s, substeps 5),
+    3 s, exported: (folder, scenario data)."""
+    folder = tmp_path_factory.mktemp("forces_steps")
+    data = scenario_data("cosim_vessel_forces")
+    data["plant"].update(fmu=str(vessel_fmu), isolation="none")
+    data["simulation"]["duration"] = 3.0
+    data.pop("calibration", None)
+    data.pop("output", None)
+    path = folder / "forces.yaml"
+    path.write_text(yaml.safe_dump(data))
+    proc = usvx("export-system", path, "--out", folder / "system")
+    assert proc.returncode == 0, proc.stderr
+    return folder / "system", data
+
+
+def test_the_velocity_loop_at_a_step_that_does_not_divide_dt(forces):
+    """The force-driven CyberShip II at 7 ms (usvx's grid is 20 ms): the FMU, its loop included, equals the
+    second implementation to 1e-9 m, every status 0."""
+    folder, data = forces
+    steps = steps_of(0.007, 3.0)
+    _, ours, status = fmu_loop(folder, steps)
+    _, theirs, _ = second_loop(folder, data, steps)
+    print(f"velocity loop 7 ms: {len(steps)} steps, pose {np.abs(ours - theirs).max():.3g}")
+    assert np.abs(ours - theirs).max() <= 1e-9
     assert set(status) == {0.0}
