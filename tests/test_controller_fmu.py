@@ -311,6 +311,12 @@ def test_the_offset_free_controller_reproduces_usvx_run_with_its_observer(tmp_pa
     assert np.abs(est - ours).max() <= 1e-12
     assert np.abs(est[-1] - 0.2 * np.array([np.sqrt(0.5), np.sqrt(0.5), 0.0])).max() <= 1e-3
     assert set(status) == {0.0}
+    from fmpy.validation import validate_fmu  # its extra outputs d_hat_* pass both checkers
+
+    assert validate_fmu(str(tmp_path / "system" / "controller.fmu")) == []
+    log = fmutool_log(tmp_path / "system" / "controller.fmu")
+    levels = [line.split("|")[0].strip() for line in log.splitlines() if "|" in line]
+    assert "ERROR" not in levels and "CRITICAL" not in levels and "WARNING" not in levels, log
 
 
 # ------------------------------------------------------------------------------ third-party masters
