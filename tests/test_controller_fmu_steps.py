@@ -171,7 +171,7 @@ def second_loop(folder, data, steps):
                 plant.set([command[n] for n in ("u", "v", "r")], nu)
             else:
                 t_next = t + h_last
-                sample = abs(t_next / dt - round(t_next / dt)) <= 1e-6 * (1 + t_next / dt)
+                sample = abs(t_next / dt - round(t_next / dt)) <= 1e-9 * (1 + t_next / dt)
                 nu_dot = (reference(t_next if sample else t_next + h_last / 2)[1] - nm) / h_last
                 tau = loop.force(nu, nu_dot, loop.body_velocity(plant.get(*measured), eta[2]), eta[2], h_last)
                 plant.set([command[n] for n in ("tau_X", "tau_Y", "tau_N")], tau)

@@ -101,11 +101,11 @@ static void saturate(const double nu_bar[3], const double omega[3], double nu[3]
 #endif
 }
 
-/* The index of the point of the grid of spacing `step` that t is on (within 1e-6 of a spacing, relative), or -1. */
+/* The index of the point of the grid of spacing `step` that t is on (within 1e-9 (1 + index) spacings: the rounding of a sum of steps), or -1. */
 static long on_grid(double t, double step) {
     double n = t / step;
     long r = lround(n);
-    return (r >= 0 && fabs(n - (double)r) <= 1e-6 * (1.0 + fabs(n))) ? r : -1;
+    return (r >= 0 && fabs(n - (double)r) <= 1e-9 * (1.0 + fabs(n))) ? r : -1;
 }
 
 static long substep_of(double t) { return on_grid(t, HSUB); }
