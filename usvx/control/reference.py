@@ -13,6 +13,17 @@ import numpy as np
 from ..model.vessel import rotation
 
 
+def hermite(p0, p1, m0, m1, x, h):
+    """The cubic Hermite interpolant on one step [t_j, t_j + h] (h in s) of the values p0, p1 and the rates
+    m0, m1 at its ends, at x = (t - t_j) / h in [0, 1]: (p(t), p_dot(t)). Arithmetic only (numpy and CasADi):
+    the controller FMU's reference and nominal error between its nodes (docs/method.md section 7.2)."""
+    x2 = x * x
+    x3 = x2 * x
+    p = (2 * x3 - 3 * x2 + 1) * p0 + (x3 - 2 * x2 + x) * h * m0 + (3 * x2 - 2 * x3) * p1 + (x3 - x2) * h * m1
+    p_dot = (6 * x2 - 6 * x) / h * (p0 - p1) + (3 * x2 - 4 * x + 1) * m0 + (3 * x2 - 2 * x) * m1
+    return p, p_dot
+
+
 @dataclass(frozen=True)
 class Reference:
     """The filtered reference on a uniform time grid t (s), arrays (len(t), 3)."""
@@ -59,16 +70,6 @@ def _lsim(A: np.ndarray, B: np.ndarray, U: np.ndarray, dt: float, x0: np.ndarray
         x[s:e] = c
     return x
 
-
-def hermite(p0, p1, m0, m1, x, h):
-    """The cubic Hermite interpolant on one step [t_j, t_j + h] (h in s) of the values p0, p1 and the rates
-    m0, m1 at its ends, at x = (t - t_j) / h in [0, 1]: (p(t), p_dot(t)). Arithmetic only (numpy and CasADi):
-    the controller FMU's reference and nominal error between its nodes (docs/method.md section 7.2)."""
-    x2 = x * x
-    x3 = x2 * x
-    p = (2 * x3 - 3 * x2 + 1) * p0 + (x3 - 2 * x2 + x) * h * m0 + (3 * x2 - 2 * x3) * p1 + (x3 - x2) * h * m1
-    p_dot = (6 * x2 - 6 * x) / h * (p0 - p1) + (3 * x2 - 4 * x + 1) * m0 + (3 * x2 - 2 * x) * m1
-    return p, p_dot
 
 
 CHUNK = 1 << 15  # rows per chunk of the scan
