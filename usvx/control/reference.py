@@ -71,7 +71,6 @@ def _lsim(A: np.ndarray, B: np.ndarray, U: np.ndarray, dt: float, x0: np.ndarray
     return x
 
 
-
 CHUNK = 1 << 15  # rows per chunk of the scan
 
 
@@ -91,4 +90,3 @@ def filter_command(t: np.ndarray, eta_com: np.ndarray, zeta: float, wn: float, e
     eta_bar, eta_bar_dot = states[:, 0::2], states[:, 1::2]
     nu_bar = np.einsum("nji,nj->ni", rotation(eta_bar[:, 2]), eta_bar_dot)
     return Reference(t, eta_com, eta_bar, eta_bar_dot, nu_bar)
-
