@@ -107,3 +107,9 @@ def test_the_dynamic_model_needs_force_inputs_and_its_section(tmp_path):
     assert ": controller.model: " in line and "force inputs" in line, line
     line = _bad(tmp_path, lambda data: data.pop("dynamics"))
     assert ": dynamics: " in line and "missing" in line, line
+
+
+def test_the_dynamic_model_is_not_exported_as_a_controller_fmu(tmp_path):
+    res = usvx_in_process("export-controller", SCENARIO, "--out", tmp_path / "c.fmu", cwd=tmp_path)
+    assert res.returncode == 2 and ": controller.model: " in res.stderr and "kinematic" in res.stderr, res.stderr
+    assert not (tmp_path / "c.fmu").exists()

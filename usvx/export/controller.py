@@ -289,6 +289,9 @@ def kind_header(kind: str) -> str:
 def check_exportable(sc) -> None:
     """What the controller FMU cannot hold, as FieldErrors naming the field; checked on the scenario alone,
     before anything is built."""
+    if sc.controller.model != "kinematic":
+        raise FieldError("controller.model", f"'{sc.controller.model}' cannot be exported as an FMU yet: the "
+                         "controller FMU holds the kinematic prediction model only (docs/method.md section 7.2)")
     if not KINDS[sc.controller.kind].exportable:
         why = ", ".join(f"{name} {k.not_exported}" for name, k in KINDS.items() if not k.exportable)
         raise FieldError("controller.kind", f"'{sc.controller.kind}' cannot be exported as an FMU yet (allowed: "
