@@ -32,7 +32,10 @@ ATOL = 1e-10
 # (docs/method.md section 5.1). At one sample of offset_start its solver, HPIPM, had returned a residue
 # of up to 2e-9 there (cost 1.4e-28 instead of 0 at t = 1.7 s); later active-set changes amplify that to 1.4e-8 rad in psi and
 # 4.9e-7 in z_ratio. tests/test_mpc.py checks the shortcut against DAQP sample by sample.
-TOLERANCE = {"offset_start": 1e-6}
+# cosim_vessel_dynamic (controller.model: dynamic) condenses its QP with numpy's matrix products, whose sums
+# a BLAS may order by the machine's threads and vector width; its forces are in N (up to 20). Recorded and
+# rerun on one machine it agrees to 1e-10; 1e-6 leaves room for another BLAS, not for another result.
+TOLERANCE = {"offset_start": 1e-6, "cosim_vessel_dynamic": 1e-6}
 
 
 @pytest.fixture(scope="module")

@@ -31,6 +31,9 @@ Who recorded what:
   unchanged by construction (checked: paper, paper_fmu, circle_current, lemniscate_current,
   offset_start, paper_random and paper_nmpc reproduce their goldens).
 
+- the ship-model change (issue 19, `controller.model: dynamic`): both files of cosim_vessel_dynamic, the only
+  shipped run of the dynamic model without third-party FMUs; the other goldens are unchanged.
+
 Files written here are Parquet with zstd (level 22) and byte-stream-split floats, without the
 timings, every sample kept (no decimation).
 
@@ -83,6 +86,7 @@ GOLDENS = {
     "paper_random_offset_free": Golden("paper_random_offset_free.yaml"),  # controller.kind offset_free
     "cosim_vessel_forces": Golden("cosim_vessel_forces.yaml", fmu=VESSEL),  # force-driven: plant.velocity_loop
     "cosim_vessel_forces_calibrated": Golden("cosim_vessel_forces_calibrated.yaml", fmu=VESSEL),
+    "cosim_vessel_dynamic": Golden("cosim_vessel_dynamic.yaml", fmu=VESSEL),  # controller.model: dynamic
     "paper_nmpc": Golden("paper.yaml", overrides={"name": "paper_nmpc", "controller": {"kind": "nmpc"}},
                          why="controller.kind nmpc: no shipped single-run scenario uses it (sweep_controllers.yaml "
                              "runs it on paper.yaml among 15 points)"),
@@ -100,6 +104,11 @@ EXCLUDED = {
     "dp_ship_box.yaml": _DP_SHIP,
     "dp_ship_calibration.yaml": _DP_SHIP,
     "dp_ship_calibrated.yaml": _DP_SHIP,
+    "dp_ship_dynamic_hold.yaml": _DP_SHIP,
+    "dp_ship_dynamic_move_north.yaml": _DP_SHIP,
+    "dp_ship_dynamic_move_east.yaml": _DP_SHIP,
+    "dp_ship_dynamic_turn.yaml": _DP_SHIP,
+    "dp_ship_dynamic_box.yaml": _DP_SHIP,
     "sweep_bench100.yaml": _SWEEP,
     "sweep_controllers.yaml": _SWEEP,
     "sweep_cosim_forces_mc.yaml": _SWEEP,
