@@ -25,6 +25,7 @@ The cache folder is `$USVX_CACHE_DIR`, else the user cache directory (`~/.cache/
 """
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import os
 import re
@@ -48,6 +49,7 @@ _LOADED: dict = {}  # f -> (its compiled Function, library) or (f, None), for th
 MEMO_SIZE = 128
 COMPILE_TIMEOUT_S = 45.0  # default limit of one compiler run, s (USVX_COMPILE_TIMEOUT); then interpreted
 _SAID: set[str] = set()
+_C_LOADED: dict = {}  # C source -> its ctypes library or None, for this process
 
 
 def enabled() -> bool:
@@ -195,32 +197,62 @@ def _hash(*parts: str) -> str:
 
 def _compile(f: ca.Function) -> tuple[ca.Function, Path | None]:
     """(the compiled f, its library) or, when that fails (said once), (f, None)."""
-    cc = compiler()
     cg = ca.CodeGenerator(f.name() + ".c", {"with_header": False})
     cg.add(f)
     source = cg.dump()
-    key = _hash(source, cc, *FLAGS, ca.__version__)
-    folder = cache_dir()
-    lib = folder / f"{f.name()}-{key[:32]}{SUFFIX}"
-    if lib.exists():
+    for attempt in range(2):  # a damaged file in the cache (e.g. a full disk) is built once again
+        lib = _library(f.name(), source)
+        if lib is None:
+            return f, None
         try:
             return ca.external(f.name(), str(lib)), lib
-        except RuntimeError:  # a damaged file (e.g. a full disk): built again below
+        except RuntimeError as err:  # damaged, or built but not loadable here (another loader, a foreign compiler)
             lib.unlink(missing_ok=True)
+            if attempt:
+                say_once(f"the compiled library {lib.name} cannot be loaded ({str(err).splitlines()[0][:200]}): "
+                         "CasADi Functions run interpreted, with the same results, more slowly")
+    return f, None
+
+
+def c_library(source: Path) -> ctypes.CDLL | None:
+    """A C file of usvx's own (no CasADi inside) compiled the same way and cached by the same hash, loaded
+    with ctypes; None when compiling is off or not possible (said once), the caller then takes its
+    interpreted path. Remembered for this process."""
+    if not enabled() or not available():
+        return None
+    if source not in _C_LOADED:
+        lib = _library(source.stem, source.read_text())
+        try:
+            _C_LOADED[source] = None if lib is None else ctypes.CDLL(str(lib))
+        except OSError as err:
+            say_once(f"the compiled library {lib.name} cannot be loaded ({str(err)[:200]}): its path runs "
+                     "interpreted, with the same results, more slowly")
+            _C_LOADED[source] = None
+    return _C_LOADED[source]
+
+
+def _library(name: str, source: str) -> Path | None:
+    """The shared library of a C source, from the cache or compiled now; None when that fails (said once)."""
+    cc = compiler()
+    key = _hash(source, cc, *FLAGS, ca.__version__)
+    folder = cache_dir()
+    lib = folder / f"{name}-{key[:32]}{SUFFIX}"
+    if lib.exists():
+        return lib
     limit = compile_timeout()
     gave_up = lib.with_suffix(".timeout")  # compiling this source took longer than the limit written inside
     try:
         if float(gave_up.read_text()) >= limit:
-            say_once(f"compiling {f.name()} took more than {limit:g} s before (USVX_COMPILE_TIMEOUT): CasADi "
+            say_once(f"compiling {name} took more than {limit:g} s before (USVX_COMPILE_TIMEOUT): CasADi "
                      "Functions run interpreted, with the same results, more slowly")
-            return f, None
+            return None
     except (OSError, ValueError):
         pass
     try:
         folder.mkdir(parents=True, exist_ok=True)
         tidy(folder)
         with tempfile.TemporaryDirectory(dir=folder, prefix=f".build-{os.getpid()}-") as tmp:
-            c = Path(tmp) / f"{f.name()}.c"
+            c = Path(tmp) / f"{name}.c"
             c.write_text(source)
             built = Path(tmp) / lib.name
             failed, stderr = _run_compiler([cc, *FLAGS, str(c), "-o", str(built), "-lm"], Path(tmp), limit)
@@ -228,20 +260,15 @@ def _compile(f: ca.Function) -> tuple[ca.Function, Path | None]:
                 _write_atomic(gave_up, f"{limit:g}\n")
                 say_once(f"the C compiler {cc} gave no result within {limit:g} s (USVX_COMPILE_TIMEOUT): CasADi "
                          "Functions run interpreted, with the same results, more slowly")
-                return f, None
+                return None
             if failed:
                 first = (stderr.strip().splitlines() or ["no message"])[0]
                 say_once(f"the C compiler {cc} failed ({first}): CasADi Functions run interpreted, with the "
                          "same results, more slowly")
-                return f, None
+                return None
             os.replace(built, lib)  # atomic: a concurrent worker sees the whole library or none
     except OSError as err:
         say_once(f"compiled Functions cannot be kept in {folder} ({err.strerror or err}): CasADi Functions run "
                  "interpreted, with the same results, more slowly (set USVX_CACHE_DIR)")
-        return f, None
-    try:
-        return ca.external(f.name(), str(lib)), lib
-    except RuntimeError as err:  # built but not loadable here (another loader, a foreign compiler)
-        say_once(f"the compiled library {lib.name} cannot be loaded ({str(err).splitlines()[0][:200]}): CasADi "
-                 "Functions run interpreted, with the same results, more slowly")
-        return f, None
+        return None
+    return lib
