@@ -144,30 +144,36 @@ def qp_data(mpc, e, window):
 
 
 def measure(so, mpc, qps, repeats: int) -> dict:
+    """Interleaved, QP by QP: the floor, usvx's step (structured where it applies) and usvx's step through
+    DAQP's plugin (the path before issue 22); medians per QP over the passes, then over the QPs."""
     data = [qp_data(mpc, e, w) for e, w in qps]
     H = np.ascontiguousarray(np.asarray(mpc.H.full(), float))
     n = H.shape[0]
     A0, bu0, bl0 = data[0]
     f = so.floor_new(n, len(bu0), ptr(H), ptr(A0), ptr(bu0), ptr(bl0))
     x, us = np.zeros(n), (ctypes.c_double * 6)()
-    parts = []
-    t_floor = np.zeros((repeats, len(qps)))
-    t_usvx = np.zeros((repeats, len(qps)))
+    structured = mpc.structured
+    t = np.zeros((3, repeats, len(qps)))  # floor, usvx, usvx through the plugin
+    parts = np.zeros((repeats, len(qps), 5))
     dx, flags = 0.0, set()
     for r in range(repeats):
         for i, ((e, w), (A, bu, bl)) in enumerate(zip(qps, data)):
             plan = mpc.solve(e, w)
-            t_usvx[r, i] = plan.solve_time_us
+            t[1, r, i] = plan.solve_time_us
+            mpc.structured = None
+            t[2, r, i] = mpc.solve(e, w).solve_time_us
+            mpc.structured = structured
             flags.add(so.floor_solve(f, ptr(A), ptr(bu), ptr(bl), 1, ptr(x), us))
-            t_floor[r, i] = us[0]
-            parts.append(list(us))
+            t[0, r, i], parts[r, i] = us[0], us[1:]
             if r == 0:
                 dx = max(dx, float(np.max(np.abs(x[mpc.ie] - plan.e_bar))), float(np.max(np.abs(x[mpc.iw] - plan.omega_bar))))
-    print('parts median', np.median(np.array(parts), axis=0))
-    floor, usvx = np.median(t_floor, axis=0), np.median(t_usvx, axis=0)
+    floor, usvx, plugin = np.median(t, axis=1)
+    part = np.median(parts, axis=(0, 1))
     return {"qps": len(qps), "n": n, "floor_us": float(np.median(floor)), "usvx_us": float(np.median(usvx)),
-            "ratio": float(np.median(usvx) / np.median(floor)), "ratio_per_qp": float(np.median(usvx / floor)),
-            "max_dx": dx, "flags": sorted(flags)}
+            "plugin_us": float(np.median(plugin)), "ratio": float(np.median(usvx) / np.median(floor)),
+            "ratio_plugin": float(np.median(plugin) / np.median(floor)), "update_us": part[0], "activate_us": part[1],
+            "active": part[4], "iterations": part[3], "max_dx": dx, "flags": sorted(flags),
+            "fallbacks": None if structured is None else structured.fallbacks}
 
 
 def main(argv=None) -> int:
@@ -190,11 +196,16 @@ def main(argv=None) -> int:
                 print(f"N = {N}: no QP was solved in this run")
                 continue
             m = measure(so, mpc, qps, args.repeats)
-            print(f"N = {N} ({m['n']} variables, solver {mpc.functions.qp.plugin_name() if hasattr(mpc.functions.qp, 'plugin_name') else '?'}): "
-                  f"{m['qps']} QPs x {args.repeats} passes, interleaved. Median per QP: floor (DAQP C, warm) "
-                  f"{m['floor_us']:.1f} us, usvx step {m['usvx_us']:.1f} us; ratio usvx/floor {m['ratio']:.2f} "
-                  f"(median of per-QP ratios {m['ratio_per_qp']:.2f}); max |x_usvx - x_floor| {m['max_dx']:.1e}; "
-                  f"DAQP exit flags {m['flags']}")
+            path = "structured (tube_qp.c)" if mpc.structured is not None else "DAQP's plugin (no structured path here)"
+            print(f"N = {N}, {m['n']} variables, {m['qps']} solved QPs x {args.repeats} passes, interleaved; medians per QP:")
+            print(f"  floor, DAQP's C warm-started     {m['floor_us']:8.1f} us  (data update {m['update_us']:.1f} us, "
+                  f"re-activating the working set {m['activate_us']:.1f} us, {m['active']:.0f} active at the end, "
+                  f"{m['iterations']:.0f} iterations; exit flags {m['flags']})")
+            print(f"  usvx step, {path:28s} {m['usvx_us']:8.1f} us  ratio to the floor {m['ratio']:.2f}"
+                  f"  (fallbacks to the plugin: {m['fallbacks']})")
+            print(f"  usvx step through DAQP's plugin   {m['plugin_us']:8.1f} us  ratio to the floor {m['ratio_plugin']:.2f}"
+                  f"  (the path before issue 22)")
+            print(f"  max |x_usvx - x_floor| {m['max_dx']:.1e}")
     return 0
 
 

@@ -16,18 +16,25 @@ The cost has no linear term and the dynamics are homogeneous, so x = 0 minimizes
 equality constraints: whenever the bounds admit x = 0 (lbx <= 0 <= ubx), x = 0 is the QP's solution
 and no solver is called (docs/method.md section 5.1). For the tube MPC that is every sample at which
 the error is inside the initial polytope and 0 inside the tightened input set.
+
+With DAQP (qp.structured), the solved samples go through StructuredQp: DAQP's dual active-set
+iteration on the bounds, with the dynamics through a Riccati recursion (usvx/control/c/tube_qp.c),
+so that nothing is refactorized as dense rows when only A_d, B_d change; DAQP's plugin is its
+fallback, and the only path without a C compiler.
 """
 from __future__ import annotations
 
+import ctypes
 import time
 from dataclasses import dataclass
 from functools import cached_property
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 from . import qp as qp_factory
-from .compiled import by_structure
+from .compiled import by_structure, c_library
 from .evaluate import Evaluator
 from .linearization import K_sym, discretize_sym
 from .tube import TubeDesign, support_sym
@@ -36,6 +43,7 @@ NX = NU = 3
 BIG = 1e9  # stands in for an absent bound
 EMPTY_TOL = 1e-12  # a bound pair crossed by more than this: the QP is infeasible as posed
 VIOLATION_TOL = 1e-6  # the largest constraint violation of an accepted plan (units of the bounded variable)
+TUBE_QP_C = Path(__file__).parent / "c" / "tube_qp.c"  # the QP with its structure (StructuredQp)
 
 
 @dataclass(frozen=True)
@@ -193,6 +201,7 @@ class TubeMpc:
         self._h = np.asarray(self.H.nonzeros(), float)
         self._zero = Evaluator(self.functions.run_zero)  # called at every sample: through its buffers
         self._step = None if self.functions.run_step is None else Evaluator(self.functions.run_step)
+        self.structured = StructuredQp.of(self) if qp_factory.structured(solver) else None
 
     # symbolic or numeric calls of the graphs (solve uses their compiled twins)
     def data(self, e, ref):
@@ -207,6 +216,10 @@ class TubeMpc:
         """data and QP in one call: (x, cost, constraint violation, crossed bounds); not for HPIPM."""
         return self.functions.step(e, ref, self.p, self._h)
 
+    def blocks(self, e, ref):
+        """(Ad_k, Bd_k stacked (18 N: each column-major), lbx, ubx, crossed bounds) at e with the window ref."""
+        return self.functions.blocks(e, ref, self.p)
+
     # ------------------------------------------------------------------ solve
     def solve(self, e: np.ndarray, window: np.ndarray) -> Plan:
         """Solve at one sample: e the current error (3,), window (2N+1, 4).
@@ -219,7 +232,10 @@ class TubeMpc:
         ref = window.T
         if self._zero(e, ref, self._p)[0][0, 0]:  # x = 0 is feasible, hence optimal
             return Plan(np.zeros((N + 1, NX)), np.zeros((N, NU)), 0.0, "ok", (time.perf_counter() - t0) * 1e6, False)
-        if self._step is not None:
+        solved = None if self.structured is None else self.structured.solve(e, ref, self._p)
+        if solved is not None:
+            x, cost, viol, empty = solved
+        elif self._step is not None:
             x, cost, viol, empty = self._step(e, ref, self._p, self._h)
             cost, viol, empty = cost.item(), viol.item(), empty.item()
         else:  # HPIPM crashes when nested in a CasADi Function: call it directly
@@ -235,6 +251,47 @@ class TubeMpc:
         return Plan(x[self.ie], x[self.iw], float(cost), "ok", dt_us)
 
 
+class StructuredQp:
+    """The solved samples of a TubeMpc through usvx/control/c/tube_qp.c (docs/method.md section 5.1): the
+    blocks Function gives Ad_k, Bd_k and the bounds, the C solves the QP with H's 3 x 3 diagonal blocks
+    (fixed per problem). `solve` returns (x, cost, violation, crossed bounds), or None when the C gave up
+    (a singular working set, the iteration limit): the caller then runs DAQP's plugin on the same QP."""
+
+    def __init__(self, lib: ctypes.CDLL, blocks: ca.Function, H: np.ndarray, N: int):
+        self.N, self.lib, self._blocks = N, lib, Evaluator(blocks)
+        self.h = np.ascontiguousarray(np.concatenate([H[3 * b:3 * b + 3, 3 * b:3 * b + 3].ravel(order="F")
+                                                      for b in range(2 * N + 1)]))
+        self.x, self.info = np.zeros(H.shape[0]), np.zeros(3)
+        self.work = np.zeros(lib.tube_qp_work_size(N))
+        self.iwork = np.zeros(lib.tube_qp_iwork_size(N), np.intc)
+        self.calls = self.fallbacks = 0
+
+    @classmethod
+    def of(cls, mpc: "TubeMpc") -> "StructuredQp | None":
+        """The structured path of mpc, or None where tube_qp.c cannot be compiled here."""
+        lib = c_library(TUBE_QP_C)
+        if lib is None:
+            return None
+        P = ctypes.c_void_p
+        lib.tube_qp.argtypes = [ctypes.c_int] + [P] * 8
+        lib.tube_qp.restype = ctypes.c_int
+        lib.tube_qp_work_size.restype = lib.tube_qp_iwork_size.restype = ctypes.c_long
+        return cls(lib, mpc.functions.run_blocks, np.asarray(mpc.H.full()), mpc.problem.horizon)
+
+    def solve(self, e, ref, p):
+        ab, lb, ub, empty = self._blocks(e, ref, p)
+        empty = empty.item()
+        self.calls += 1
+        if empty > EMPTY_TOL:  # crossed bounds: infeasible as posed, whatever a solver returns
+            return np.full_like(self.x, np.nan), np.nan, np.inf, empty
+        flag = self.lib.tube_qp(self.N, self.h.ctypes.data, ab.ctypes.data, lb.ctypes.data, ub.ctypes.data,
+                                self.x.ctypes.data, self.info.ctypes.data, self.work.ctypes.data, self.iwork.ctypes.data)
+        if flag < 0:
+            self.fallbacks += 1
+            return None
+        return self.x.copy(), self.info[0], self.info[1], empty
+
+
 class Functions:
     """The Functions of one structure. For numeric calls: run_data(e, ref, p), run_zero(e, ref, p) and
     run_step(e, ref, p, h) (h: H's nonzeros; None for HPIPM), compiled to C where a compiler is available
@@ -248,9 +305,15 @@ class Functions:
         self.run_zero = by_structure(("tube_mpc_zero_feasible",) + key, lambda: self.zero)
         self.qp = qp_factory.make(solver, H_sparsity, self.run_data.sparsity_out(0), pb.horizon, NX, NU)
         self.run_step = None if solver == "hpipm" else _step(self.run_data, self.qp, pb.horizon, H_sparsity)
+        self.run_blocks = by_structure(("tube_mpc_blocks",) + key, lambda: self.blocks) \
+            if qp_factory.structured(solver) else None
+
+    @property
+    def blocks(self) -> ca.Function:
+        return self._graphs[2]
 
     @cached_property
-    def _graphs(self) -> tuple[ca.Function, ca.Function]:
+    def _graphs(self) -> tuple[ca.Function, ca.Function, ca.Function]:
         return _graphs(self._pb)
 
     @property
@@ -289,8 +352,9 @@ def _functions(key: tuple, pb: MpcProblem, solver: str, H_sparsity: ca.Sparsity)
     return _CACHE[key]
 
 
-def _graphs(pb: MpcProblem) -> tuple[ca.Function, ca.Function]:
-    """The graphs data(e, ref, p) -> (A, lbx, ubx, crossed bounds) and zero(e, ref, p) of pb's structure."""
+def _graphs(pb: MpcProblem) -> tuple[ca.Function, ca.Function, ca.Function]:
+    """The graphs data(e, ref, p) -> (A, lbx, ubx, crossed bounds), zero(e, ref, p) and blocks(e, ref, p) ->
+    (Ad_k, Bd_k column-major, stacked over k; lbx, ubx, crossed bounds) of pb's structure."""
     N = pb.horizon
     nv = NX * (N + 1) + NU * N
     e = ca.SX.sym("e", NX)
@@ -298,11 +362,12 @@ def _graphs(pb: MpcProblem) -> tuple[ca.Function, ca.Function]:
     p = ca.SX.sym("p", SIZE)
     nb = Numbers.of(pb, p)
     A = ca.SX(NX * N, nv)
-    lbx, ubx = [], []
+    lbx, ubx, ab = [], [], []
     xb = nb.state_bound
     for k in range(N):
         nodes = [(ref[0, j], ref[1, j], ref[2, j]) for j in (2 * k, 2 * k + 1, 2 * k + 2)]
         Ad, Bd = discretize_sym(nodes, nb.dt, pb.discretization)
+        ab += [ca.vec(ca.densify(Ad)), ca.vec(ca.densify(Bd))]
         r, c = k * NX, k * (NX + NU)
         A[r:r + NX, c:c + NX] = Ad
         A[r:r + NX, c + NX:c + NX + NU] = Bd
@@ -326,7 +391,9 @@ def _graphs(pb: MpcProblem) -> tuple[ca.Function, ca.Function]:
     zero = ca.logic_and(ca.mmax(lb) <= 0, ca.mmin(ca.fmax(lb, ub)) >= 0)
     zero = ca.Function("tube_mpc_zero_feasible", [e, ref, p], [ca.logic_and(zero, empty <= EMPTY_TOL)],
                        ["e", "ref", "p"], ["zero"])
-    return data, zero
+    blocks = ca.Function("tube_mpc_blocks", [e, ref, p], [ca.vertcat(*ab), lb, ca.fmax(lb, ub), empty],
+                         ["e", "ref", "p"], ["ab", "lbx", "ubx", "empty"])
+    return data, zero, blocks
 
 
 def _step(data: ca.Function, qp: ca.Function, N: int, H_sparsity: ca.Sparsity) -> ca.Function:

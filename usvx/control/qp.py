@@ -15,6 +15,15 @@ SOLVERS = ("daqp", "hpipm", "osqp", "proxqp", "qpoases")
 # PROXQP 242; N = 30 DAQP 451, PROXQP 355; N = 80 DAQP 9010, PROXQP 998 (README, Benchmarks).
 AUTO_DAQP_MAX_HORIZON = 25
 CHOICES = ("auto",) + SOLVERS  # what mpc.qp_solver and the CLI's --solver accept
+# The tube MPC with DAQP solves with the QP's structure (usvx.control.mpc.StructuredQp, docs/method.md
+# section 5.1): DAQP's dual active-set iteration over the bounds, the dynamics through a Riccati
+# recursion, in usvx's C; DAQP's plugin (make) is its fallback. Other users of the factory get the plugin.
+STRUCTURED = ("daqp",)
+
+
+def structured(name: str) -> bool:
+    """True when the tube MPC solves with the QP's structure for the (resolved) solver `name`."""
+    return name in STRUCTURED
 
 
 def resolve(name: str, horizon: int) -> str:
