@@ -26,11 +26,13 @@ def structured(name: str) -> bool:
     return name in STRUCTURED
 
 
-def resolve(name: str, horizon: int) -> str:
-    """The solver to build for `name` ('auto' picks by horizon, see AUTO_DAQP_MAX_HORIZON)."""
+def resolve(name: str, horizon: int, tube: bool = False) -> str:
+    """The solver to build for `name` ('auto' picks by horizon, see AUTO_DAQP_MAX_HORIZON). tube: for the
+    tube MPC, whose DAQP path is structured (STRUCTURED) and O(N): 'auto' is DAQP at every horizon (solved
+    steps, `python benchmarks/qp_floor.py`: N = 80 330 us, N = 20 80 us; PROXQP at N = 80 1481 us)."""
     if name != "auto":
         return name
-    return "daqp" if horizon <= AUTO_DAQP_MAX_HORIZON else "proxqp"
+    return "daqp" if tube or horizon <= AUTO_DAQP_MAX_HORIZON else "proxqp"
 
 
 def make(name: str, H: ca.Sparsity, A: ca.Sparsity, horizon: int, nx: int = 3, nu: int = 3) -> ca.Function:
