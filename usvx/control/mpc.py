@@ -218,7 +218,8 @@ class TubeMpc:
 
     def blocks(self, e, ref):
         """(Ad_k, Bd_k stacked (18 N: each column-major), lbx, ubx, crossed bounds) at e with the window ref."""
-        return self.functions.blocks(e, ref, self.p)
+        _, lb, ub, empty = self.functions.bounds(e, ref, self.p)
+        return self.functions.dynamics(ref, self.p), lb, ub, empty
 
     # ------------------------------------------------------------------ solve
     def solve(self, e: np.ndarray, window: np.ndarray) -> Plan:
@@ -230,9 +231,13 @@ class TubeMpc:
         t0 = time.perf_counter()
         N = self.problem.horizon
         ref = window.T
-        if self._zero(e, ref, self._p)[0][0, 0]:  # x = 0 is feasible, hence optimal
+        if self.structured is not None:  # the zero check gives the bounds too
+            zero, lb, ub, empty = self.structured.bounds(e, ref, self._p)
+        else:
+            zero = self._zero(e, ref, self._p)[0]
+        if zero[0, 0]:  # x = 0 is feasible, hence optimal
             return Plan(np.zeros((N + 1, NX)), np.zeros((N, NU)), 0.0, "ok", (time.perf_counter() - t0) * 1e6, False)
-        solved = None if self.structured is None else self.structured.solve(e, ref, self._p)
+        solved = None if self.structured is None else self.structured.solve(ref, self._p, lb, ub, empty)
         if solved is not None:
             x, cost, viol, empty = solved
         elif self._step is not None:
@@ -253,12 +258,12 @@ class TubeMpc:
 
 class StructuredQp:
     """The solved samples of a TubeMpc through usvx/control/c/tube_qp.c (docs/method.md section 5.1): the
-    blocks Function gives Ad_k, Bd_k and the bounds, the C solves the QP with H's 3 x 3 diagonal blocks
+    bounds Function gives the zero check and the bounds, the dynamics Function Ad_k, Bd_k, the C solves the QP with H's 3 x 3 diagonal blocks
     (fixed per problem). `solve` returns (x, cost, violation, crossed bounds), or None when the C gave up
     (a singular working set, the iteration limit): the caller then runs DAQP's plugin on the same QP."""
 
-    def __init__(self, lib: ctypes.CDLL, blocks: ca.Function, H: np.ndarray, N: int):
-        self.N, self.lib, self._blocks = N, lib, Evaluator(blocks)
+    def __init__(self, lib: ctypes.CDLL, bounds: ca.Function, dynamics: ca.Function, H: np.ndarray, N: int):
+        self.N, self.lib, self.bounds, self._dynamics = N, lib, Evaluator(bounds), Evaluator(dynamics)
         self.h = np.ascontiguousarray(np.concatenate([H[3 * b:3 * b + 3, 3 * b:3 * b + 3].ravel(order="F")
                                                       for b in range(2 * N + 1)]))
         self.x, self.info = np.zeros(H.shape[0]), np.zeros(3)
@@ -276,14 +281,16 @@ class StructuredQp:
         lib.tube_qp.argtypes = [ctypes.c_int] + [P] * 8
         lib.tube_qp.restype = ctypes.c_int
         lib.tube_qp_work_size.restype = lib.tube_qp_iwork_size.restype = ctypes.c_long
-        return cls(lib, mpc.functions.run_blocks, np.asarray(mpc.H.full()), mpc.problem.horizon)
+        f = mpc.functions
+        return cls(lib, f.run_bounds, f.run_dynamics, np.asarray(mpc.H.full()), mpc.problem.horizon)
 
-    def solve(self, e, ref, p):
-        ab, lb, ub, empty = self._blocks(e, ref, p)
+    def solve(self, ref, p, lb, ub, empty):
+        """The QP of the window ref whose bounds (from `bounds`) are lb, ub, crossed by `empty`."""
         empty = empty.item()
         self.calls += 1
         if empty > EMPTY_TOL:  # crossed bounds: infeasible as posed, whatever a solver returns
             return np.full_like(self.x, np.nan), np.nan, np.inf, empty
+        ab = self._dynamics(ref, p)[0]
         flag = self.lib.tube_qp(self.N, self.h.ctypes.data, ab.ctypes.data, lb.ctypes.data, ub.ctypes.data,
                                 self.x.ctypes.data, self.info.ctypes.data, self.work.ctypes.data, self.iwork.ctypes.data)
         if flag < 0:
@@ -305,15 +312,20 @@ class Functions:
         self.run_zero = by_structure(("tube_mpc_zero_feasible",) + key, lambda: self.zero)
         self.qp = qp_factory.make(solver, H_sparsity, self.run_data.sparsity_out(0), pb.horizon, NX, NU)
         self.run_step = None if solver == "hpipm" else _step(self.run_data, self.qp, pb.horizon, H_sparsity)
-        self.run_blocks = by_structure(("tube_mpc_blocks",) + key, lambda: self.blocks) \
-            if qp_factory.structured(solver) else None
+        structured = qp_factory.structured(solver)
+        self.run_bounds = by_structure(("tube_mpc_zero_bounds",) + key, lambda: self.bounds) if structured else None
+        self.run_dynamics = by_structure(("tube_mpc_dynamics",) + key, lambda: self.dynamics) if structured else None
 
     @property
-    def blocks(self) -> ca.Function:
+    def bounds(self) -> ca.Function:
         return self._graphs[2]
 
+    @property
+    def dynamics(self) -> ca.Function:
+        return self._graphs[3]
+
     @cached_property
-    def _graphs(self) -> tuple[ca.Function, ca.Function, ca.Function]:
+    def _graphs(self) -> tuple[ca.Function, ...]:
         return _graphs(self._pb)
 
     @property
@@ -352,9 +364,10 @@ def _functions(key: tuple, pb: MpcProblem, solver: str, H_sparsity: ca.Sparsity)
     return _CACHE[key]
 
 
-def _graphs(pb: MpcProblem) -> tuple[ca.Function, ca.Function, ca.Function]:
-    """The graphs data(e, ref, p) -> (A, lbx, ubx, crossed bounds), zero(e, ref, p) and blocks(e, ref, p) ->
-    (Ad_k, Bd_k column-major, stacked over k; lbx, ubx, crossed bounds) of pb's structure."""
+def _graphs(pb: MpcProblem) -> tuple[ca.Function, ca.Function, ca.Function, ca.Function]:
+    """The graphs data(e, ref, p) -> (A, lbx, ubx, crossed bounds), zero(e, ref, p), bounds(e, ref, p) ->
+    (zero, lbx, ubx, crossed bounds) and dynamics(ref, p) -> Ad_k, Bd_k (column-major, stacked over k) of
+    pb's structure."""
     N = pb.horizon
     nv = NX * (N + 1) + NU * N
     e = ca.SX.sym("e", NX)
@@ -391,9 +404,10 @@ def _graphs(pb: MpcProblem) -> tuple[ca.Function, ca.Function, ca.Function]:
     zero = ca.logic_and(ca.mmax(lb) <= 0, ca.mmin(ca.fmax(lb, ub)) >= 0)
     zero = ca.Function("tube_mpc_zero_feasible", [e, ref, p], [ca.logic_and(zero, empty <= EMPTY_TOL)],
                        ["e", "ref", "p"], ["zero"])
-    blocks = ca.Function("tube_mpc_blocks", [e, ref, p], [ca.vertcat(*ab), lb, ca.fmax(lb, ub), empty],
-                         ["e", "ref", "p"], ["ab", "lbx", "ubx", "empty"])
-    return data, zero, blocks
+    bounds = ca.Function("tube_mpc_zero_bounds", [e, ref, p], [zero(e, ref, p), lb, ca.fmax(lb, ub), empty],
+                         ["e", "ref", "p"], ["zero", "lbx", "ubx", "empty"])
+    dynamics = ca.Function("tube_mpc_dynamics", [ref, p], [ca.vertcat(*ab)], ["ref", "p"], ["ab"])
+    return data, zero, bounds, dynamics
 
 
 def _step(data: ca.Function, qp: ca.Function, N: int, H_sparsity: ca.Sparsity) -> ca.Function:
