@@ -256,47 +256,65 @@ class TubeMpc:
         return Plan(x[self.ie], x[self.iw], float(cost), "ok", dt_us)
 
 
+class StructuredSolver:
+    """usvx/control/c/tube_qp.c for one horizon and Hessian: min 1/2 x'Hx on e_{k+1} = Ad_k e_k + Bd_k w_k + c_k
+    and the bounds (x ordered as in TubeMpc; H block diagonal with 3 x 3 blocks). `solve(ab, c, lb, ub)`
+    leaves x, [cost, violation, iterations] in self.x, self.info and returns the C's flag (< 0: gave up)."""
+
+    def __init__(self, lib: ctypes.CDLL, H: np.ndarray, N: int):
+        self.N, self.lib = N, lib
+        self.h = np.ascontiguousarray(np.concatenate([H[3 * b:3 * b + 3, 3 * b:3 * b + 3].ravel(order="F")
+                                                      for b in range(2 * N + 1)]))
+        self.x, self.info = np.zeros(H.shape[0]), np.zeros(3)
+        self.work = np.zeros(lib.tube_qp_work_size(N))
+        self.iwork = np.zeros(lib.tube_qp_iwork_size(N), np.intc)
+
+    @classmethod
+    def of(cls, H: np.ndarray, N: int) -> "StructuredSolver | None":
+        """The solver, or None where tube_qp.c cannot be compiled here."""
+        lib = c_library(TUBE_QP_C)
+        if lib is None:
+            return None
+        P = ctypes.c_void_p
+        lib.tube_qp.argtypes = [ctypes.c_int] + [P] * 9
+        lib.tube_qp.restype = ctypes.c_int
+        lib.tube_qp_work_size.restype = lib.tube_qp_iwork_size.restype = ctypes.c_long
+        return cls(lib, H, N)
+
+    def solve(self, ab: np.ndarray, c: np.ndarray | None, lb: np.ndarray, ub: np.ndarray) -> int:
+        return self.lib.tube_qp(self.N, self.h.ctypes.data, ab.ctypes.data, None if c is None else c.ctypes.data,
+                                lb.ctypes.data, ub.ctypes.data, self.x.ctypes.data, self.info.ctypes.data,
+                                self.work.ctypes.data, self.iwork.ctypes.data)
+
+
 class StructuredQp:
     """The solved samples of a TubeMpc through usvx/control/c/tube_qp.c (docs/method.md section 5.1): the
     bounds Function gives the zero check and the bounds, the dynamics Function Ad_k, Bd_k, the C solves the QP with H's 3 x 3 diagonal blocks
     (fixed per problem). `solve` returns (x, cost, violation, crossed bounds), or None when the C gave up
     (a singular working set, the iteration limit): the caller then runs DAQP's plugin on the same QP."""
 
-    def __init__(self, lib: ctypes.CDLL, bounds: ca.Function, dynamics: ca.Function, H: np.ndarray, N: int):
-        self.N, self.lib, self.bounds, self._dynamics = N, lib, Evaluator(bounds), Evaluator(dynamics)
-        self.h = np.ascontiguousarray(np.concatenate([H[3 * b:3 * b + 3, 3 * b:3 * b + 3].ravel(order="F")
-                                                      for b in range(2 * N + 1)]))
-        self.x, self.info = np.zeros(H.shape[0]), np.zeros(3)
-        self.work = np.zeros(lib.tube_qp_work_size(N))
-        self.iwork = np.zeros(lib.tube_qp_iwork_size(N), np.intc)
+    def __init__(self, solver: StructuredSolver, bounds: ca.Function, dynamics: ca.Function):
+        self.qp, self.bounds, self._dynamics = solver, Evaluator(bounds), Evaluator(dynamics)
+        self.h = solver.h
         self.calls = self.fallbacks = 0
 
     @classmethod
     def of(cls, mpc: "TubeMpc") -> "StructuredQp | None":
         """The structured path of mpc, or None where tube_qp.c cannot be compiled here."""
-        lib = c_library(TUBE_QP_C)
-        if lib is None:
-            return None
-        P = ctypes.c_void_p
-        lib.tube_qp.argtypes = [ctypes.c_int] + [P] * 8
-        lib.tube_qp.restype = ctypes.c_int
-        lib.tube_qp_work_size.restype = lib.tube_qp_iwork_size.restype = ctypes.c_long
+        solver = StructuredSolver.of(np.asarray(mpc.H.full()), mpc.problem.horizon)
         f = mpc.functions
-        return cls(lib, f.run_bounds, f.run_dynamics, np.asarray(mpc.H.full()), mpc.problem.horizon)
+        return None if solver is None else cls(solver, f.run_bounds, f.run_dynamics)
 
     def solve(self, ref, p, lb, ub, empty):
         """The QP of the window ref whose bounds (from `bounds`) are lb, ub, crossed by `empty`."""
         empty = empty.item()
         self.calls += 1
         if empty > EMPTY_TOL:  # crossed bounds: infeasible as posed, whatever a solver returns
-            return np.full_like(self.x, np.nan), np.nan, np.inf, empty
-        ab = self._dynamics(ref, p)[0]
-        flag = self.lib.tube_qp(self.N, self.h.ctypes.data, ab.ctypes.data, lb.ctypes.data, ub.ctypes.data,
-                                self.x.ctypes.data, self.info.ctypes.data, self.work.ctypes.data, self.iwork.ctypes.data)
-        if flag < 0:
+            return np.full_like(self.qp.x, np.nan), np.nan, np.inf, empty
+        if self.qp.solve(self._dynamics(ref, p)[0], None, lb, ub) < 0:
             self.fallbacks += 1
             return None
-        return self.x.copy(), self.info[0], self.info[1], empty
+        return self.qp.x.copy(), self.qp.info[0], self.qp.info[1], empty
 
 
 class Functions:

@@ -1,17 +1,18 @@
 /* The tube MPC's QP with its structure (docs/method.md section 5.1):
 
-       min 1/2 x'Hx   s.t.   e_{k+1} = Ad_k e_k + Bd_k w_k  (k = 0..N-1),   lb <= x <= ub,
+       min 1/2 x'Hx   s.t.   e_{k+1} = Ad_k e_k + Bd_k w_k + c_k  (k = 0..N-1),   lb <= x <= ub,
 
    x = [e_0, w_0, e_1, w_1, ..., e_N] (3 + 3 per stage), H block diagonal (3 x 3 blocks Q_0, R_0, ...,
-   Q_{N-1}, R_{N-1}, P), e_0 free within its bounds.
+   Q_{N-1}, R_{N-1}, P), e_0 free within its bounds (equal bounds: fixed). c = NULL: c_k = 0 (the tube
+   MPC); the NMPC's real-time iteration (nmpc.py) passes the affine term of its linearized shooting.
 
    The dynamics are never factorized as rows of a dense matrix. For the equality-constrained problem
    min 1/2 x'Hx + g'x (no bound) a Riccati recursion gives x = -Kinv g in O(N) (Kinv: the inverse of H on
    the dynamics' null space), factorized once per QP. The bounds are handled by a dual active-set
    iteration over the constraints c'x <= b (c = +-unit vector), the one DAQP runs on its LDP: with the
-   working set W, the constrained stationary point of the dual, S_W lam = -b_W with S_ab = c_a' Kinv c_b,
+   working set W, the constrained stationary point of the dual, S_W lam = -(b_W - C_W x_c) with S_ab = c_a' Kinv c_b,
    is solved (Cholesky of the small S_W); a negative multiplier is removed by a step towards it, else
-   x = sum_a lam_a Y_a (Y_a = -Kinv c_a) and the most violated bound is added, until none is violated
+   x = x_c + sum_a lam_a Y_a (x_c: the optimum on the dynamics alone; Y_a = -Kinv c_a) and the most violated bound is added, until none is violated
    by more than PRIMAL_TOL (DAQP's default primal tolerance). The optimum of this strictly convex QP is
    unique, so x is DAQP's to round-off (tests/test_tube_qp.py checks 1e-9 on every QP of the golden runs).
 
@@ -74,6 +75,7 @@ typedef struct {
     int N;
     const double *H, *ab;  /* H's blocks (2N+1) x 9; ab: per stage Ad (9) then Bd (9) */
     double *Lu, *K, *L0;   /* per stage: chol(R + B'PB), K = -(R + B'PB)^-1 B'PA; chol(P_0) */
+    double *Ps;            /* the cost-to-go matrices P_1 .. P_N (for the affine term) */
     double *kk;            /* per stage: the feedforward of a linear solve */
 } riccati;
 
@@ -82,6 +84,7 @@ static int factorize(riccati *r) {
     double P[9], PA[9], PB[9], Ruu[9], Rux[9], Sxx[9], T[9];
     memcpy(P, r->H + 9 * (2 * r->N), sizeof P);
     for (int k = r->N - 1; k >= 0; k--) {
+        memcpy(r->Ps + 9 * k, P, sizeof P);  /* P_{k+1} */
         const double *A = r->ab + 18 * k, *B = A + 9, *Q = r->H + 9 * (2 * k), *R = Q + 9;
         mm(P, A, PA), mm(P, B, PB);
         mtm(B, PB, T);
@@ -136,6 +139,34 @@ static void solve_unit(riccati *r, int at, double s, double *x) {
     }
 }
 
+/* x = argmin 1/2 x'Hx on the affine dynamics e_{k+1} = Ad_k e_k + Bd_k w_k + c_k (no bound). */
+static void solve_affine(riccati *r, const double *c, double *x) {
+    int N = r->N;
+    double p[3] = {0, 0, 0}, pc[3], ru[3], t[3], Kt[3];
+    for (int k = N - 1; k >= 0; k--) {
+        const double *A = r->ab + 18 * k, *B = A + 9;
+        double *kk = r->kk + 3 * k;
+        mv(r->Ps + 9 * k, c + 3 * k, pc);
+        for (int i = 0; i < 3; i++) pc[i] += p[i];
+        mtv(B, pc, ru);
+        for (int i = 0; i < 3; i++) kk[i] = -ru[i];
+        cholsolve3(r->Lu + 9 * k, kk);
+        mtv(A, pc, t);
+        mtv(r->K + 9 * k, ru, Kt);
+        for (int i = 0; i < 3; i++) p[i] = t[i] + Kt[i];
+    }
+    for (int i = 0; i < 3; i++) x[i] = -p[i];
+    cholsolve3(r->L0, x);
+    for (int k = 0; k < N; k++) {
+        const double *A = r->ab + 18 * k, *B = A + 9;
+        double *e = x + 6 * k, *w = e + 3, *en = e + 6, a[3], b[3];
+        mv(r->K + 9 * k, e, w);
+        for (int i = 0; i < 3; i++) w[i] += r->kk[3 * k + i];
+        mv(A, e, a), mv(B, w, b);
+        for (int i = 0; i < 3; i++) en[i] = a[i] + b[i] + c[3 * k + i];
+    }
+}
+
 /* Cholesky of the m x m S (row-major, lower L into L); 0 when singular */
 static int cholm(const double *S, double *L, int m) {
     for (int j = 0; j < m; j++) {
@@ -159,21 +190,23 @@ static int capacity(int N) { return 3 * N + 4; }
 /* Sizes of the caller's work arrays for horizon N: doubles, ints. */
 long tube_qp_work_size(int N) {
     long nv = 6 * N + 3, cap = capacity(N);
-    return 27 * N + 9 + 3 * N + nv * cap + 2 * cap * cap + 3 * cap;
+    return 36 * N + 9 + 3 * N + nv + nv * cap + 2 * cap * cap + 3 * cap;
 }
 long tube_qp_iwork_size(int N) { return 3 * capacity(N); }
 
-int tube_qp(int N, const double *H, const double *ab, const double *lb, const double *ub, double *x, double *info,
-            double *buf, int *ibuf) {
+int tube_qp(int N, const double *H, const double *ab, const double *c, const double *lb, const double *ub, double *x,
+            double *info, double *buf, int *ibuf) {
     const int nv = 6 * N + 3, cap = capacity(N), iter_limit = 4 * nv + 100;
-    riccati r = {N, H, ab, NULL, NULL, NULL, NULL};
+    riccati r = {N, H, ab, NULL, NULL, NULL, NULL, NULL};
     /* working set: variable idx[a], sign sg[a] (+1 upper, -1 lower), equality eq[a]; Y: its primal
        responses Y_a = -Kinv c_a (nv each) */
-    r.Lu = buf, r.K = r.Lu + 9 * N, r.L0 = r.K + 9 * N, r.kk = r.L0 + 9;
-    double *Y = r.kk + 3 * N, *S = Y + (size_t)nv * cap, *L = S + (size_t)cap * cap, *lam = L + (size_t)cap * cap,
+    r.Lu = buf, r.K = r.Lu + 9 * N, r.L0 = r.K + 9 * N, r.kk = r.L0 + 9, r.Ps = r.kk + 3 * N;
+    double *xc = r.Ps + 9 * N, *Y = xc + nv, *S = Y + (size_t)nv * cap, *L = S + (size_t)cap * cap, *lam = L + (size_t)cap * cap,
            *star = lam + cap, *rhs = star + cap;
     int *idx = ibuf, *sg = idx + cap, *eq = sg + cap, n = 0, flag = -3, it = 0;
     if (!factorize(&r)) { flag = -1; goto done; }
+    if (c) solve_affine(&r, c, xc);  /* the point from which the bounds' multipliers move x */
+    else memset(xc, 0, sizeof(double) * nv);
     for (int i = 0; i < nv; i++)  /* equal bounds: equalities, always in W */
         if (ub[i] - lb[i] <= 0) {
             if (n == cap) { flag = -2; goto done; }
@@ -182,10 +215,10 @@ int tube_qp(int N, const double *H, const double *ab, const double *lb, const do
             n++;
         }
     for (it = 1; it <= iter_limit; it++) {
-        /* the constrained stationary point of the dual on W: S lam* = -b */
+        /* the constrained stationary point of the dual on W: S lam* = -(b - C x_c) */
         for (int a = 0; a < n; a++) {
             for (int b = 0; b < n; b++) S[a * n + b] = -sg[a] * Y[(size_t)b * nv + idx[a]];
-            rhs[a] = -(sg[a] > 0 ? ub[idx[a]] : -lb[idx[a]]);
+            rhs[a] = -((sg[a] > 0 ? ub[idx[a]] : -lb[idx[a]]) - sg[a] * xc[idx[a]]);
         }
         for (int a = 0; a < n; a++)  /* symmetrize the round-off */
             for (int b = 0; b < a; b++) S[a * n + b] = S[b * n + a] = 0.5 * (S[a * n + b] + S[b * n + a]);
@@ -219,7 +252,7 @@ int tube_qp(int N, const double *H, const double *ab, const double *lb, const do
         }
         for (int a = 0; a < n; a++) lam[a] = star[a];
         /* the primal point and its most violated bound */
-        memset(x, 0, sizeof(double) * nv);
+        memcpy(x, xc, sizeof(double) * nv);
         for (int a = 0; a < n; a++)
             for (int j = 0; j < nv; j++) x[j] += lam[a] * Y[(size_t)a * nv + j];
         int worst = -1, side = 0;
@@ -247,7 +280,7 @@ int tube_qp(int N, const double *H, const double *ab, const double *lb, const do
         for (int k = 0; k < N; k++) {
             double a[3], b[3];
             mv(ab + 18 * k, x + 6 * k, a), mv(ab + 18 * k + 9, x + 6 * k + 3, b);
-            for (int i = 0; i < 3; i++) viol = fmax(viol, fabs(a[i] + b[i] - x[6 * k + 6 + i]));
+            for (int i = 0; i < 3; i++) viol = fmax(viol, fabs(a[i] + b[i] + (c ? c[3 * k + i] : 0) - x[6 * k + 6 + i]));
         }
         info[0] = cost, info[1] = viol;
     }
