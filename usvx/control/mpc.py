@@ -268,6 +268,9 @@ class StructuredSolver:
         self.x, self.info = np.zeros(H.shape[0]), np.zeros(3)
         self.work = np.zeros(lib.tube_qp_work_size(N))
         self.iwork = np.zeros(lib.tube_qp_iwork_size(N), np.intc)
+        # the fixed arrays' addresses, taken once (each .ctypes.data costs about a microsecond)
+        self._at = (self.h.ctypes.data, self.x.ctypes.data, self.info.ctypes.data, self.work.ctypes.data,
+                    self.iwork.ctypes.data)
 
     @classmethod
     def of(cls, H: np.ndarray, N: int) -> "StructuredSolver | None":
@@ -282,9 +285,9 @@ class StructuredSolver:
         return cls(lib, H, N)
 
     def solve(self, ab: np.ndarray, c: np.ndarray | None, lb: np.ndarray, ub: np.ndarray) -> int:
-        return self.lib.tube_qp(self.N, self.h.ctypes.data, ab.ctypes.data, None if c is None else c.ctypes.data,
-                                lb.ctypes.data, ub.ctypes.data, self.x.ctypes.data, self.info.ctypes.data,
-                                self.work.ctypes.data, self.iwork.ctypes.data)
+        h, x, info, work, iwork = self._at
+        return self.lib.tube_qp(self.N, h, ab.ctypes.data, None if c is None else c.ctypes.data, lb.ctypes.data,
+                                ub.ctypes.data, x, info, work, iwork)
 
 
 class StructuredQp:
