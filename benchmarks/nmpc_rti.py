@@ -72,7 +72,8 @@ def main(argv=None) -> int:
             runs["sqp"].append(closed_loop(sc, "nmpc"))
             runs["rti"].append(closed_loop(sc, "nmpc", "rti"))
             runs["tube"].append(closed_loop(sc, "tube"))
-        med = {k: float(np.median(np.concatenate([r["step_us"] for r in v]))) for k, v in runs.items()}
+        steps = {k: np.concatenate([r["step_us"] for r in v]) for k, v in runs.items()}
+        med = {k: float(np.median(t)) if len(t) else float("nan") for k, t in steps.items()}
         fb = float(np.median(np.concatenate([r["feedback_us"] for r in runs["rti"]])))
         sqp, rti = runs["sqp"][0], runs["rti"][0]
         change = (rti["rms"] - sqp["rms"]) / sqp["rms"] * 100
@@ -80,10 +81,15 @@ def main(argv=None) -> int:
         print(f"  rms error  SQP {np.round(sqp['rms'], 4).tolist()}  RTI {np.round(rti['rms'], 4).tolist()}  "
               f"change {np.round(change, 2).tolist()} %;  ok steps SQP {sqp['ok']}/{sqp['steps']}, RTI {rti['ok']}/{rti['steps']}"
               f" (RTI's QPs through the plugin: {rti['fallbacks']})")
+        tube = (f"tube MPC's solved step {med['tube']:.1f} us" if len(steps["tube"]) else
+                "the tube MPC solved no QP here (x = 0 at every sample)")
         print(f"  median step (warm samples): SQP {med['sqp']:.1f} us, RTI {med['rti']:.1f} us (feedback phase {fb:.1f} us); "
-              f"tube MPC's solved step {med['tube']:.1f} us")
-        print(f"  ratios: RTI / SQP {med['rti'] / med['sqp']:.3f}; RTI / tube solved step {med['rti'] / med['tube']:.2f}; "
-              f"RTI feedback / tube solved step {fb / med['tube']:.2f}")
+              f"{tube}")
+        ratios = f"  ratios: RTI / SQP {med['rti'] / med['sqp']:.3f}"
+        if len(steps["tube"]):
+            ratios += (f"; RTI / tube solved step {med['rti'] / med['tube']:.2f}; RTI feedback / tube solved step "
+                       f"{fb / med['tube']:.2f}")
+        print(ratios)
     return 0
 
 
