@@ -28,8 +28,9 @@ def structured(name: str) -> bool:
 
 def resolve(name: str, horizon: int, tube: bool = False) -> str:
     """The solver to build for `name` ('auto' picks by horizon, see AUTO_DAQP_MAX_HORIZON). tube: for the
-    tube MPC, whose DAQP path is structured (STRUCTURED) and O(N): 'auto' is DAQP at every horizon (solved
-    steps, `python benchmarks/qp_floor.py`: N = 80 330 us, N = 20 80 us; PROXQP at N = 80 1481 us)."""
+    tube MPC, whose DAQP path is structured (STRUCTURED) and O(N): 'auto' is DAQP at every horizon (median of
+    the solved steps, `usvx bench scenarios/paper.yaml --horizons 20,80 --solvers daqp,auto`: DAQP N = 20
+    59-90 us, N = 80 124-174 us; PROXQP N = 80 1542-1689 us; README, Benchmarks)."""
     if name != "auto":
         return name
     return "daqp" if tube or horizon <= AUTO_DAQP_MAX_HORIZON else "proxqp"
