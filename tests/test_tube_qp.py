@@ -126,3 +126,10 @@ def test_structured_qp_is_built_from_h_blocks(have_c):
     for b in range(2 * N + 1):
         off[3 * b:3 * b + 3, 3 * b:3 * b + 3] = 0
     assert not off.any()  # block diagonal: nothing else to hand over
+
+
+def test_without_compiling_the_plugin_solves(monkeypatch):
+    """USVX_COMPILE=0 (or no compiler): no structured path, DAQP's plugin solves every QP, as before."""
+    monkeypatch.setenv("USVX_COMPILE", "0")
+    mpc, qps = _solved_qps("paper")
+    assert mpc.structured is None and len(qps) == 88
