@@ -7,17 +7,20 @@ where x = 0 is not feasible) is kept: its (e, reference window) and, from usvx's
 matrices H (fixed), A = the dynamics rows (A_d, B_d, -I per interval) and the bounds. Then, in one
 process and interleaved QP by QP, `repeats` passes over them in the run's order time:
 
-- floor: DAQP's C library (the one CasADi ships, the same DAQP usvx calls) called from C on the
-  sparse 123-variable form (N = 20), set up once with H, and per QP only the changed data given:
-  A and the bounds (update_ldp), then solved warm from the previous QP's working set. Timed
-  inside C (clock_gettime), so no Python is in the figure;
-- usvx: `TubeMpc.solve(e, window)`, the controller's whole solved step (zero check, the data
-  Function with A_d, B_d and the tightening, the QP, the checks), timed by perf_counter.
+- floor: DAQP's C library (the libdaqp and headers that the casadi wheel ships: the DAQP that usvx's
+  plugin calls; no other package) called from C on the 123-variable form (N = 20; DAQP takes H and A
+  dense), set up once with H; per QP only the changed data is given (A and the bounds, update_ldp),
+  and the solve starts warm from the previous QP's working set. Timed inside C (clock_gettime), so no
+  Python is in the figure. Its parts are printed too: the data update, the re-activation of the
+  working set (the dynamics rows are always in it), the iterations;
+- usvx: `TubeMpc.solve(e, window)`, the controller's whole solved step (zero check and bounds, A_d and
+  B_d, the QP, the checks), timed by perf_counter: the structured path (usvx/control/c/tube_qp.c),
+  and the same step through DAQP's CasADi plugin (the path before issue 22).
 
-Prints per horizon the medians over the QPs (each QP's median over the passes), their ratio
-usvx / floor, and the largest |x_usvx - x_floor| (the same QP solved twice: it must be round-off).
+Prints per horizon the medians over the QPs (each QP's median over the passes), the ratios to the
+floor, and the largest |x_usvx - x_floor| (the same QP solved twice: it must be round-off).
 A benchmark, not a test: the figures depend on the machine and its load. Needs a C compiler (cc);
-without one it says so and exits 0.
+without one it says so and exits 0. The scenario's own qp_solver is used (paper.yaml: daqp).
 """
 from __future__ import annotations
 
