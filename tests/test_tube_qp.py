@@ -20,10 +20,11 @@ import yaml
 from usvx.control import compiled, qp as qp_factory
 from usvx.control.mpc import StructuredQp, TubeMpc
 from usvx.experiment.build import build
-from usvx.experiment.run import run
 from usvx.spec.scenario import Scenario
 
 sys.path.insert(0, str(Path(__file__).parent / "golden"))
+sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+import qp_floor  # noqa: E402  (its record_qps: the run's solved QPs)
 import record  # noqa: E402
 
 # the goldens of the tube MPC that need no FMU and solve QPs (record.GOLDENS names each one's scenario):
@@ -42,20 +43,8 @@ def _scenario(name: str) -> Scenario:
 
 def _solved_qps(name: str):
     """The golden's run with DAQP: its TubeMpc and the (e, window) of every QP it solved."""
-    exp = build(_scenario(name))
-    mpc = exp.controller.mpc
-    inner, qps = mpc.solve, []
-
-    def solve(e, window):
-        plan = inner(e, window)
-        if plan.solver_called:
-            qps.append((np.array(e, float), np.array(window, float)))
-        return plan
-
-    mpc.solve = solve
-    run(exp)
-    mpc.solve = inner
-    return mpc, qps
+    sc = _scenario(name)
+    return qp_floor.record_qps(sc, sc.mpc.horizon)
 
 
 @pytest.fixture(scope="module")

@@ -105,6 +105,20 @@ static int factorize(riccati *r) {
     return chol3(P, r->L0);
 }
 
+/* The forward pass: e_0 = -P_0^-1 p_0, then w_k = K_k e_k + kk_k, e_{k+1} = Ad_k e_k + Bd_k w_k (+ c_k). */
+static void forward(const riccati *r, const double *p, const double *c, double *x) {
+    for (int i = 0; i < 3; i++) x[i] = -p[i];
+    cholsolve3(r->L0, x);
+    for (int k = 0; k < r->N; k++) {
+        const double *A = r->ab + 18 * k, *B = A + 9;
+        double *e = x + 6 * k, *w = e + 3, *en = e + 6, a[3], b[3];
+        mv(r->K + 9 * k, e, w);
+        for (int i = 0; i < 3; i++) w[i] += r->kk[3 * k + i];
+        mv(A, e, a), mv(B, w, b);
+        for (int i = 0; i < 3; i++) en[i] = a[i] + b[i] + (c ? c[3 * k + i] : 0.0);
+    }
+}
+
 /* x = argmin 1/2 x'Hx + g'x on the dynamics, for g zero but at entry `at` (value s): x = -s Kinv e_at. */
 static void solve_unit(riccati *r, int at, double s, double *x) {
     int N = r->N, start = at / 6;  /* stages after at's contribute nothing */
@@ -127,16 +141,7 @@ static void solve_unit(riccati *r, int at, double s, double *x) {
         mtv(r->K + 9 * k, ru, Kt);
         for (int i = 0; i < 3; i++) p[i] = t[i] + Kt[i];
     }
-    for (int i = 0; i < 3; i++) x[i] = -p[i];
-    cholsolve3(r->L0, x);
-    for (int k = 0; k < N; k++) {
-        const double *A = r->ab + 18 * k, *B = A + 9;
-        double *e = x + 6 * k, *w = e + 3, *en = e + 6, a[3], b[3];
-        mv(r->K + 9 * k, e, w);
-        for (int i = 0; i < 3; i++) w[i] += r->kk[3 * k + i];
-        mv(A, e, a), mv(B, w, b);
-        for (int i = 0; i < 3; i++) en[i] = a[i] + b[i];
-    }
+    forward(r, p, NULL, x);
 }
 
 /* x = argmin 1/2 x'Hx on the affine dynamics e_{k+1} = Ad_k e_k + Bd_k w_k + c_k (no bound). */
@@ -155,16 +160,7 @@ static void solve_affine(riccati *r, const double *c, double *x) {
         mtv(r->K + 9 * k, ru, Kt);
         for (int i = 0; i < 3; i++) p[i] = t[i] + Kt[i];
     }
-    for (int i = 0; i < 3; i++) x[i] = -p[i];
-    cholsolve3(r->L0, x);
-    for (int k = 0; k < N; k++) {
-        const double *A = r->ab + 18 * k, *B = A + 9;
-        double *e = x + 6 * k, *w = e + 3, *en = e + 6, a[3], b[3];
-        mv(r->K + 9 * k, e, w);
-        for (int i = 0; i < 3; i++) w[i] += r->kk[3 * k + i];
-        mv(A, e, a), mv(B, w, b);
-        for (int i = 0; i < 3; i++) en[i] = a[i] + b[i] + c[3 * k + i];
-    }
+    forward(r, p, c, x);
 }
 
 /* Cholesky of the m x m S (row-major, lower L into L); 0 when singular */
