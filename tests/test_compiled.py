@@ -24,6 +24,7 @@ import pytest
 from usvx import experiment
 from usvx.control import compiled as comp
 from usvx.control import mpc as mpc_mod
+from usvx.control.mpc import TUBE_QP_C
 from usvx.plant import builtin
 from usvx.plant.builtin import _stacked
 
@@ -45,6 +46,7 @@ def cache(tmp_path, monkeypatch):
     monkeypatch.setenv("USVX_CACHE_DIR", str(folder))
     monkeypatch.delenv("USVX_COMPILE", raising=False)
     monkeypatch.setattr(comp, "_LOADED", {})
+    monkeypatch.setattr(comp, "_C_LOADED", {})
     monkeypatch.setattr(comp, "_SAID", set())
     monkeypatch.setattr(mpc_mod, "_CACHE", {})
     builtin._run_interval.cache_clear()
@@ -90,10 +92,13 @@ def test_the_pipelines_functions_compile_to_the_interpreters_numbers(cache, pape
     fn = exp.controller.mpc.functions
     plant = _stacked(exp.plant.function)
     rng = np.random.default_rng(0)
-    for f, g in ((fn.data, fn.run_data), (fn.zero, fn.run_zero), (plant, comp.compiled(plant))):
+    pairs = ((fn.data, fn.run_data), (fn.zero, fn.run_zero), (fn.bounds, fn.run_bounds), (fn.dynamics, fn.run_dynamics),
+             (plant, comp.compiled(plant)))  # bounds and dynamics: the structured QP's (qp_solver daqp)
+    for f, g in pairs:
         assert g is not f and g.is_a("External"), f.name()
         assert_same(f, g, rng)
-    assert len(list(cache.glob("*.so"))) == 3
+    # the CasADi Functions' libraries, and tube_qp.c's (usvx's own C: the structured QP)
+    assert len(list(cache.glob("*.so"))) == len(pairs) + 1 and len(list(cache.glob("tube_qp-*.so"))) == 1
 
 
 def closed_loop(sc) -> tuple[pd.DataFrame, list]:
@@ -450,3 +455,20 @@ def test_the_index_does_not_vouch_for_another_compiler_or_casadi(cache, tmp_path
     h = comp.by_structure(key, lambda: built.append(3) or small())
     assert built == [1, 2] and h.is_a("External")
     assert_same(small(), h, np.random.default_rng(6))
+
+
+def test_usvx_own_c_falls_back_when_it_cannot_be_built_or_loaded(cache, tmp_path, monkeypatch, capsys, paper):
+    """tube_qp.c (compiled.c_library): a failing compiler gives None (said once) and the tube MPC solves
+    through DAQP's plugin; a junk library in the cache is built again, once."""
+    need_compiler()
+    real_cc = comp.compiler()
+    monkeypatch.setenv("CC", str(fake_cc(tmp_path, 'echo "cc1: fatal error: out of memory" >&2\nexit 1')))
+    assert comp.c_library(TUBE_QP_C) is None
+    assert capsys.readouterr().err.count("usvx: the C compiler") == 1
+    monkeypatch.setattr(mpc_mod, "_CACHE", {})
+    assert experiment.build(variant(paper, simulation={"duration": 1.0})).controller.mpc.structured is None
+    monkeypatch.setenv("CC", real_cc)
+    monkeypatch.setattr(comp, "_C_LOADED", {})
+    lib = comp._library(TUBE_QP_C.stem, TUBE_QP_C.read_text())
+    lib.write_text("junk")  # a damaged library where the cache expects it
+    assert comp.c_library(TUBE_QP_C) is not None and lib.stat().st_size > 100

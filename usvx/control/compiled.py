@@ -221,13 +221,20 @@ def c_library(source: Path) -> ctypes.CDLL | None:
     if not enabled() or not available():
         return None
     if source not in _C_LOADED:
-        lib = _library(source.stem, source.read_text())
-        try:
-            _C_LOADED[source] = None if lib is None else ctypes.CDLL(str(lib))
-        except OSError as err:
-            say_once(f"the compiled library {lib.name} cannot be loaded ({str(err)[:200]}): its path runs "
-                     "interpreted, with the same results, more slowly")
-            _C_LOADED[source] = None
+        _C_LOADED[source] = None
+        text = source.read_text()
+        for attempt in range(2):  # a damaged file in the cache is built once again
+            lib = _library(source.stem, text)
+            if lib is None:
+                break
+            try:
+                _C_LOADED[source] = ctypes.CDLL(str(lib))
+                break
+            except OSError as err:
+                lib.unlink(missing_ok=True)
+                if attempt:
+                    say_once(f"the compiled library {lib.name} cannot be loaded ({str(err)[:200]}): its path runs "
+                             "interpreted, with the same results, more slowly")
     return _C_LOADED[source]
 
 
