@@ -21,6 +21,10 @@ the graph is built from), of usvx's own Python sources, the compiler and casadi'
 library compiled for it before. Any change to usvx's code misses the index, and the graph is built,
 hashed and compiled (or found) as above.
 
+`c_library(source)` does the same for a C file of usvx's own (usvx/control/c/tube_qp.c, the structured
+tube QP): compiled with the same flags, cached by the same hash, loaded with ctypes; None where the
+Functions would run interpreted, and its caller then takes its other path.
+
 The cache folder is `$USVX_CACHE_DIR`, else the user cache directory (`~/.cache/usvx` on Linux).
 """
 from __future__ import annotations
