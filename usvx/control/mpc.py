@@ -16,18 +16,25 @@ The cost has no linear term and the dynamics are homogeneous, so x = 0 minimizes
 equality constraints: whenever the bounds admit x = 0 (lbx <= 0 <= ubx), x = 0 is the QP's solution
 and no solver is called (docs/method.md section 5.1). For the tube MPC that is every sample at which
 the error is inside the initial polytope and 0 inside the tightened input set.
+
+With DAQP (qp.structured), the solved samples go through StructuredQp: DAQP's dual active-set
+iteration on the bounds, with the dynamics through a Riccati recursion (usvx/control/c/tube_qp.c),
+so that nothing is refactorized as dense rows when only A_d, B_d change; DAQP's plugin is its
+fallback, and the only path without a C compiler.
 """
 from __future__ import annotations
 
+import ctypes
 import time
 from dataclasses import dataclass
 from functools import cached_property
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 from . import qp as qp_factory
-from .compiled import by_structure
+from .compiled import by_structure, c_library
 from .evaluate import Evaluator
 from .linearization import K_sym, discretize_sym
 from .tube import TubeDesign, support_sym
@@ -36,6 +43,7 @@ NX = NU = 3
 BIG = 1e9  # stands in for an absent bound
 EMPTY_TOL = 1e-12  # a bound pair crossed by more than this: the QP is infeasible as posed
 VIOLATION_TOL = 1e-6  # the largest constraint violation of an accepted plan (units of the bounded variable)
+TUBE_QP_C = Path(__file__).parent / "c" / "tube_qp.c"  # the QP with its structure (StructuredQp)
 
 
 @dataclass(frozen=True)
@@ -193,6 +201,7 @@ class TubeMpc:
         self._h = np.asarray(self.H.nonzeros(), float)
         self._zero = Evaluator(self.functions.run_zero)  # called at every sample: through its buffers
         self._step = None if self.functions.run_step is None else Evaluator(self.functions.run_step)
+        self.structured = StructuredQp.of(self) if qp_factory.structured(solver) else None
 
     # symbolic or numeric calls of the graphs (solve uses their compiled twins)
     def data(self, e, ref):
@@ -207,6 +216,11 @@ class TubeMpc:
         """data and QP in one call: (x, cost, constraint violation, crossed bounds); not for HPIPM."""
         return self.functions.step(e, ref, self.p, self._h)
 
+    def blocks(self, e, ref):
+        """(Ad_k, Bd_k stacked (18 N: each column-major), lbx, ubx, crossed bounds) at e with the window ref."""
+        _, lb, ub, empty = self.functions.bounds(e, ref, self.p)
+        return self.functions.dynamics(ref, self.p), lb, ub, empty
+
     # ------------------------------------------------------------------ solve
     def solve(self, e: np.ndarray, window: np.ndarray) -> Plan:
         """Solve at one sample: e the current error (3,), window (2N+1, 4).
@@ -217,9 +231,16 @@ class TubeMpc:
         t0 = time.perf_counter()
         N = self.problem.horizon
         ref = window.T
-        if self._zero(e, ref, self._p)[0][0, 0]:  # x = 0 is feasible, hence optimal
+        if self.structured is not None:  # the zero check gives the bounds too
+            zero, lb, ub, empty = self.structured.bounds(e, ref, self._p)
+        else:
+            zero = self._zero(e, ref, self._p)[0]
+        if zero[0, 0]:  # x = 0 is feasible, hence optimal
             return Plan(np.zeros((N + 1, NX)), np.zeros((N, NU)), 0.0, "ok", (time.perf_counter() - t0) * 1e6, False)
-        if self._step is not None:
+        solved = None if self.structured is None else self.structured.solve(ref, self._p, lb, ub, empty)
+        if solved is not None:
+            x, cost, viol, empty = solved
+        elif self._step is not None:
             x, cost, viol, empty = self._step(e, ref, self._p, self._h)
             cost, viol, empty = cost.item(), viol.item(), empty.item()
         else:  # HPIPM crashes when nested in a CasADi Function: call it directly
@@ -235,6 +256,70 @@ class TubeMpc:
         return Plan(x[self.ie], x[self.iw], float(cost), "ok", dt_us)
 
 
+class StructuredSolver:
+    """usvx/control/c/tube_qp.c for one horizon and Hessian: min 1/2 x'Hx on e_{k+1} = Ad_k e_k + Bd_k w_k + c_k
+    and the bounds (x ordered as in TubeMpc; H block diagonal with 3 x 3 blocks). `solve(ab, c, lb, ub)`
+    leaves x, [cost, violation, iterations] in self.x, self.info and returns the C's flag (< 0: gave up)."""
+
+    def __init__(self, lib: ctypes.CDLL, H: np.ndarray, N: int):
+        self.N, self.lib = N, lib
+        self.h = np.ascontiguousarray(np.concatenate([H[3 * b:3 * b + 3, 3 * b:3 * b + 3].ravel(order="F")
+                                                      for b in range(2 * N + 1)]))
+        self.x, self.info = np.zeros(H.shape[0]), np.zeros(3)
+        self.work = np.zeros(lib.tube_qp_work_size(N))
+        self.iwork = np.zeros(lib.tube_qp_iwork_size(N), np.intc)
+        # the fixed arrays' addresses, taken once (each .ctypes.data costs about a microsecond)
+        self._at = (self.h.ctypes.data, self.x.ctypes.data, self.info.ctypes.data, self.work.ctypes.data,
+                    self.iwork.ctypes.data)
+
+    @classmethod
+    def of(cls, H: np.ndarray, N: int) -> "StructuredSolver | None":
+        """The solver, or None where tube_qp.c cannot be compiled here."""
+        lib = c_library(TUBE_QP_C)
+        if lib is None:
+            return None
+        P = ctypes.c_void_p
+        lib.tube_qp.argtypes = [ctypes.c_int] + [P] * 9
+        lib.tube_qp.restype = ctypes.c_int
+        lib.tube_qp_work_size.restype = lib.tube_qp_iwork_size.restype = ctypes.c_long
+        return cls(lib, H, N)
+
+    def solve(self, ab: np.ndarray, c: np.ndarray | None, lb: np.ndarray, ub: np.ndarray) -> int:
+        h, x, info, work, iwork = self._at
+        return self.lib.tube_qp(self.N, h, ab.ctypes.data, None if c is None else c.ctypes.data, lb.ctypes.data,
+                                ub.ctypes.data, x, info, work, iwork)
+
+
+class StructuredQp:
+    """The solved samples of a TubeMpc through usvx/control/c/tube_qp.c (docs/method.md section 5.1): the
+    bounds Function gives the zero check and the bounds, the dynamics Function Ad_k, Bd_k, the C solves the QP with H's 3 x 3 diagonal blocks
+    (fixed per problem). `solve` returns (x, cost, violation, crossed bounds), or None when the C gave up
+    (a singular working set, the iteration limit): the caller then runs DAQP's plugin on the same QP."""
+
+    def __init__(self, solver: StructuredSolver, bounds: ca.Function, dynamics: ca.Function):
+        self.qp, self.bounds, self._dynamics = solver, Evaluator(bounds), Evaluator(dynamics)
+        self.h = solver.h
+        self.calls = self.fallbacks = 0
+
+    @classmethod
+    def of(cls, mpc: "TubeMpc") -> "StructuredQp | None":
+        """The structured path of mpc, or None where tube_qp.c cannot be compiled here."""
+        solver = StructuredSolver.of(np.asarray(mpc.H.full()), mpc.problem.horizon)
+        f = mpc.functions
+        return None if solver is None else cls(solver, f.run_bounds, f.run_dynamics)
+
+    def solve(self, ref, p, lb, ub, empty):
+        """The QP of the window ref whose bounds (from `bounds`) are lb, ub, crossed by `empty`."""
+        empty = empty.item()
+        self.calls += 1
+        if empty > EMPTY_TOL:  # crossed bounds: infeasible as posed, whatever a solver returns
+            return np.full_like(self.qp.x, np.nan), np.nan, np.inf, empty
+        if self.qp.solve(self._dynamics(ref, p)[0], None, lb, ub) < 0:
+            self.fallbacks += 1
+            return None
+        return self.qp.x.copy(), self.qp.info[0], self.qp.info[1], empty
+
+
 class Functions:
     """The Functions of one structure. For numeric calls: run_data(e, ref, p), run_zero(e, ref, p) and
     run_step(e, ref, p, h) (h: H's nonzeros; None for HPIPM), compiled to C where a compiler is available
@@ -248,9 +333,20 @@ class Functions:
         self.run_zero = by_structure(("tube_mpc_zero_feasible",) + key, lambda: self.zero)
         self.qp = qp_factory.make(solver, H_sparsity, self.run_data.sparsity_out(0), pb.horizon, NX, NU)
         self.run_step = None if solver == "hpipm" else _step(self.run_data, self.qp, pb.horizon, H_sparsity)
+        structured = qp_factory.structured(solver)
+        self.run_bounds = by_structure(("tube_mpc_zero_bounds",) + key, lambda: self.bounds) if structured else None
+        self.run_dynamics = by_structure(("tube_mpc_dynamics",) + key, lambda: self.dynamics) if structured else None
+
+    @property
+    def bounds(self) -> ca.Function:
+        return self._graphs[2]
+
+    @property
+    def dynamics(self) -> ca.Function:
+        return self._graphs[3]
 
     @cached_property
-    def _graphs(self) -> tuple[ca.Function, ca.Function]:
+    def _graphs(self) -> tuple[ca.Function, ...]:
         return _graphs(self._pb)
 
     @property
@@ -289,8 +385,10 @@ def _functions(key: tuple, pb: MpcProblem, solver: str, H_sparsity: ca.Sparsity)
     return _CACHE[key]
 
 
-def _graphs(pb: MpcProblem) -> tuple[ca.Function, ca.Function]:
-    """The graphs data(e, ref, p) -> (A, lbx, ubx, crossed bounds) and zero(e, ref, p) of pb's structure."""
+def _graphs(pb: MpcProblem) -> tuple[ca.Function, ca.Function, ca.Function, ca.Function]:
+    """The graphs data(e, ref, p) -> (A, lbx, ubx, crossed bounds), zero(e, ref, p), bounds(e, ref, p) ->
+    (zero, lbx, ubx, crossed bounds) and dynamics(ref, p) -> Ad_k, Bd_k (column-major, stacked over k) of
+    pb's structure."""
     N = pb.horizon
     nv = NX * (N + 1) + NU * N
     e = ca.SX.sym("e", NX)
@@ -298,11 +396,12 @@ def _graphs(pb: MpcProblem) -> tuple[ca.Function, ca.Function]:
     p = ca.SX.sym("p", SIZE)
     nb = Numbers.of(pb, p)
     A = ca.SX(NX * N, nv)
-    lbx, ubx = [], []
+    lbx, ubx, ab = [], [], []
     xb = nb.state_bound
     for k in range(N):
         nodes = [(ref[0, j], ref[1, j], ref[2, j]) for j in (2 * k, 2 * k + 1, 2 * k + 2)]
         Ad, Bd = discretize_sym(nodes, nb.dt, pb.discretization)
+        ab += [ca.vec(ca.densify(Ad)), ca.vec(ca.densify(Bd))]
         r, c = k * NX, k * (NX + NU)
         A[r:r + NX, c:c + NX] = Ad
         A[r:r + NX, c + NX:c + NX + NU] = Bd
@@ -326,7 +425,10 @@ def _graphs(pb: MpcProblem) -> tuple[ca.Function, ca.Function]:
     zero = ca.logic_and(ca.mmax(lb) <= 0, ca.mmin(ca.fmax(lb, ub)) >= 0)
     zero = ca.Function("tube_mpc_zero_feasible", [e, ref, p], [ca.logic_and(zero, empty <= EMPTY_TOL)],
                        ["e", "ref", "p"], ["zero"])
-    return data, zero
+    bounds = ca.Function("tube_mpc_zero_bounds", [e, ref, p], [zero(e, ref, p), lb, ca.fmax(lb, ub), empty],
+                         ["e", "ref", "p"], ["zero", "lbx", "ubx", "empty"])
+    dynamics = ca.Function("tube_mpc_dynamics", [ref, p], [ca.vertcat(*ab)], ["ref", "p"], ["ab"])
+    return data, zero, bounds, dynamics
 
 
 def _step(data: ca.Function, qp: ca.Function, N: int, H_sparsity: ca.Sparsity) -> ca.Function:

@@ -15,13 +15,25 @@ SOLVERS = ("daqp", "hpipm", "osqp", "proxqp", "qpoases")
 # PROXQP 242; N = 30 DAQP 451, PROXQP 355; N = 80 DAQP 9010, PROXQP 998 (README, Benchmarks).
 AUTO_DAQP_MAX_HORIZON = 25
 CHOICES = ("auto",) + SOLVERS  # what mpc.qp_solver and the CLI's --solver accept
+# The tube MPC with DAQP solves with the QP's structure (usvx.control.mpc.StructuredQp, docs/method.md
+# section 5.1): DAQP's dual active-set iteration over the bounds, the dynamics through a Riccati
+# recursion, in usvx's C; DAQP's plugin (make) is its fallback. Other users of the factory get the plugin.
+STRUCTURED = ("daqp",)
 
 
-def resolve(name: str, horizon: int) -> str:
-    """The solver to build for `name` ('auto' picks by horizon, see AUTO_DAQP_MAX_HORIZON)."""
+def structured(name: str) -> bool:
+    """True when the tube MPC solves with the QP's structure for the (resolved) solver `name`."""
+    return name in STRUCTURED
+
+
+def resolve(name: str, horizon: int, tube: bool = False) -> str:
+    """The solver to build for `name` ('auto' picks by horizon, see AUTO_DAQP_MAX_HORIZON). tube: for the
+    tube MPC, whose DAQP path is structured (STRUCTURED) and O(N): 'auto' is DAQP at every horizon (median of
+    the solved steps, `usvx bench scenarios/paper.yaml --horizons 20,80 --solvers daqp,auto`: DAQP N = 20
+    59-90 us, N = 80 124-174 us; PROXQP N = 80 1542-1689 us; README, Benchmarks)."""
     if name != "auto":
         return name
-    return "daqp" if horizon <= AUTO_DAQP_MAX_HORIZON else "proxqp"
+    return "daqp" if tube or horizon <= AUTO_DAQP_MAX_HORIZON else "proxqp"
 
 
 def make(name: str, H: ca.Sparsity, A: ca.Sparsity, horizon: int, nx: int = 3, nu: int = 3) -> ca.Function:
