@@ -82,3 +82,23 @@ def test_unknown_scheme_is_refused():
     exp = build(sc)
     with pytest.raises(ValueError, match="rti"):
         Nmpc(exp.controller.mpc.problem, "daqp", 3, scheme="newton")
+
+
+def test_the_scenario_selects_the_scheme_and_the_controller_fmu_refuses_rti(tmp_path):
+    from conftest import usvx_in_process
+    import yaml
+
+    sc, _ = load_scenario(ROOT / "scenarios" / "paper.yaml")
+    sc.controller.kind, sc.mpc.nmpc_scheme = "nmpc", "rti"
+    exp = build(sc)
+    try:
+        assert isinstance(exp.controller.mpc, Nmpc) and exp.controller.mpc.scheme == "rti"
+    finally:
+        exp.close()
+    data = yaml.safe_load((ROOT / "scenarios" / "paper.yaml").read_text())
+    data["controller"], data["mpc"]["nmpc_scheme"] = {"kind": "nmpc"}, "rti"
+    path = tmp_path / "rti.yaml"
+    path.write_text(yaml.safe_dump(data))
+    res = usvx_in_process("export-controller", path, "--out", tmp_path / "c.fmu", cwd=tmp_path)
+    assert res.returncode == 2 and ": mpc.nmpc_scheme: " in res.stderr, res.stderr
+    assert not (tmp_path / "c.fmu").exists()

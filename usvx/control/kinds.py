@@ -32,11 +32,12 @@ class Kind:
         if self.exportable == bool(self.not_exported):
             raise ValueError("a kind that cannot be exported says why (not_exported), and only such a kind")
 
-    def make_mpc(self, problem: MpcProblem, solver: str, iterations: int) -> TubeMpc | Nmpc | None:
-        """This kind's MPC of problem on the QP plugin solver; iterations: SQP iterations per sample (Nmpc)."""
+    def make_mpc(self, problem: MpcProblem, solver: str, iterations: int, scheme: str = "sqp") -> TubeMpc | Nmpc | None:
+        """This kind's MPC of problem on the QP plugin solver; iterations: SQP iterations per sample and scheme
+        ('sqp' or 'rti') of an Nmpc."""
         if self.mpc is None:
             return None
-        return self.mpc(problem, solver, iterations) if self.mpc is Nmpc else self.mpc(problem, solver)
+        return self.mpc(problem, solver, iterations, scheme) if self.mpc is Nmpc else self.mpc(problem, solver)
 
 
 KINDS: dict[str, Kind] = {

@@ -16,7 +16,7 @@ import numpy as np
 from ..control import qp as qp_solvers, reference, terminal, tube as tube_stage
 from ..control.controller import Controller
 from ..control.kinds import KINDS
-from ..control.mpc import MpcProblem
+from ..control.mpc import MpcProblem, TubeMpc
 from ..control.observer import Observer, SampledObserver
 from ..control.velocity_loop import VelocityLoopDesign
 from ..errors import FieldError
@@ -167,8 +167,8 @@ def build(sc: Scenario, solver: str | None = None, collect: bool = False) -> Exp
         "gains.P", "checking the terminal conditions 20-22 (gains.P, gains.Q, gains.R, gains.Lambda)",
         terminal.check, P, Q, R, Lambda, sc.gains.terminal_level, ref3, m.dt, m.discretization, problem.state_bound,
         *bounds)
-    solver = qp_solvers.resolve(solver or m.qp_solver, m.horizon)
-    controller = Controller(sc.controller.kind, kind.make_mpc(problem, solver, m.nmpc_iterations), Lambda,
+    solver = qp_solvers.resolve(solver or m.qp_solver, m.horizon, tube=kind.mpc is TubeMpc)
+    controller = Controller(sc.controller.kind, kind.make_mpc(problem, solver, m.nmpc_iterations, m.nmpc_scheme), Lambda,
                             None if observer is None else observer.start())
     plant = found.check(make_plant, sc, Lambda, observer is not None)
     if found.errors and plant is not None:

@@ -292,6 +292,10 @@ def check_exportable(sc) -> None:
     if sc.controller.model != "kinematic":
         raise FieldError("controller.model", f"'{sc.controller.model}' cannot be exported as an FMU yet: the "
                          "controller FMU holds the kinematic prediction model only (docs/method.md section 7.2)")
+    if sc.controller.kind == "nmpc" and sc.mpc.nmpc_scheme != "sqp":
+        raise FieldError("mpc.nmpc_scheme", f"'{sc.mpc.nmpc_scheme}' cannot be exported as an FMU yet (allowed: sqp): "
+                         "the controller FMU generates the SQP's code, and the real-time iteration's QP is usvx's "
+                         "own C (usvx/control/c/tube_qp.c), not linked into it")
     if not KINDS[sc.controller.kind].exportable:
         why = ", ".join(f"{name} {k.not_exported}" for name, k in KINDS.items() if not k.exportable)
         raise FieldError("controller.kind", f"'{sc.controller.kind}' cannot be exported as an FMU yet (allowed: "

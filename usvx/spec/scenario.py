@@ -412,6 +412,12 @@ class Mpc(Strict):
         description="controller.kind: nmpc: Gauss-Newton SQP iterations per sample (multiple shooting, one RK4 step "
         "per interval, warm-started from the shifted previous plan; three times as many at a cold start).",
     )
+    nmpc_scheme: Literal["sqp", "rti"] = Field(
+        default="sqp",
+        description="controller.kind: nmpc: 'sqp' (mpc.nmpc_iterations Gauss-Newton iterations per sample) or 'rti' "
+        "(real-time iteration: one QP per sample on the shifted plan, linearized before the measurement arrives; "
+        "docs/method.md section 5.7).",
+    )
 
 
 class ControllerSpec(Strict):
