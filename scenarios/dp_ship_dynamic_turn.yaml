@@ -25,7 +25,7 @@ dynamics:
   Q: [100.0, 100.0, 2.0e4, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
   R: [1.0e-8, 1.0e-8, 1.0e-12]
   # an empirical box on the deviation from the plan [m, m, rad, m/s, m/s, rad/s, N, N, N m]
-  tube: [0.02, 0.02, 0.0005, 0.001, 0.001, 1.0e-5, 500.0, 500.0, 2.0e4]
+  tube: [0.02, 0.02, 0.0005, 0.0005, 0.0005, 1.0e-5, 300.0, 300.0, 2.0e4]
   observer_bandwidth: 0.3
   bias_max: [1.0e5, 1.0e5, 5.0e6]
 command:

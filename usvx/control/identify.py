@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..model.dynamics import actuator_step
+
 from ..errors import FieldError
 
 MAX_CONDITION = 1e7  # above it the regressors are too close to dependent to trust the numbers
@@ -39,6 +41,7 @@ class StepRecord:
     t: np.ndarray
     nu: np.ndarray
     tau: np.ndarray
+    realised: np.ndarray | None = None  # (n, 3) the force the actuators delivered at the points, body frame
 
 
 @dataclass(frozen=True)
@@ -172,3 +175,57 @@ def simulate_linear(M, D, b, tau, nu0, t) -> np.ndarray:
         P = expm(E)
         nu[k + 1] = P[:3, :3] @ nu[k] + P[:3, 3]
     return nu
+
+
+@dataclass(frozen=True)
+class ActuatorFit:
+    """A first-order lag with a rate limit per axis (docs/method.md sections 6.6 and 10.1): time constant T (s),
+    rate limit (N/s, N/s, N m/s), and the RMS of the fit's residual relative to the step's amplitude."""
+
+    T: np.ndarray
+    rate: np.ndarray
+    error: np.ndarray
+
+
+def fit_actuator(t: np.ndarray, demand: np.ndarray, realised: np.ndarray) -> tuple[float, float, float]:
+    """(T, rate, relative error) of one axis from a step of the demand (n - 1,) held over [t_k, t_k+1] and the
+    realised force (n,) at the points: the rate is the steepest change of the realised force, T the least-squares
+    fit of usvx.model.dynamics.actuator_step's response (golden-section search on log T)."""
+    h = np.diff(t)
+    rate = float(np.max(np.abs(np.diff(realised)) / h))
+    amp = float(np.max(np.abs(demand))) or 1.0
+
+    def response(T):
+        out = np.empty_like(realised)
+        out[0] = realised[0]
+        for k in range(len(h)):
+            out[k + 1] = actuator_step(out[k], demand[k], h[k], T, rate)
+        return out
+
+    def cost(logT):
+        return float(np.mean((response(np.exp(logT)) - realised) ** 2))
+
+    lo, hi = np.log(0.1 * float(np.min(h))), np.log(max(float(t[-1] - t[0]), float(np.min(h))))
+    g = (np.sqrt(5) - 1) / 2
+    a, b = hi - g * (hi - lo), lo + g * (hi - lo)
+    fa, fb = cost(a), cost(b)
+    for _ in range(60):
+        if fa < fb:
+            hi, b, fb = b, a, fa
+            a = hi - g * (hi - lo)
+            fa = cost(a)
+        else:
+            lo, a, fa = a, b, fb
+            b = lo + g * (hi - lo)
+            fb = cost(b)
+    logT = a if fa < fb else b
+    return float(np.exp(logT)), rate, float(np.sqrt(cost(logT)) / amp)
+
+
+def fit_actuators(records) -> ActuatorFit:
+    """The actuator of each axis from its own step experiment (records: zero force, then X, Y, N, each with
+    `realised`)."""
+    T, rate, err = np.zeros(3), np.zeros(3), np.zeros(3)
+    for axis, rec in enumerate(records[1:4]):
+        T[axis], rate[axis], err[axis] = fit_actuator(rec.t, rec.tau[:, axis], rec.realised[:, axis])
+    return ActuatorFit(T, rate, err)

@@ -112,12 +112,19 @@ class ShipModel:
         return np.concatenate([R @ nu, nu_dot, (np.asarray(tau_c, float) - tau) / self.T])
 
     def actuator_step(self, tau, tau_c, h: float) -> np.ndarray:
-        """The delivered force after h s from tau under tau_c held (numpy): the lag T tau_dot = tau_c - tau
-        with |tau_dot| <= force_rate_max, solved exactly per axis: a ramp at the rate limit while
-        |tau_c - tau| > T force_rate_max, then the exponential approach."""
-        tau, tau_c = np.asarray(tau, float), np.asarray(tau_c, float)
-        gap = tau_c - tau
-        band = self.T * self.force_rate_max  # the gap below which the lag, not the rate, limits
-        ramp_time = np.clip((np.abs(gap) - band) / self.force_rate_max, 0.0, h)
-        tau = tau + np.sign(gap) * self.force_rate_max * ramp_time
-        return tau_c + (tau - tau_c) * np.exp(-(h - ramp_time) / self.T)
+        """The delivered force after h s from tau under tau_c held (numpy): `actuator_step` with this model's
+        time constants and rate limits."""
+        return actuator_step(tau, tau_c, h, self.T, self.force_rate_max)
+
+
+def actuator_step(tau, tau_c, h: float, T, rate) -> np.ndarray:
+    """The first-order lag T tau_dot = tau_c - tau with |tau_dot| <= rate, solved exactly over h s per axis
+    with tau_c held (numpy): a ramp at the rate limit while |tau_c - tau| > T rate, then the exponential
+    approach. T (s) and rate (force per s) per axis."""
+    tau, tau_c = np.asarray(tau, float), np.asarray(tau_c, float)
+    T, rate = np.asarray(T, float), np.asarray(rate, float)
+    gap = tau_c - tau
+    band = T * rate  # the gap below which the lag, not the rate, limits
+    ramp_time = np.clip((np.abs(gap) - band) / rate, 0.0, h)
+    tau = tau + np.sign(gap) * rate * ramp_time
+    return tau_c + (tau - tau_c) * np.exp(-(h - ramp_time) / T)
