@@ -20,6 +20,7 @@ from typing import Optional
 import typer
 
 from .errors import STOP_EXIT, FieldError, InputError, Problems, UsvxError, stop_exit_code, stop_on_signals
+from .io import provenance
 from .io.atomic import LockedError, atomic_write_text
 
 # The schema (pydantic, numpy, yaml) and everything heavier (casadi, scipy, pandas, matplotlib, dask,
@@ -45,10 +46,18 @@ def load_yaml(path):
     return load(path)
 
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+class _Group(typer.core.TyperGroup):
+    """usvx's command group: it records the command line it is given, for the outputs' provenance."""
+
+    def parse_args(self, ctx, args):
+        _PROCESS["argv"] = ["usvx", *args]
+        return super().parse_args(ctx, args)
+
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, cls=_Group,
                   context_settings={"help_option_names": ["-h", "--help"]},
                   help="Tube MPC experiments for unmanned surface vessels.")
-_PROCESS = {"debug": False, "console": False}  # --debug given; run as the console script (main)
+_PROCESS = {"debug": False, "console": False, "argv": []}  # --debug given; run as the console script (main); argv
 
 
 def _version(value: bool):
@@ -142,6 +151,7 @@ def command(name: str | None = None):
         def wrapper(*args, **kwargs):
             _SOURCE.clear()  # a file read by an earlier command in this process locates nothing of this one
             with _handled():
+                provenance.set_command(_PROCESS["argv"])
                 return fn(*args, **kwargs)
 
         return app.command(name)(wrapper)

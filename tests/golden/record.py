@@ -157,9 +157,12 @@ def run(name: str, work: Path) -> Path:
     return out
 
 
+NOT_COMPARED = TIMINGS | {"provenance"}  # metrics.json's keys that differ from run to run by design
+
+
 def comparable_metrics(folder: Path) -> dict:
     m = json.loads((folder / "metrics.json").read_text())
-    return {k: v for k, v in m.items() if k not in TIMINGS}
+    return {k: v for k, v in m.items() if k not in NOT_COMPARED}
 
 
 def comparable_timeseries(folder: Path) -> pd.DataFrame:

@@ -21,6 +21,7 @@ from pathlib import Path
 import yaml
 
 from ..proc import pid_alive
+from . import provenance
 from .atomic import atomic_write_text, folder_lock, fsync_path, signals_deferred, umask, write_synced
 
 
@@ -58,7 +59,8 @@ def short(name: str, room: int) -> str:
 
 
 MARKER = "scenario.resolved.yaml"  # every run folder has it: a folder with it may be replaced as a whole
-RUN_FILES = (MARKER, "timeseries.parquet", "timeseries.csv", "metrics.json")  # what a run writes, and plots/*.png
+REPORT = "report.html"  # the run's page (usvx.io.report_html)
+RUN_FILES = (MARKER, "timeseries.parquet", "timeseries.csv", "metrics.json", REPORT)  # what a run writes, and plots/*.png
 
 
 def foreign(dest: Path) -> list[str]:
@@ -213,26 +215,35 @@ def tidy(dest: Path) -> list[str]:
     return said
 
 
-def scenario_text(scenario) -> bytes:
-    return yaml.safe_dump(scenario.model_dump(mode="json"), sort_keys=False, allow_unicode=True).encode()
+def scenario_text(scenario, prov: dict | None = None) -> bytes:
+    """The resolved scenario as YAML, under a comment block with its provenance (prov, else collected now)."""
+    head = provenance.header(prov if prov is not None else provenance.collect())
+    return (head + yaml.safe_dump(scenario.model_dump(mode="json"), sort_keys=False, allow_unicode=True)).encode()
+
+
+def metrics_text(metrics: dict, prov: dict | None = None) -> str:
+    """metrics.json's text: the metrics and, under "provenance", where they came from (prov, else collected now)."""
+    record = {**metrics, "provenance": prov if prov is not None else provenance.collect()}
+    return json.dumps(_clean(record), indent=2) + "\n"
 
 
 def run_files(scenario, ts, metrics: dict, csv: bool = False) -> dict[str, bytes]:
-    """Every file of a run folder but the plots, as bytes: the resolved scenario, the timeseries
-    (Parquet, and CSV if asked) and metrics.json."""
+    """Every file of a run folder but the plots and the page, as bytes: the resolved scenario, the
+    timeseries (Parquet, and CSV if asked) and metrics.json, the first and the last with the same provenance."""
+    prov = provenance.collect()
     buf = io.BytesIO()
     ts.to_parquet(buf, index=False)
-    files = {MARKER: scenario_text(scenario), "timeseries.parquet": buf.getvalue()}
+    files = {MARKER: scenario_text(scenario, prov), "timeseries.parquet": buf.getvalue()}
     if csv:
         files["timeseries.csv"] = ts.to_csv(index=False).encode()
-    files["metrics.json"] = (json.dumps(_clean(metrics), indent=2) + "\n").encode()
+    files["metrics.json"] = metrics_text(metrics, prov).encode()
     return files
 
 
 def write_metrics(out: Path, metrics: dict) -> Path:
+    """out/metrics.json (metrics_text), written atomically."""
     out.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(_clean(metrics), indent=2)
-    return atomic_write_text(out / "metrics.json", text + "\n")
+    return atomic_write_text(out / "metrics.json", metrics_text(metrics))
 
 
 def calibrated_text(data: dict, source: Path, dest: Path, cal, command: str) -> str:

@@ -23,6 +23,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.atomic import LockedError as AtomicLocked, atomic_write_text, folder_lock
+from ..io import provenance
 from ..io.outputs import RunFolder, write_metrics
 from .grid import Point
 
@@ -148,7 +149,8 @@ class Store:
     def write_manifest(self, sweep_path: str, sw, points: list[Point]) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
         data = {"sweep": str(sweep_path), "name": sw.name, "axes": sw.axis_names(),
-                "sort_by": sw.sort_by, "points": [{"index": p.index, "id": p.id} for p in points]}
+                "sort_by": sw.sort_by, "provenance": provenance.collect(),
+                "points": [{"index": p.index, "id": p.id} for p in points]}
         atomic_write_text(self.out / "sweep.json", json.dumps(data, indent=1))
 
     @contextlib.contextmanager
