@@ -171,7 +171,7 @@ def test_union_member_unknown_and_missing(tmp_path):
     path = write(tmp_path, edit("amplitude: 0.5", "amplitud: 0.5"))
     assert error_of(path).splitlines() == [
         f"{path}:15: disturbance.amplitude: missing required field",
-        f"{path}:17: disturbance.amplitud: unknown field (allowed: kind, amplitude, period)",
+        f"{path}:17: disturbance.amplitud: unknown field (allowed: kind, amplitude, period); did you mean 'amplitude'?",
     ]
 
 
@@ -186,8 +186,13 @@ def test_union_other_member_picked_by_discriminator(tmp_path):
 def test_union_bad_tag_points_at_kind(tmp_path):
     path = write(tmp_path, edit("kind: sinusoid", "kind: square  "))
     msg = error_of(path)
-    assert msg.startswith(f"{path}:16: disturbance.kind: Input tag 'square' found using 'kind'")
-    assert "'sinusoid', 'constant'" in msg
+    assert msg == f"{path}:16: disturbance.kind: unknown kind 'square' (allowed: sinusoid, constant)"
+
+
+def test_union_misspelt_tag_gets_its_close_match(tmp_path):
+    path = write(tmp_path, edit("kind: sinusoid", "kind: sinusiod"))
+    assert error_of(path) == (f"{path}:16: disturbance.kind: unknown kind 'sinusiod' (allowed: sinusoid, constant); "
+                              "did you mean 'sinusoid'?")
 
 
 def test_literal_lists_allowed_values(tmp_path):

@@ -1,7 +1,7 @@
 """The `usvx` command line: parse, call, print, exit (the method it runs: docs/method.md).
 
-Commands: run, validate, schema, bench, sweep, report, export-fmu, export-controller, export-system,
-inspect, identify, calibrate.
+Commands: run, validate, schema, bench, sweep, report, runs, compare, export-fmu, export-controller,
+export-system, inspect, identify, calibrate.
 Exit codes: 0 success, 1 a run (or a sweep point) that failed, 2 bad input (nothing is run),
 130 interrupted by Ctrl-C, 143 by SIGTERM, 129 by SIGHUP (a run keeps its partial results, a sweep
 its finished points). Every error goes through one handler (`_handled`): a line, no traceback.
@@ -30,13 +30,20 @@ from .io.atomic import LockedError, atomic_write_text
 _SOURCE: dict = {}  # the scenario file this command read, and its LineMap: FieldErrors are located in it
 
 
-def load_scenario(path):
-    """usvx.spec.scenario.load_scenario, imported on first use; the file is remembered for messages."""
+def load_scenario(path, sets: list[str] | None = None):
+    """usvx.spec.scenario.load_scenario, imported on first use, with the --set overrides `sets`
+    applied; the file (and the overrides) are remembered for messages."""
+    from .io.overrides import editor, parse  # lazy: yaml
     from .spec.scenario import load_scenario as load  # lazy: pydantic and numpy
 
-    sc, lines = load(path)
-    _SOURCE.update(path=path, lines=lines)
+    edit, origin = editor(parse(sets))
+    sc, lines = load(path, edit, origin)
+    _SOURCE.update(path=path, lines=lines, origin=origin)
     return sc, lines
+
+
+_SET_HELP = ("Override a scenario field, e.g. --set mpc.horizon=30 or --set gains.Lambda=[-0.3,-0.3,-0.3] (a YAML "
+             "value; list items by index: command.waypoints.0.x=1); checked as the file is; repeatable.")
 
 
 def load_yaml(path):
@@ -174,19 +181,23 @@ def _line_of(err: FieldError) -> int:
 
 
 def _design_message(path: Path, lines, err) -> str:
+    loc = tuple(int(p) if p.isdigit() else p for p in err.field.split("."))
+    given = _SOURCE["origin"](loc) if _SOURCE.get("origin") else None
+    if given:
+        return f"{given}: {err.field}: {err}"
     line = lines.within(tuple(err.field.split(".")))
     where = f"{path}:{line}" if line else str(path)
     return f"{where}: {err.field}: {err}"
 
 
-def _build(path: Path, solver: Optional[str] = None, collect: bool = False):
+def _build(path: Path, solver: Optional[str] = None, collect: bool = False, sets: list[str] | None = None):
     """Load, validate and build; exit 2 with a short message on any bad input (with `collect`, every
     problem the consistency checks find; the first QP is tried once they all pass)."""
     from . import experiment  # lazy: casadi
 
     exp = None
     try:
-        sc, _ = load_scenario(path)
+        sc, _ = load_scenario(path, sets)
         exp = experiment.build(sc, solver, collect)
         experiment.first_step(exp)
     except BaseException as err:
@@ -204,13 +215,14 @@ def _warnings(exp) -> list[str]:
 
 
 @command()
-def validate(file: Path = typer.Argument(..., help="Scenario YAML file.")):
+def validate(file: Path = typer.Argument(..., help="Scenario YAML file."),
+             sets: Optional[list[str]] = typer.Option(None, "--set", metavar="FIELD=VALUE", help=_SET_HELP)):
     """Check a scenario: schema, consistency (tube, terminal set, first QP) and terminal conditions 20-22.
 
     Every problem found is reported, one line each (FILE:LINE: field: message), as fmpy's validation
     does; the first MPC problem is tried once the other checks pass.
     """
-    exp = _build(file, collect=True)
+    exp = _build(file, collect=True, sets=sets)
     exp.close()
     for w in _warnings(exp):
         typer.echo(w, err=True)
@@ -260,6 +272,7 @@ def run(
     force: bool = typer.Option(False, "--force", help="Replace an output folder that is not a usvx run folder."),
     wait: bool = typer.Option(False, "--wait", help="If another usvx run is writing to the output folder, wait for "
                               "it to end (default: exit 2 naming its PID)."),
+    sets: Optional[list[str]] = typer.Option(None, "--set", metavar="FIELD=VALUE", help=_SET_HELP),
 ):
     """Run one experiment and write timeseries, metrics, the resolved scenario and plots.
 
@@ -273,7 +286,7 @@ def run(
     if solver is not None and solver not in CHOICES:
         _fail(f"--solver: {solver!r} is not one of {', '.join(CHOICES)}")
     stop_on_signals()
-    exp = _build(file, solver)
+    exp = _build(file, solver, sets=sets)
     sc = exp.scenario
     for w in ([] if quiet else _warnings(exp)):
         typer.echo(w, err=True)
@@ -283,6 +296,8 @@ def run(
     dest = outputs.output_dir(sc, out)
     if out is not None:
         where = "--out"
+    elif _SOURCE.get("origin") and _SOURCE["origin"](("output", "dir")):
+        where = _SOURCE["origin"](("output", "dir"))
     else:
         line = load_yaml(file)[1].line(("output", "dir"))
         where = f"{file}:{line}: output.dir" if line and line > 1 else f"{file}: output.dir"
@@ -686,6 +701,26 @@ def report(
         _fail(f"{summary}: not a summary written by usvx sweep ({type(err).__name__}: {str(err)[:200]})")
     except OSError as err:
         _fail(f"{out / 'plots'}: cannot write the plots ({err.strerror or err})")
+
+
+@command("runs")
+def runs_cmd(folder: Path = typer.Argument(Path("runs"), help="Folder to look in (default: runs).")):
+    """List the run and sweep folders at or below FOLDER with their key metrics and dates."""
+    from .io import runs as found  # lazy: light, but only this command needs it
+
+    if not folder.is_dir():
+        _fail(f"{folder}: not a folder" if folder.exists() else f"{folder}: no such folder")
+    typer.echo(found.listing(folder))
+
+
+@command()
+def compare(runs: list[Path] = typer.Argument(..., help="Run folders (two or more).")):
+    """Print the key metrics and the provenance of run folders side by side."""
+    from .io import runs as found  # lazy: light, but only this command needs it
+
+    if len(runs) < 2:
+        _fail("compare: give two or more run folders")
+    typer.echo(found.compare(runs))
 
 
 @command()

@@ -13,6 +13,7 @@ integers of more than MAX_INT_DIGITS (30) digits.
 """
 from __future__ import annotations
 
+import difflib
 import inspect
 import os
 import stat
@@ -121,7 +122,7 @@ def load_yaml(path, max_mb: float | None = None) -> tuple[dict, LineMap]:
         _index(loader, node, lines, path)  # before construction: it rewrites merges
         data = loader.construct_document(node)
     except yaml.MarkedYAMLError as e:
-        raise InputError(_yaml_message(path, e)) from None
+        raise InputError(_yaml_message(path, e, text)) from None
     except yaml.YAMLError as e:
         raise InputError(f"{path}: invalid YAML: {e}") from None
     return data, LineMap(lines)
@@ -243,22 +244,57 @@ def _index(loader, root, lines: dict, filename) -> None:
         stack.extend(reversed(below))  # depth-first in document order, as the recursive walk did
 
 
-def _yaml_message(path, e: yaml.MarkedYAMLError) -> str:
-    """'file:line:col: invalid YAML: problem (context at line N)'."""
+def _yaml_message(path, e: yaml.MarkedYAMLError, source: str = "") -> str:
+    """'file:line:col: invalid YAML: problem (context at line N)'; for a line indented unlike its
+    block, the line at fault (misindented)."""
     mark = e.problem_mark or e.context_mark
     where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark else str(path)
     text = e.problem or e.context or "unknown problem"
     if e.problem and e.context:
         cm = e.context_mark
         text += f" ({e.context}" + (f" at line {cm.line + 1}" if cm else "") + ")"
+    fault = misindented(source, mark.line) if mark and e.problem in _INDENT_PROBLEMS else None
+    if fault is not None and fault != mark.line:
+        return (f"{path}:{fault + 1}: invalid YAML: this line is indented unlike the rest of its block "
+                f"(the parser stopped at line {mark.line + 1}: {text})")
     return f"{where}: invalid YAML: {text}"
+
+
+_INDENT_PROBLEMS = ("did not find expected key", "expected <block end>, but found '<block mapping start>'",
+                    "expected <block end>, but found '<scalar>'", "did not find expected '-' indicator")
+
+
+def _indent(line: str) -> int:
+    return len(line) - len(line.lstrip(" "))
+
+
+def misindented(source: str, stop: int) -> int | None:
+    """The 0-based line the indentation error the parser found at line `stop` comes from: the
+    line before it if that line opened a block of its own (the first below its parent key) with an
+    indentation step that the file uses nowhere else; else `stop` itself. None without the source."""
+    lines = source.splitlines()
+    if not 0 <= stop < len(lines):
+        return None
+    content = [i for i, ln in enumerate(lines) if ln.strip() and not ln.lstrip().startswith("#")]
+    before = [i for i in content if i < stop]
+    if len(before) < 2:
+        return stop
+    prev, parent = before[-1], before[-2]
+    step = _indent(lines[prev]) - _indent(lines[parent])
+    if step <= 0 or _indent(lines[stop]) >= _indent(lines[prev]):
+        return stop  # the line before is not the first of a deeper block, or the line at stop is not shallower
+    steps = [_indent(lines[b]) - _indent(lines[a]) for a, b in zip(content, content[1:]) if b != prev]
+    steps = [d for d in steps if d > 0]
+    usual = max(set(steps), key=steps.count) if steps else step
+    return prev if step != usual and _indent(lines[stop]) - _indent(lines[parent]) == usual else stop
 
 
 # --------------------------------------------------------------------- validation
 
 
-def validate(path, model_cls, data: dict, lines: LineMap | None = None, context: str = ""):
-    """model_cls.model_validate(data); on failure raise InputError listing all errors."""
+def validate(path, model_cls, data: dict, lines: LineMap | None = None, context: str = "", origin=None):
+    """model_cls.model_validate(data); on failure raise InputError listing all errors. origin(loc),
+    if given, names where a value not from the file came from (e.g. "--set mpc.horizon"), else None."""
     try:
         return model_cls.model_validate(data)
     except ValidationError as exc:
@@ -270,8 +306,9 @@ def validate(path, model_cls, data: dict, lines: LineMap | None = None, context:
                 err = {**err, "loc": tuple(err["loc"]) + below}
                 named = ".".join(map(str, _data_loc(data, {**err, "loc": tuple(err["loc"])[:-len(below)]}) + below))
             loc = _data_loc(data, err)
-            line = lines.line(loc) if lines else None
-            where = f"{path}:{line}" if line else str(path)
+            given = origin(loc) if origin else None
+            line = lines.line(loc) if lines and not given else None
+            where = given or (f"{path}:{line}" if line else str(path))
             field = named or ".".join(map(str, loc))  # a named field is named even where the file lacks it
             text = _describe(err, model_cls, data, loc)
             found.append((line or 0, f"{context}{where}: {field + ': ' if field else ''}{text}"))
@@ -329,14 +366,31 @@ def _describe(err: dict, model_cls, data, loc: tuple) -> str:
         model = _model_at(model_cls, data, loc[:-1])
         if model is None:
             return "unknown field"
-        return f"unknown field (allowed: {', '.join(_field_names(model))})"
+        names = _field_names(model)
+        return f"unknown field (allowed: {', '.join(names)}){did_you_mean(str(loc[-1]) if loc else '', names)}"
     if kind == "missing":
         return "missing required field"
+    ctx = err.get("ctx") or {}
+    if kind == "union_tag_invalid":  # pydantic: "Input tag 'x' found using 'kind' does not match any of ..."
+        tags = [t.strip().strip("'") for t in str(ctx.get("expected_tags", "")).split(",") if t.strip()]
+        key = str(ctx.get("discriminator", "kind")).strip("'")
+        return f"unknown {key} {_show(ctx.get('tag'))} (allowed: {', '.join(tags)}){did_you_mean(str(ctx.get('tag')), tags)}"
+    if kind in ("too_short", "too_long") and "actual_length" in ctx:  # "List should have at least 3 items after ..."
+        bound = ctx.get("min_length" if kind == "too_short" else "max_length")
+        got = ctx["actual_length"]
+        what = "values" if str(ctx.get("field_type", "List")) in ("List", "Tuple") else "entries"
+        return f"expected {'at least' if kind == 'too_short' else 'at most'} {bound} {what}, got {got}"
     text = err["msg"].removeprefix("Value error, ").removeprefix("Assertion failed, ")
     value = err.get("input")
     if value is None or isinstance(value, (str, int, float, bool)):
         text += f" (got {_show(value)})"
     return text
+
+
+def did_you_mean(word: str, names) -> str:
+    """'; did you mean 'x'?' for the closest of names to word (difflib's ratio 0.6 or more), else ''."""
+    close = difflib.get_close_matches(word, [str(n) for n in names], n=1, cutoff=0.6)
+    return f"; did you mean {close[0]!r}?" if close else ""
 
 
 def _show(value) -> str:

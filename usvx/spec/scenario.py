@@ -762,11 +762,15 @@ def _expand(value: str) -> str:
     return re.sub(r"\$\{([A-Za-z_][A-Za-z0-9_]*)(:-([^}]*))?\}", sub, value)
 
 
-def load_scenario(path) -> tuple[Scenario, LineMap]:
-    """Read, validate and resolve a scenario file; InputError (file, line, field) on bad input."""
+def load_scenario(path, edit=None, origin=None) -> tuple[Scenario, LineMap]:
+    """Read, validate and resolve a scenario file; InputError (file, line, field) on bad input.
+    edit(data), if given, changes the file's data before validation (the CLI's --set), and
+    origin(loc) names where such a changed value came from (loader.validate)."""
     data, lines = load_yaml(path)
+    if edit is not None:
+        edit(data)
     try:
-        return with_paths_from(validate(path, Scenario, data, lines), Path(path).parent), lines
+        return with_paths_from(validate(path, Scenario, data, lines, origin=origin), Path(path).parent), lines
     except FieldError as err:  # a path that cannot be resolved (plant.fmu_dir's ${NAME})
         line = lines.line(tuple(err.field.split(".")))
         raise InputError(f"{path}{':' + str(line) if line else ''}: {err.field}: {err}") from None
