@@ -37,7 +37,11 @@ def load_scenario(path, sets: list[str] | None = None):
     from .spec.scenario import load_scenario as load  # lazy: pydantic and numpy
 
     edit, origin = editor(parse(sets))
-    sc, lines = load(path, edit, origin)
+    try:
+        sc, lines = load(path, edit, origin)
+    except InputError:
+        _not_a_sweep(path)  # a sweep file: one line saying which command reads it
+        raise
     _SOURCE.update(path=path, lines=lines, origin=origin)
     return sc, lines
 
@@ -487,7 +491,12 @@ def sweep(
     if scheduler is not None and not _DASK_ADDRESS.match(scheduler):
         _fail(f"--scheduler: {scheduler!r} is not the address of a Dask scheduler (e.g. tcp://127.0.0.1:8786)")
     stop_on_signals()
-    sw, points = grid.load(file, max_points=max_points)
+    try:
+        sw, points = grid.load(file, max_points=max_points)
+    except InputError:
+        _not_a_scenario(file)  # a scenario file: one line saying which command runs it
+        raise
+    _check_sort_by(file, sort_by, sw)
     if dry_run:
         for p in points:
             typer.echo(f"{p.index:>5}  {p.id}  {p.label()}")
@@ -510,6 +519,52 @@ def sweep(
         _fail(f"{'--out' if out is not None else f'{file}: name'}: cannot write to {dest}: {err.strerror or err}")
     except KeyboardInterrupt as err:  # outside the run itself (which reports what it saved): waiting for the lock
         _fail(f"interrupted (the finished points are kept in {dest})", stop_exit_code(err))
+
+
+def _file_kind(file: Path) -> tuple[str | None, dict]:
+    """("scenario" or "sweep" or None, data) of a YAML file by its top-level keys: a sweep names a base
+    scenario; a scenario has none but only scenario sections."""
+    from .spec.scenario import Scenario  # lazy: pydantic and numpy
+    from .spec.sweep import SweepFile  # lazy: pydantic
+
+    data = load_yaml(file)[0]
+    keys = set(data)
+    if "base" in keys and keys <= set(SweepFile.model_fields) and not keys <= set(Scenario.model_fields):
+        return "sweep", data
+    if "base" not in keys and keys <= set(Scenario.model_fields) and keys - set(SweepFile.model_fields):
+        return "scenario", data
+    return None, data
+
+
+def _not_a_scenario(file: Path) -> None:
+    if _file_kind(file)[0] == "scenario":
+        _fail(f"{file}: a scenario file, not a sweep (it names no base scenario); run it with `usvx run {file}`")
+
+
+def _not_a_sweep(file: Path) -> None:
+    if _file_kind(file)[0] == "sweep":
+        _fail(f"{file}: a sweep file, not a scenario (it names a base scenario); run it with `usvx sweep {file}`")
+
+
+def _unknown(what: str, name: str, known, where: str = "") -> str:
+    """'no WHAT 'name' [where]; did you mean 'x'?' (the closest known name, if one is close)."""
+    from .spec.loader import did_you_mean  # lazy: pydantic
+
+    return f"no {what} {name!r}{where}{did_you_mean(name, known)}"
+
+
+def _check_sort_by(file: Path, option: Optional[str], sw) -> None:
+    """Exit 2 before any point runs if --sort-by or the file's sort_by names no summary column."""
+    from .sweep.report import known_columns  # lazy: pandas
+
+    known = known_columns(sw.axis_names())
+    name = option if option is not None else sw.sort_by
+    if name in known or name.startswith("terminal_conditions_"):
+        return
+    if option is not None:
+        _fail(f"--sort-by: {_unknown('metric', name, known)}")
+    line = load_yaml(file)[1].line(("sort_by",))
+    _fail(f"{file}{f':{line}' if line and line > 1 else ''}: sort_by: {_unknown('metric', name, known)}")
 
 
 _DASK_ADDRESS = re.compile(r"^((tcp|tls|ws|wss|ucx|inproc)://)?\[?[A-Za-z0-9_.:-]+\]?(:\d{1,5})?$")
@@ -689,9 +744,11 @@ def report(
         names = [c.strip() for c in columns.split(",") if c.strip()]
         missing = [c for c in names if c not in df.columns]
         if missing:
-            _fail(f"--columns: no column {', '.join(map(repr, missing))} in {summary} (it has: {', '.join(df.columns)})")
+            _fail(f"--columns: {'; '.join(_unknown('column', c, df.columns, f' in {summary}') for c in missing)}")
         typer.echo(rep.markdown(df.sort_values("point")[names]))
         return
+    if sort_by is not None and sort_by not in df.columns:
+        _fail(f"--sort-by: {_unknown('column', sort_by, df.columns, f' in {summary}')}")
     bad_types = (TypeError, ValueError, KeyError, AttributeError)  # a summary's columns of the wrong types
     try:
         typer.echo(rep.table(df, meta["axes"], sort_by or meta["sort_by"]))

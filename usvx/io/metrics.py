@@ -113,3 +113,4 @@ def plot_info(exp: Experiment) -> dict:
         "w_bound": tube.w_axes.tolist(),
         "w_norm_bound": tube.w_norm,
     }
+

@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import InputError
+from ..io import metric_names
 from ..io.atomic import atomic_write
 
 # metrics plotted against every axis (column names of the summary)
@@ -51,6 +52,14 @@ def _cell(v):
 # the columns every summary has (also an empty one: a sweep stopped before its first point finished)
 BASE_COLUMNS = ["point", "id", "seed", "repeat", "status", "error", "wall_time_s"]
 MAX_MANIFEST_BYTES = 64 * 2**20
+
+
+def known_columns(axes: list[str]) -> list[str]:
+    """The columns a summary of a sweep with these axes can have, before any point has run (the
+    metrics' from metrics.example; the terminal conditions' columns, named by the checks, aside)."""
+    from_metrics = [k for k in flatten(metric_names.example()) if k not in ("scenario", "controller", "error",
+                                                                             "wall_time_s")]
+    return list(dict.fromkeys(["point", "id", "base", *axes, *BASE_COLUMNS[2:], *from_metrics, "tube_size_w_bound"]))
 
 
 def summary_frame(records: list[dict], axes: list[str]) -> pd.DataFrame:
