@@ -851,8 +851,10 @@ def test_report_reprints_the_table_and_redraws_the_plots(tmp_path, s12_reference
     by_ratio = _best_points(res.stdout, "tube_max_ratio")
     assert by_ratio == list(df.sort_values("tube_max_ratio", kind="stable").point[:5])
     assert by_ratio != _best_points(table, "iae")
-    res = usvx("report", out, "--sort-by", "nonsense", "--no-plots")
-    assert res.returncode == 0 and "(no metric 'nonsense' to sort by; columns: point, id," in res.stdout
+    res = usvx("report", out, "--sort-by", "tube_max_ratoi", "--no-plots")  # a typo: exit 2, the close match named
+    assert res.returncode == 2 and not res.stdout, _explain(res)
+    assert res.stderr.strip() == (f"error: --sort-by: no column 'tube_max_ratoi' in {out / 'summary.parquet'}; "
+                                  "did you mean 'tube_max_ratio'?")
 
     # --no-plots draws nothing
     shutil.rmtree(out / "plots")

@@ -19,13 +19,15 @@ SHAPE = {
 }
 
 
-def example(shape: dict = SHAPE) -> dict:
-    """A dict shaped as compute()'s (zeros for numbers), naming every metric without a run. The
-    terminal conditions (named by the checks a scenario has) are left empty."""
+def example(shape: dict = SHAPE, null: bool = False) -> dict:
+    """A dict shaped as compute()'s (zeros for numbers; with null, None for each [x, y, psi] list and
+    scalar where a metric does not apply: w_tilde without the offset-free law, a ball's w bound),
+    naming every metric without a run. The terminal conditions (named by a scenario's checks) are left empty."""
     out = {}
     for key, kind in shape.items():
         if isinstance(kind, dict):
-            out[key] = example(kind)
+            out[key] = example(kind, null)
         else:
-            out[key] = {"one": 0.0, "axes": [0.0, 0.0, 0.0], "matrix": [[0.0] * 3] * 3, "names": {}}[kind]
+            axes = None if null else [0.0, 0.0, 0.0]
+            out[key] = {"one": 0.0, "axes": axes, "matrix": [[0.0] * 3] * 3, "names": {}}[kind]
     return out

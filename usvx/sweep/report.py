@@ -52,14 +52,16 @@ def _cell(v):
 # the columns every summary has (also an empty one: a sweep stopped before its first point finished)
 BASE_COLUMNS = ["point", "id", "seed", "repeat", "status", "error", "wall_time_s"]
 MAX_MANIFEST_BYTES = 64 * 2**20
+SUMMARY_SKIPS = ("scenario", "controller", "error", "wall_time_s")  # metrics the summary has as its own columns
 
 
 def known_columns(axes: list[str]) -> list[str]:
     """The columns a summary of a sweep with these axes can have, before any point has run (the
-    metrics' from metrics.example; the terminal conditions' columns, named by the checks, aside)."""
-    from_metrics = [k for k in flatten(metric_names.example()) if k not in ("scenario", "controller", "error",
-                                                                             "wall_time_s")]
-    return list(dict.fromkeys(["point", "id", "base", *axes, *BASE_COLUMNS[2:], *from_metrics, "tube_size_w_bound"]))
+    metrics' from metric_names.example, with and without its lists; the terminal conditions'
+    columns, named by the checks, aside)."""
+    names = [*flatten(metric_names.example()), *flatten(metric_names.example(null=True))]
+    from_metrics = [k for k in names if k not in SUMMARY_SKIPS]
+    return list(dict.fromkeys(["point", "id", "base", *axes, *BASE_COLUMNS[2:], *from_metrics]))
 
 
 def summary_frame(records: list[dict], axes: list[str]) -> pd.DataFrame:
@@ -73,7 +75,7 @@ def summary_frame(records: list[dict], axes: list[str]) -> pd.DataFrame:
         row.update(seed=rec.get("seed"), repeat=rec.get("repeat"), status=rec["status"], error=rec.get("error"),
                    wall_time_s=rec.get("wall_time_s"))
         for k, v in flatten(rec.get("metrics")).items():
-            if k not in ("scenario", "controller", "error", "wall_time_s"):
+            if k not in SUMMARY_SKIPS:
                 row[k] = v
         rows.append(row)
     df = pd.DataFrame(rows)
