@@ -20,7 +20,7 @@ from typing import Optional
 import typer
 
 from .errors import STOP_EXIT, FieldError, InputError, Problems, UsvxError, stop_exit_code, stop_on_signals
-from .io import provenance
+from .io import progress, provenance
 from .io.atomic import LockedError, atomic_write_text
 
 # The schema (pydantic, numpy, yaml) and everything heavier (casadi, scipy, pandas, matplotlib, dask,
@@ -202,8 +202,9 @@ def _build(path: Path, solver: Optional[str] = None, collect: bool = False, sets
     exp = None
     try:
         sc, _ = load_scenario(path, sets)
-        exp = experiment.build(sc, solver, collect)
-        experiment.first_step(exp)
+        with progress.job(f"{sc.name}: building and checking"):
+            exp = experiment.build(sc, solver, collect)
+            experiment.first_step(exp)
     except BaseException as err:
         if exp is not None:
             exp.close()
@@ -213,6 +214,15 @@ def _build(path: Path, solver: Optional[str] = None, collect: bool = False, sets
     return exp
 
 
+def _progress(quiet: bool) -> None:
+    """Progress on the terminal for this command (usvx.io.progress), unless quiet or piped: also each
+    first compile of a CasADi Function."""
+    from .control import compiled  # lazy: casadi
+
+    progress.enable(quiet)
+    compiled.on_compile(lambda name: progress.job(f"compiling {name} (first use, then cached)"))
+
+
 def _warnings(exp) -> list[str]:
     return [f"warning: terminal condition {c.name} fails ({c.detail}; worst {c.worst:.4g})"
             for c in exp.checks if not c.holds]
@@ -220,12 +230,14 @@ def _warnings(exp) -> list[str]:
 
 @command()
 def validate(file: Path = typer.Argument(..., help="Scenario YAML file."),
-             sets: Optional[list[str]] = typer.Option(None, "--set", metavar="FIELD=VALUE", help=_SET_HELP)):
+             sets: Optional[list[str]] = typer.Option(None, "--set", metavar="FIELD=VALUE", help=_SET_HELP),
+             quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress on the terminal.")):
     """Check a scenario: schema, consistency (tube, terminal set, first QP) and terminal conditions 20-22.
 
     Every problem found is reported, one line each (FILE:LINE: field: message), as fmpy's validation
     does; the first MPC problem is tried once the other checks pass.
     """
+    _progress(quiet)
     exp = _build(file, collect=True, sets=sets)
     exp.close()
     for w in _warnings(exp):
@@ -290,6 +302,7 @@ def run(
     if solver is not None and solver not in CHOICES:
         _fail(f"--solver: {solver!r} is not one of {', '.join(CHOICES)}")
     stop_on_signals()
+    _progress(quiet)
     exp = _build(file, solver, sets=sets)
     sc = exp.scenario
     for w in ([] if quiet else _warnings(exp)):
@@ -334,8 +347,10 @@ def _run_into(exp, dest: Path, where: str, csv: bool, plots: bool):
     where the results are when a stop signal or a write failure ends it."""
     from .io.runner import NotSaved, run_and_write  # lazy: casadi, pandas
 
+    dt, total = exp.problem.dt, exp.n_steps * exp.problem.dt
     try:
-        m, res = run_and_write(exp, dest, csv)
+        with progress.job(f"{exp.scenario.name}: simulating", total=total, detail=f"t = 0 / {total:g} s") as bar:
+            m, res = run_and_write(exp, dest, csv, lambda k: bar.update(k * dt, f"t = {k * dt:.4g} / {total:g} s"))
     except NotSaved as err:
         if err.kept is None:
             kept = "nothing was written"
@@ -664,6 +679,7 @@ def calibrate(
     from .studies.calibrate import calibrate as run_calibration  # lazy: casadi, scipy
     from .io.outputs import calibrated_text  # lazy: yaml
 
+    _progress(quiet)
     exp = _build(file)  # every check of `usvx run` first: nothing runs on a bad scenario
     sc = exp.scenario
     exp.close()
@@ -672,14 +688,18 @@ def calibrate(
         _fail(f"--out: {out} is a directory; give the calibrated scenario's file name")
     _check_out_file(out, file, sc)
 
-    def progress(k, r):
+    def said(k, r):
         if not quiet:
             seen = [round(float(x), 6) for x in r.w_axes_seen]
             typer.echo(f"round {k}: tube.w_max {r.w_max} -> max |w_i| seen {seen}, max ||w|| {r.w_norm_seen:.6g}, "
                        f"tube max ratio {r.tube_max_ratio:.4g}, {r.violations} violations"
                        + (f", {len(r.failed)} failed runs" if r.failed else ""))
 
-    cal = run_calibration(sc, data, file, workers, progress)  # Ctrl-C: the handler says nothing was written
+    with progress.job(f"{sc.name}: calibrating") as bar:
+        def run_done(k, done, total):  # the bar of round k: its runs
+            bar.update(done, f"round {k}: {done}/{total} runs", total=total, refresh=True)
+
+        cal = run_calibration(sc, data, file, workers, said, run_done)  # Ctrl-C: the handler says nothing was written
     if cal.rounds[-1].failed:
         _fail(f"{len(cal.rounds[-1].failed)} calibration run(s) failed, nothing was written: "
               + "; ".join(cal.rounds[-1].failed[:3]), 1)
@@ -699,6 +719,7 @@ def identify(
     file: Path = typer.Argument(..., help="Scenario YAML file with plant.velocity_loop.identify."),
     out: Optional[Path] = typer.Option(None, "--out", help="YAML file for M and D (default: print them)."),
     diagonal: bool = typer.Option(False, "--diagonal", help="Fit diagonal M and D (default: full 3x3)."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress on the terminal."),
 ):
     """Estimate the velocity loop's M and D from step responses of the plant (docs/method.md section 6.6):
     one experiment with zero force and one force step per body axis, each on a fresh plant; prints
@@ -712,8 +733,14 @@ def identify(
     sc, _ = load_scenario(file)
     if out is not None:
         _check_out_file(out, file, sc)
+    _progress(quiet)
+    names = ("zero force", "force step on x", "force step on y", "torque step on psi")
     try:
-        result = run_identify(sc, diagonal)
+        with progress.job(f"{sc.name}: identifying", total=None) as bar:
+            def step(i, k, n):
+                bar.update(i * n + k, f"experiment {i + 1}/4 ({names[i]})", total=4 * n, refresh=k == 1)
+
+            result = run_identify(sc, diagonal, step)
     except IdentifyFailed as err:
         _fail(f"{file}: {err}; nothing was written", 1)
     text = snippet(result, str(file))

@@ -25,6 +25,7 @@ The cache folder is `$USVX_CACHE_DIR`, else the user cache directory (`~/.cache/
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import re
@@ -48,6 +49,12 @@ _LOADED: dict = {}  # f -> (its compiled Function, library) or (f, None), for th
 MEMO_SIZE = 128
 COMPILE_TIMEOUT_S = 45.0  # default limit of one compiler run, s (USVX_COMPILE_TIMEOUT); then interpreted
 _SAID: set[str] = set()
+_ON_COMPILE: list[Callable[[str], contextlib.AbstractContextManager]] = [lambda name: contextlib.nullcontext()]
+
+
+def on_compile(hook: Callable[[str], contextlib.AbstractContextManager]) -> None:
+    """hook(name) is the context each compiler run happens in (the CLI shows it as progress)."""
+    _ON_COMPILE[0] = hook
 
 
 def enabled() -> bool:
@@ -223,7 +230,8 @@ def _compile(f: ca.Function) -> tuple[ca.Function, Path | None]:
             c = Path(tmp) / f"{f.name()}.c"
             c.write_text(source)
             built = Path(tmp) / lib.name
-            failed, stderr = _run_compiler([cc, *FLAGS, str(c), "-o", str(built), "-lm"], Path(tmp), limit)
+            with _ON_COMPILE[0](f.name()):
+                failed, stderr = _run_compiler([cc, *FLAGS, str(c), "-o", str(built), "-lm"], Path(tmp), limit)
             if failed == "timeout":
                 _write_atomic(gave_up, f"{limit:g}\n")
                 say_once(f"the C compiler {cc} gave no result within {limit:g} s (USVX_COMPILE_TIMEOUT): CasADi "

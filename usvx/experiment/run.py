@@ -63,8 +63,9 @@ class _Interrupt:
         self._old = {}
 
 
-def run(exp: Experiment) -> RunResult:
-    """Simulate the closed loop; the plant is released at the end, on every path."""
+def run(exp: Experiment, on_step=None) -> RunResult:
+    """Simulate the closed loop; the plant is released at the end, on every path. on_step(k), if
+    given, is called after each of the exp.n_steps sampling intervals (k of them done)."""
     sc, S, n_steps = exp.scenario, exp.substeps, exp.n_steps
     pb = exp.problem
     anc = 1.0 if KINDS[sc.controller.kind].ancillary else 0.0  # else omega_bar is held over the interval
@@ -105,6 +106,8 @@ def run(exp: Experiment) -> RunResult:
                 plans.append((k, dec.plan.cost, pb.dt / 2 * float(eb @ pb.Q @ eb + ob @ pb.R @ ob)))
             eta, carried = out.eta[:, -1], out.e_bar[:, -1]
             done = k + 1
+            if on_step is not None:
+                on_step(done)
     except InfeasibleStart as err:
         error = str(err)
     except KeyboardInterrupt as err:  # keep what was computed; the caller re-raises after writing it

@@ -19,24 +19,26 @@ class NotSaved(UsvxError):
         self.cause, self.kept = cause, kept
 
 
-def run_only(exp: experiment.Experiment):
-    """Run the closed loop and compute the metrics; nothing is written. Returns (metrics, RunResult)."""
-    res = experiment.run(exp)
+def run_only(exp: experiment.Experiment, on_step=None):
+    """Run the closed loop and compute the metrics; nothing is written. Returns (metrics, RunResult).
+    on_step(k): experiment.run's progress callback."""
+    res = experiment.run(exp, on_step)
     return metrics_mod.compute(exp, res), res
 
 
-def run_and_write(exp: experiment.Experiment, dest: Path, csv: bool = False):
+def run_and_write(exp: experiment.Experiment, dest: Path, csv: bool = False, on_step=None):
     """Run the closed loop, compute the metrics and write the run folder dest (outputs.RunFolder).
 
     The new folder replaces dest only once it is completely written and synced; a run stopped in the
     loop (its partial timeseries and metrics) counts as complete, and KeyboardInterrupt is raised
     again after it is in place. Any failure before that (a full disk, a second signal) raises
     NotSaved, with dest as it was and the partial run kept beside it. Returns (metrics, RunResult).
+    on_step(k): experiment.run's progress callback.
     """
     folder = outputs.RunFolder(dest)
     try:
         folder.write({outputs.MARKER: outputs.scenario_text(exp.scenario)})
-        m, res = run_only(exp)
+        m, res = run_only(exp, on_step)
         folder.write(outputs.run_files(exp.scenario, res.timeseries, m, csv))
         folder.commit()
     except BaseException as err:

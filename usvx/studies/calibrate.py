@@ -89,8 +89,10 @@ def _within(shape: str, w_max, axes: np.ndarray, norm: float) -> bool:
 
 
 def calibrate(sc: Scenario, data: dict, path: str | Path = "scenario", workers: int = 1,
-              on_round: Callable[[int, Round], None] | None = None) -> Calibration:
-    """Run the rounds (data: the scenario file's plain data; sc: its validated, resolved form)."""
+              on_round: Callable[[int, Round], None] | None = None,
+              on_run: Callable[[int, int, int], None] | None = None) -> Calibration:
+    """Run the rounds (data: the scenario file's plain data; sc: its validated, resolved form).
+    on_round(k, round) after round k; on_run(k, done, total) after each run of round k."""
 
     if sc.calibration is None:
         raise InputError(f"{path}: calibration: missing: `usvx calibrate` needs a calibration section naming "
@@ -111,11 +113,17 @@ def calibrate(sc: Scenario, data: dict, path: str | Path = "scenario", workers: 
             p.scenario["tube"]["w_max"] = w_max
         results: dict = {}
         tasks = tasks_for(points, keep_runs=False)
+
+        def finished(point, r, k=k):
+            results[point.index] = r
+            if on_run is not None:
+                on_run(k, len(results), len(tasks))
+
         if workers > 1 and len(tasks) > 1:
-            run_local(tasks, workers, lambda point, r: results.__setitem__(point.index, r))
+            run_local(tasks, workers, finished)
         else:
             for point, task in tasks:
-                results[point.index] = run_point(task)
+                finished(point, run_point(task))
         axes, norm, ratio, viol, failed = np.zeros(3), 0.0, 0.0, 0, []
         for point in points:
             r = results[point.index]

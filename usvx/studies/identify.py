@@ -65,8 +65,9 @@ def check(sc: Scenario):
     return vl
 
 
-def _experiment(plant, force: np.ndarray, duration: float) -> fit_mod.StepRecord:
-    """Hold the body force `force` over round(duration / h) communication steps of a fresh plant."""
+def _experiment(plant, force: np.ndarray, duration: float, on_step=None) -> fit_mod.StepRecord:
+    """Hold the body force `force` over round(duration / h) communication steps of a fresh plant;
+    on_step(k, n), if given, after each of its n steps."""
     session, h = plant.session, plant.h
     loop = VelocityLoop(plant.loop)
     earth = plant.loop.force_frame == "earth"
@@ -88,24 +89,28 @@ def _experiment(plant, force: np.ndarray, duration: float) -> fit_mod.StepRecord
                                  f"the experiment with force {force.tolist()}")
         t[k + 1] = (k + 1) * h
         nu[k + 1] = loop.body_velocity(y[3:6], y[2])
+        if on_step is not None:
+            on_step(k + 1, n)
     return fit_mod.StepRecord(t, nu, np.tile(force, (n, 1)))
 
 
-def identify(sc: Scenario, diagonal: bool = False) -> Identification:
+def identify(sc: Scenario, diagonal: bool = False, on_step=None) -> Identification:
     """Run the four experiments and fit M, D and b. Raises FieldError on bad settings or a singular fit,
-    IdentifyFailed when the plant fails mid-experiment."""
+    IdentifyFailed when the plant fails mid-experiment. on_step(i, k, n), if given, after step k of
+    the n of experiment i (0: zero force, 1-3: a step on x, y, psi)."""
     vl = check(sc)
     Lambda = np.asarray(sc.gains.Lambda, float)
     amp = np.asarray(vl.identify.amplitude, float)
     records, h = [], math.nan
-    for axis in (None, 0, 1, 2):
+    for i, axis in enumerate((None, 0, 1, 2)):
         force = np.zeros(3)
         if axis is not None:
             force[axis] = amp[axis]
         plant = make_plant(sc, Lambda, identify=True)
         try:
             h = plant.h
-            records.append(_experiment(plant, force, float(vl.identify.duration)))
+            step = None if on_step is None else (lambda k, n, i=i: on_step(i, k, n))
+            records.append(_experiment(plant, force, float(vl.identify.duration), step))
         finally:
             plant.close()
     fit = fit_mod.fit(records, diagonal=diagonal, field=FIELD)
