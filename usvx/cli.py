@@ -375,6 +375,12 @@ def _run_into(exp, dest: Path, where: str, csv: bool, plots: bool):
         except OSError as err:
             _fail(f"{where}: cannot write the plots into {dest / 'plots'}: {err.strerror or err}; the results are in "
                   f"{dest}")
+    from .io import report_html  # lazy: light, but only a finished run writes it
+
+    try:
+        report_html.write_run(dest)
+    except OSError as err:
+        _fail(f"{where}: cannot write {dest / report_html.REPORT}: {err.strerror or err}; the results are in {dest}")
     return m, res
 
 
@@ -585,6 +591,17 @@ def _check_sort_by(file: Path, option: Optional[str], sw) -> None:
 _DASK_ADDRESS = re.compile(r"^((tcp|tls|ws|wss|ucx|inproc)://)?\[?[A-Za-z0-9_.:-]+\]?(:\d{1,5})?$")
 
 
+def _sweep_page(dest: Path, df) -> None:
+    """OUT/report.html of a sweep (its manifest and summary, the plots there are)."""
+    from .io import report_html  # lazy: light, but only sweeps and reports write it
+    from .sweep.report import load_manifest  # lazy: pandas
+
+    try:
+        report_html.write_sweep(dest, load_manifest(dest / "sweep.json"), df)
+    except OSError as err:
+        _fail(f"cannot write {dest / report_html.REPORT}: {err.strerror or err}")
+
+
 class StoreFailed(UsvxError):
     """A finished point could not be stored in OUT (its OSError is the cause)."""
 
@@ -653,6 +670,8 @@ def _sweep_locked(file, sw, points, dest, store, workers, scheduler, keep_runs, 
         typer.echo(report.table(df, axes, sort_by or sw.sort_by))
         if not interrupted:  # a stopped sweep ends now; `usvx report OUT` draws them
             report.plots(df, axes, dest / "plots")
+    if not interrupted:
+        _sweep_page(dest, df)
     if interrupted:
         _fail(f"the sweep stopped ({interrupted}); {len(records)} of {len(points)} points are saved in {dest}; run "
               "the same command again to finish it", code)
@@ -781,6 +800,7 @@ def report(
         typer.echo(rep.table(df, meta["axes"], sort_by or meta["sort_by"]))
         if plots:
             rep.plots(df, meta["axes"], out / "plots")
+        _sweep_page(out, df)
     except bad_types as err:
         _fail(f"{summary}: not a summary written by usvx sweep ({type(err).__name__}: {str(err)[:200]})")
     except OSError as err:

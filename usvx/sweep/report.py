@@ -110,6 +110,11 @@ def load(out: Path) -> tuple[dict, pd.DataFrame]:
     return meta, df
 
 
+def load_manifest(path: Path) -> dict:
+    """A sweep.json usvx wrote (InputError naming the file otherwise)."""
+    return _manifest(path)
+
+
 def _manifest(path: Path) -> dict:
     try:
         if path.stat().st_size > MAX_MANIFEST_BYTES:
