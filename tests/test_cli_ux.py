@@ -1,7 +1,9 @@
 """Provenance, `usvx runs` and `usvx compare`, --set overrides and the early checks of issue 23
 (README "Commands", "Outputs"), through the CLI run in this process (conftest.usvx_in_process)."""
+import inspect
 import json
 import platform
+import re
 import shutil
 import subprocess
 from importlib.metadata import version
@@ -250,3 +252,25 @@ def test_report_columns_suggests_the_close_name(runs, tmp_path):
     res = usvx("report", tmp_path, "--columns", "iae,tube_max_ratio", cwd=tmp_path)
     assert res.returncode == 0 and "tube_max_ratio" in res.stdout
     assert pd.read_parquet(tmp_path / "summary.parquet").iae.tolist() == df.iae.tolist()
+
+
+def test_help_has_plain_metavars_and_unwrapped_text(tmp_path):
+    """Every command's help (-h): no typer <type> or {ARG} metavars, and each paragraph of its
+    docstring on one line (read at 400 columns: rich wraps only at the terminal's width)."""
+    from usvx.cli import app
+
+    names = [c.name or c.callback.__name__ for c in app.registered_commands]
+    assert {"run", "runs", "compare", "report", "sweep"} <= set(names)
+    for name in names:
+        res = usvx_in_process(name, "-h", cwd=tmp_path, env={"COLUMNS": "400"})
+        assert res.returncode == 0, res.stderr
+        text = res.stdout
+        assert not re.search(r"<(bool|str|text|path|int|float)[^>]*>|\{[A-Z_]+\}", text), (name, text)
+        cmd = next(c for c in app.registered_commands if (c.name or c.callback.__name__) == name)
+        doc = inspect.cleandoc(cmd.callback.__doc__ or "")
+        for para in doc.split("\n\n"):
+            line = " ".join(x.strip() for x in para.splitlines())
+            if len(line) < 380:  # the whole paragraph on one line of the help
+                assert any(line in ln for ln in text.splitlines()), (name, line)
+    res = usvx_in_process("sweep", "-h", cwd=tmp_path, env={"COLUMNS": "400"})
+    assert re.search(r"--workers\s+N\s", res.stdout) and re.search(r"--dry-run\s+List", res.stdout), res.stdout

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import json
+from inspect import cleandoc as inspect_cleandoc
 import os
 import re
 import sys
@@ -58,11 +59,66 @@ def load_yaml(path):
 
 
 class _Group(typer.core.TyperGroup):
-    """usvx's command group: it records the command line it is given, for the outputs' provenance."""
+    """usvx's command group: it records the command line it is given, for the outputs' provenance,
+    and gives the help its words (_tidy_help)."""
 
     def parse_args(self, ctx, args):
         _PROCESS["argv"] = ["usvx", *args]
         return super().parse_args(ctx, args)
+
+    def get_command(self, ctx, cmd_name):
+        cmd = super().get_command(ctx, cmd_name)
+        if cmd is not None:
+            _tidy_help(cmd, ctx)
+        return cmd
+
+    def get_params(self, ctx):
+        params = super().get_params(ctx)
+        _tidy_params(params, ctx)
+        return params
+
+
+_METAVARS = {"str": "TEXT", "int": "N", "int range": "N", "float": "X", "float range": "X", "path": "PATH", "bool": ""}  # typer's type names -> the help's
+
+
+def _tidy_params(params, ctx) -> None:
+    """Metavars in the help: none for a flag, FILE for an argument `file`, N / X / PATH / TEXT for values."""
+    for p in params:
+        if getattr(p, "_usvx_tidy", False) or not hasattr(p, "display_type"):
+            continue
+        p._usvx_tidy = True
+        if isinstance(p, typer.core.TyperArgument):  # FILE in the usage line (typer's {FILE}), no type column
+            p.metavar = name = p.metavar or p.name.upper()
+            shown = name if p.required else f"[{name}]"
+            p._usage_display_name = lambda shown=shown, p=p: shown + ("..." if p.nargs != 1 else "")
+            p.display_type_rich = lambda ctx: None
+        elif p.metavar is None:
+            label = p.display_type(ctx).strip("<>")
+            p.metavar = "" if getattr(p, "is_flag", False) else _METAVARS.get(label, label.upper())
+
+
+def _unwrap(text: str | None) -> str | None:
+    """Docstring text without its hard line breaks: paragraphs (blank-line separated) as single lines."""
+    if not text:
+        return text
+    paragraphs = re.split(r"\n\s*\n", inspect_cleandoc(text))
+    return "\n\n".join(" ".join(line.strip() for line in p.splitlines()) for p in paragraphs)
+
+
+def _tidy_help(cmd, ctx) -> None:
+    """A command's help without hard line breaks, and its metavars tidied."""
+    if getattr(cmd, "_usvx_tidy", False):
+        return
+    cmd._usvx_tidy = True
+    cmd.help = _unwrap(cmd.help)
+    plain = cmd.get_params
+
+    def get_params(ctx, plain=plain):  # the command's own and its --help option
+        params = plain(ctx)
+        _tidy_params(params, ctx)
+        return params
+
+    cmd.get_params = get_params
 
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, cls=_Group,
