@@ -1,4 +1,5 @@
-"""The names and shapes of a run's metrics (usvx.io.metrics.compute's dict; README "Outputs"), without
+"""The names and shapes of a run's metrics (usvx.io.metrics.compute's dict; README "Outputs"; their
+meaning: docs/method.md sections 5 and 6.3), without
 importing what computes them: `usvx sweep` checks sort_by against them before any point runs."""
 from __future__ import annotations
 

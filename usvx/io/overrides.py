@@ -1,6 +1,7 @@
 """`--set FIELD=VALUE` on the command line (README "Commands"): a dotted scenario field (list items
 by their 0-based index) and a YAML value, applied to the file's data before it is validated, so an
-override is checked as the file is; its messages name the option instead of a line.
+override is checked as the file is; its messages name the option instead of a line. (The fields'
+meaning: docs/method.md.)
 """
 from __future__ import annotations
 

@@ -1,7 +1,8 @@
 """Progress of long jobs on the terminal (README "Commands"): one rich display on standard error,
 shared by every job of the process (a run's bar, a compile's spinner inside a build's), drawn only
 when standard error is a terminal and the command is not quiet; piped or with --quiet, nothing.
-Each bar is removed when its job ends, so the command's own lines stay as they were.
+Each bar is removed when its job ends, so the command's own lines stay as they were. A run's bar
+counts the simulated time of docs/method.md section 6.
 """
 from __future__ import annotations
 

@@ -1,6 +1,7 @@
 """Where a result came from (README "Outputs"): the versions of usvx and of the libraries that
 compute it, the project's git commit when usvx runs from a checkout, the date, the host and the
-command line. Written into metrics.json, the header of scenario.resolved.yaml and sweep.json.
+command line. Written into metrics.json, the header of scenario.resolved.yaml and sweep.json (the
+outputs of docs/method.md section 6).
 
 Nothing here touches the network: the commit is read with a local `git` (absent git, or not a
 checkout: null).
