@@ -42,7 +42,7 @@ STATE_COLS = ["t", "x", "y", "psi", "x_bar", "y_bar", "psi_bar", "e_x", "e_y", "
               "omegabar_u", "omegabar_v", "omegabar_r", "w_x", "w_y", "w_psi"]
 METRIC_KEYS = ("rms_error", "max_abs_error", "iae", "constraint_violations", "max_constraint_violation",
                "tube_max_ratio", "w_bound_exceeded", "infeasible_steps", "solve_time_us", "tube_size")
-TIMING_KEYS = {"wall_time_s", "solve_time_us"}
+TIMING_KEYS = {"wall_time_s", "solve_time_us"} | {"provenance"}  # provenance: the date and command line differ by design
 
 
 # ------------------------------------------------------------------------ helpers

@@ -71,7 +71,7 @@ def test_a_failed_run_replaces_an_earlier_run_as_a_whole(tmp_path, monkeypatch):
     monkeypatch.setattr(experiment, "build", failing_build)
     res = CliRunner().invoke(app, ["run", str(sc), "--out", str(out), "--no-plots", "-q"])
     assert res.exit_code == 1
-    assert sorted(p.name for p in out.iterdir()) == ["metrics.json", "scenario.resolved.yaml", "timeseries.parquet"]
+    assert sorted(p.name for p in out.iterdir()) == ["metrics.json", "report.html", "scenario.resolved.yaml", "timeseries.parquet"]
     m = json.loads((out / "metrics.json").read_text())
     assert m["completed"] is False and "injected plant failure" in m["error"]
     assert len(pd.read_parquet(out / "timeseries.parquet")) == 6  # 5 samples and the final state

@@ -998,6 +998,7 @@ def export_system_cmd(
             typer.echo(f"{paths[key]}")
     step = exp.scenario.mpc.dt / exp.scenario.simulation.substeps
     if paths["ssp"] is not None:
-        typer.echo(f"run it with ecos: ecos simulate --path {paths['ssp']} --stepSize {step:g} --stopTime "
-                   f"{exp.scenario.simulation.duration:g}")
+        typer.echo(f"run it with ecos (the program in the ecospy wheel, copied out and made executable: README "
+                   f"\"The controller as an FMU\"): ecos simulate --path {paths['ssp']} --stepSize {step:g} --stopTime "
+                   f"{exp.scenario.simulation.duration:g} -l warn")
     typer.echo(f"run it with libcosimpy: CosimExecution.from_osp_config_file('{paths['structure']}')")
