@@ -202,7 +202,9 @@ def test_a_sweep_task_writes_nothing_and_returns_its_run_folder(tmp_path, monkey
     result = run_point({"id": "p0", "scenario": sc.model_dump(mode="json"), "keep_runs": True})
     assert result["status"] == "ok" and sorted(tmp_path.rglob("*")) == before
     assert set(result["files"]) == {"scenario.resolved.yaml", "timeseries.parquet", "metrics.json"}
-    assert json.loads(result["files"]["metrics.json"]) == json.loads(json.dumps(result["metrics"]))
+    written = json.loads(result["files"]["metrics.json"])
+    assert written.pop("provenance")["usvx"]  # metrics.json adds where it came from (usvx.io.provenance)
+    assert written == json.loads(json.dumps(result["metrics"]))
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGHUP, 129), (signal.SIGINT, 130)])

@@ -219,7 +219,10 @@ def command(name: str | None = None):
             _SOURCE.clear()  # a file read by an earlier command in this process locates nothing of this one
             with _handled():
                 provenance.set_command(_PROCESS["argv"])
-                return fn(*args, **kwargs)
+                try:
+                    return fn(*args, **kwargs)
+                finally:
+                    provenance.set_command([])  # what runs later in this process is not this command
 
         return app.command(name)(wrapper)
 
