@@ -774,7 +774,7 @@ def test_failing_point_is_reported_and_the_others_complete(tmp_path):
     out = tmp_path / "OUT"
     res = usvx("sweep", f, "--out", out, "--workers", "2", cwd=tmp_path)
     assert res.returncode == 1, _explain(res)
-    assert res.stderr.strip().splitlines()[-1] == "error: 2 of 4 points failed: 2, 3"
+    assert res.stderr.strip().splitlines()[-1] == f"error: 2 of 4 points failed (points 2, 3); their errors: usvx report {out}"
 
     df = summary(out)
     assert list(df.point) == [0, 1, 2, 3]
@@ -799,7 +799,8 @@ def test_failing_point_is_reported_and_the_others_complete(tmp_path):
     files = point_files(out)
     time.sleep(0.05)
     res = usvx("sweep", f, "--out", out, "--workers", "2", "-q", cwd=tmp_path)
-    assert res.returncode == 1 and res.stderr.strip() == "error: 2 of 4 points failed: 2, 3", _explain(res)
+    assert res.returncode == 1 and res.stderr.strip() == \
+        f"error: 2 of 4 points failed (points 2, 3); their errors: usvx report {out}", _explain(res)
     assert point_files(out) == files
     res = usvx("sweep", f, "--out", out, "--workers", "2", "-q", "--retry-failed", cwd=tmp_path)
     assert res.returncode == 1, _explain(res)

@@ -736,8 +736,10 @@ def _sweep_locked(file, sw, points, dest, store, workers, scheduler, keep_runs, 
               "the same command again to finish it", code)
     n_failed = int((df.status != "ok").sum()) if len(df) else 0
     if n_failed:
-        typer.echo(f"error: {n_failed} of {len(points)} points failed: "
-                   + ", ".join(str(p) for p in df.loc[df.status != "ok", "point"]), err=True)
+        bad = [str(p) for p in df.loc[df.status != "ok", "point"]]
+        typer.echo(f"error: {n_failed} of {len(points)} points failed (point{'s' if len(bad) > 1 else ''} "
+                   f"{', '.join(bad[:20])}{' ...' if len(bad) > 20 else ''}); their errors: usvx report {dest}",
+                   err=True)
         raise typer.Exit(1)
 
 
