@@ -23,11 +23,14 @@ BROWSERS = ("chromium-headless-shell", "chromium", "chromium-browser", "google-c
 CHECK = """<script>
 window.addEventListener('load', function () {
   var out = {images: [], tables: [], resources: performance.getEntriesByType('resource').map(function (r) { return r.name; })};
-  var images = Array.prototype.slice.call(document.images);
-  Promise.allSettled(images.map(function (i) { return i.decode(); })).then(function (decoded) {
-  images.forEach(function (i, k) {
-    out.images.push({alt: i.alt, complete: i.complete, decoded: decoded[k].status === 'fulfilled',
-                     width: i.naturalWidth, height: i.naturalHeight});
+  Array.prototype.forEach.call(document.images, function (i) {  // 'load' waits for every image
+    var c = document.createElement('canvas'), last = -1;
+    c.width = i.naturalWidth; c.height = i.naturalHeight;
+    if (i.naturalWidth) {  // the alpha of the last row's middle pixel: a PNG decoded to its end is opaque there
+      c.getContext('2d').drawImage(i, 0, 0);
+      last = c.getContext('2d').getImageData(i.naturalWidth >> 1, i.naturalHeight - 1, 1, 1).data[3];
+    }
+    out.images.push({alt: i.alt, complete: i.complete, lastRowAlpha: last, width: i.naturalWidth, height: i.naturalHeight});
   });
   Array.prototype.forEach.call(document.querySelectorAll('table'), function (t) {
     out.tables.push({id: t.id, rows: t.tBodies.length ? t.tBodies[0].rows.length : 0});
@@ -42,7 +45,6 @@ window.addEventListener('load', function () {
   }
   var pre = document.createElement('pre'); pre.id = 'usvx-check'; pre.textContent = JSON.stringify(out);
   document.body.appendChild(pre);
-  });
 });
 </script>"""
 
@@ -126,7 +128,7 @@ def test_run_page_is_self_contained_and_loads_every_image(chrome, run_folder, tm
     assert len(pngs) >= 5 and [i["alt"] for i in got["images"]] == [p.stem for p in pngs]
     assert embedded(page) == [p.read_bytes() for p in pngs]  # each plot whole
     for img, png in zip(got["images"], pngs):
-        assert img["complete"] and img["decoded"] and (img["width"], img["height"]) == png_size(png), img
+        assert img["complete"] and img["lastRowAlpha"] == 255 and (img["width"], img["height"]) == png_size(png), img
     assert len(got["tables"]) == 2 and all(t["rows"] > 5 for t in got["tables"]), got["tables"]  # metrics, provenance
     assert not [r for r in got["resources"] if not r.startswith("data:")], got["resources"]
 
@@ -139,7 +141,7 @@ def test_sweep_page_sorts_its_summary_and_loads_its_plots(chrome, sweep_folder, 
     assert pngs and [i["alt"] for i in got["images"]] == [p.stem for p in pngs]
     assert embedded(page) == [p.read_bytes() for p in pngs]
     for img, png in zip(got["images"], pngs):
-        assert img["complete"] and img["decoded"] and (img["width"], img["height"]) == png_size(png), img
+        assert img["complete"] and img["lastRowAlpha"] == 255 and (img["width"], img["height"]) == png_size(png), img
     summary = next(t for t in got["tables"] if t["id"] == "summary")
     assert summary["rows"] == len(df) == 5
     expect = sorted(df.iae)

@@ -24,7 +24,7 @@ body{font-family:system-ui,sans-serif;margin:1.5em auto;max-width:1200px;padding
 h1{font-size:1.5em}h2{font-size:1.2em;margin-top:1.6em;border-bottom:1px solid #ccc}
 table{border-collapse:collapse;font-size:.85em}td,th{border:1px solid #ddd;padding:.2em .5em;text-align:left}
 th{background:#f3f3f3}table.sortable th{cursor:pointer}td.num{text-align:right;font-variant-numeric:tabular-nums}
-.plots{display:flex;flex-wrap:wrap;gap:1em}.plots figure{margin:0;max-width:580px}.plots img{max-width:100%}
+.plots{display:flex;flex-wrap:wrap;gap:1em}.plots figure{margin:0;flex:1 1 560px;max-width:100%}.plots img{max-width:100%}
 figcaption{font-size:.8em;color:#555}pre{background:#f7f7f7;padding:.8em;overflow:auto;font-size:.8em}
 .bad{color:#b00}.scroll{max-height:70vh;overflow:auto}
 """

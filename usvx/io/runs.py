@@ -150,4 +150,5 @@ def compare(folders: list[Path]) -> str:
     for key in PROVENANCE_ROWS:
         cells = [_cell((m.get("provenance") or {}).get(key)) for m in ms]
         rows.append([("* " if len(set(cells)) > 1 else "  ") + key, *cells])
-    return grid(rows) + "\n* the runs differ in this row"
+    differ = any(r[0].startswith("* ") for r in rows[1:])
+    return grid(rows) + ("\n* the runs differ in this row" if differ else "")
