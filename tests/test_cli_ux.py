@@ -274,3 +274,10 @@ def test_help_has_plain_metavars_and_unwrapped_text(tmp_path):
                 assert any(line in ln for ln in text.splitlines()), (name, line)
     res = usvx_in_process("sweep", "-h", cwd=tmp_path, env={"COLUMNS": "400"})
     assert re.search(r"--workers\s+N\s", res.stdout) and re.search(r"--dry-run\s+List", res.stdout), res.stdout
+
+
+def test_version_and_short_help(tmp_path):
+    res = usvx_in_process("--version", cwd=tmp_path)
+    assert res.returncode == 0 and res.stdout == f"usvx {version('usvx')}\n"
+    res = usvx_in_process("-h", cwd=tmp_path)
+    assert res.returncode == 0 and "[OPTIONS] COMMAND" in res.stdout and "compare" in res.stdout  # in process: prog "root"
