@@ -774,7 +774,7 @@ def test_failing_point_is_reported_and_the_others_complete(tmp_path):
     out = tmp_path / "OUT"
     res = usvx("sweep", f, "--out", out, "--workers", "2", cwd=tmp_path)
     assert res.returncode == 1, _explain(res)
-    assert res.stderr.strip().splitlines()[-1] == "error: 2 of 4 points failed: 2, 3"
+    assert res.stderr.strip().splitlines()[-1] == f"error: 2 of 4 points failed (points 2, 3); their errors: usvx report {out}"
 
     df = summary(out)
     assert list(df.point) == [0, 1, 2, 3]
@@ -799,7 +799,8 @@ def test_failing_point_is_reported_and_the_others_complete(tmp_path):
     files = point_files(out)
     time.sleep(0.05)
     res = usvx("sweep", f, "--out", out, "--workers", "2", "-q", cwd=tmp_path)
-    assert res.returncode == 1 and res.stderr.strip() == "error: 2 of 4 points failed: 2, 3", _explain(res)
+    assert res.returncode == 1 and res.stderr.strip() == \
+        f"error: 2 of 4 points failed (points 2, 3); their errors: usvx report {out}", _explain(res)
     assert point_files(out) == files
     res = usvx("sweep", f, "--out", out, "--workers", "2", "-q", "--retry-failed", cwd=tmp_path)
     assert res.returncode == 1, _explain(res)
@@ -854,8 +855,10 @@ def test_report_reprints_the_table_and_redraws_the_plots(tmp_path, s12_reference
     by_ratio = _best_points(res.stdout, "tube_max_ratio")
     assert by_ratio == list(df.sort_values("tube_max_ratio", kind="stable").point[:5])
     assert by_ratio != _best_points(table, "iae")
-    res = usvx("report", out, "--sort-by", "nonsense", "--no-plots")
-    assert res.returncode == 0 and "(no metric 'nonsense' to sort by; columns: point, id," in res.stdout
+    res = usvx("report", out, "--sort-by", "tube_max_ratoi", "--no-plots")  # a typo: exit 2, the close match named
+    assert res.returncode == 2 and not res.stdout, _explain(res)
+    assert res.stderr.strip() == (f"error: --sort-by: no column 'tube_max_ratoi' in {out / 'summary.parquet'}; "
+                                  "did you mean 'tube_max_ratio'?")
 
     # --no-plots draws nothing
     shutil.rmtree(out / "plots")

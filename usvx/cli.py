@@ -1,7 +1,7 @@
 """The `usvx` command line: parse, call, print, exit (the method it runs: docs/method.md).
 
-Commands: run, validate, schema, bench, sweep, report, export-fmu, export-controller, export-system,
-inspect, identify, calibrate.
+Commands: run, validate, schema, bench, sweep, report, runs, compare, export-fmu, export-controller,
+export-system, inspect, identify, calibrate.
 Exit codes: 0 success, 1 a run (or a sweep point) that failed, 2 bad input (nothing is run),
 130 interrupted by Ctrl-C, 143 by SIGTERM, 129 by SIGHUP (a run keeps its partial results, a sweep
 its finished points). Every error goes through one handler (`_handled`): a line, no traceback.
@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import json
+from inspect import cleandoc as inspect_cleandoc
 import os
 import re
 import sys
@@ -20,6 +21,7 @@ from typing import Optional
 import typer
 
 from .errors import STOP_EXIT, FieldError, InputError, Problems, UsvxError, stop_exit_code, stop_on_signals
+from .io import progress, provenance
 from .io.atomic import LockedError, atomic_write_text
 
 # The schema (pydantic, numpy, yaml) and everything heavier (casadi, scipy, pandas, matplotlib, dask,
@@ -29,13 +31,24 @@ from .io.atomic import LockedError, atomic_write_text
 _SOURCE: dict = {}  # the scenario file this command read, and its LineMap: FieldErrors are located in it
 
 
-def load_scenario(path):
-    """usvx.spec.scenario.load_scenario, imported on first use; the file is remembered for messages."""
+def load_scenario(path, sets: list[str] | None = None):
+    """usvx.spec.scenario.load_scenario, imported on first use, with the --set overrides `sets`
+    applied; the file (and the overrides) are remembered for messages."""
+    from .io.overrides import editor, parse  # lazy: yaml
     from .spec.scenario import load_scenario as load  # lazy: pydantic and numpy
 
-    sc, lines = load(path)
-    _SOURCE.update(path=path, lines=lines)
+    edit, origin = editor(parse(sets))
+    try:
+        sc, lines = load(path, edit, origin)
+    except InputError:
+        _not_a_sweep(path)  # a sweep file: one line saying which command reads it
+        raise
+    _SOURCE.update(path=path, lines=lines, origin=origin)
     return sc, lines
+
+
+_SET_HELP = ("Override a scenario field, e.g. --set mpc.horizon=30 or --set gains.Lambda=[-0.3,-0.3,-0.3] (a YAML "
+             "value; list items by index: command.waypoints.0.x=1); checked as the file is; repeatable.")
 
 
 def load_yaml(path):
@@ -45,10 +58,73 @@ def load_yaml(path):
     return load(path)
 
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+class _Group(typer.core.TyperGroup):
+    """usvx's command group: it records the command line it is given, for the outputs' provenance,
+    and gives the help its words (_tidy_help)."""
+
+    def parse_args(self, ctx, args):
+        _PROCESS["argv"] = ["usvx", *args]
+        return super().parse_args(ctx, args)
+
+    def get_command(self, ctx, cmd_name):
+        cmd = super().get_command(ctx, cmd_name)
+        if cmd is not None:
+            _tidy_help(cmd, ctx)
+        return cmd
+
+    def get_params(self, ctx):
+        params = super().get_params(ctx)
+        _tidy_params(params, ctx)
+        return params
+
+
+_METAVARS = {"str": "TEXT", "int": "N", "int range": "N", "float": "X", "float range": "X", "path": "PATH", "bool": ""}  # typer's type names -> the help's
+
+
+def _tidy_params(params, ctx) -> None:
+    """Metavars in the help: none for a flag, FILE for an argument `file`, N / X / PATH / TEXT for values."""
+    for p in params:
+        if getattr(p, "_usvx_tidy", False) or not hasattr(p, "display_type"):
+            continue
+        p._usvx_tidy = True
+        if isinstance(p, typer.core.TyperArgument):  # FILE in the usage line (typer's {FILE}), no type column
+            p.metavar = name = p.metavar or p.name.upper()
+            shown = name if p.required else f"[{name}]"
+            p._usage_display_name = lambda shown=shown, p=p: shown + ("..." if p.nargs != 1 else "")
+            p.display_type_rich = lambda ctx: None
+        elif p.metavar is None:
+            label = p.display_type(ctx).strip("<>")
+            p.metavar = "" if getattr(p, "is_flag", False) else _METAVARS.get(label, label.upper())
+
+
+def _unwrap(text: str | None) -> str | None:
+    """Docstring text without its hard line breaks: paragraphs (blank-line separated) as single lines."""
+    if not text:
+        return text
+    paragraphs = re.split(r"\n\s*\n", inspect_cleandoc(text))
+    return "\n\n".join(" ".join(line.strip() for line in p.splitlines()) for p in paragraphs)
+
+
+def _tidy_help(cmd, ctx) -> None:
+    """A command's help without hard line breaks, and its metavars tidied."""
+    if getattr(cmd, "_usvx_tidy", False):
+        return
+    cmd._usvx_tidy = True
+    cmd.help = _unwrap(cmd.help)
+    plain = cmd.get_params
+
+    def get_params(ctx, plain=plain):  # the command's own and its --help option
+        params = plain(ctx)
+        _tidy_params(params, ctx)
+        return params
+
+    cmd.get_params = get_params
+
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, cls=_Group,
                   context_settings={"help_option_names": ["-h", "--help"]},
                   help="Tube MPC experiments for unmanned surface vessels.")
-_PROCESS = {"debug": False, "console": False}  # --debug given; run as the console script (main)
+_PROCESS = {"debug": False, "console": False, "argv": []}  # --debug given; run as the console script (main); argv
 
 
 def _version(value: bool):
@@ -142,7 +218,11 @@ def command(name: str | None = None):
         def wrapper(*args, **kwargs):
             _SOURCE.clear()  # a file read by an earlier command in this process locates nothing of this one
             with _handled():
-                return fn(*args, **kwargs)
+                provenance.set_command(_PROCESS["argv"])
+                try:
+                    return fn(*args, **kwargs)
+                finally:
+                    provenance.set_command([])  # what runs later in this process is not this command
 
         return app.command(name)(wrapper)
 
@@ -164,21 +244,26 @@ def _line_of(err: FieldError) -> int:
 
 
 def _design_message(path: Path, lines, err) -> str:
+    loc = tuple(int(p) if p.isdigit() else p for p in err.field.split("."))
+    given = _SOURCE["origin"](loc) if _SOURCE.get("origin") else None
+    if given:
+        return f"{given}: {err.field}: {err}"
     line = lines.within(tuple(err.field.split(".")))
     where = f"{path}:{line}" if line else str(path)
     return f"{where}: {err.field}: {err}"
 
 
-def _build(path: Path, solver: Optional[str] = None, collect: bool = False):
+def _build(path: Path, solver: Optional[str] = None, collect: bool = False, sets: list[str] | None = None):
     """Load, validate and build; exit 2 with a short message on any bad input (with `collect`, every
     problem the consistency checks find; the first QP is tried once they all pass)."""
     from . import experiment  # lazy: casadi
 
     exp = None
     try:
-        sc, _ = load_scenario(path)
-        exp = experiment.build(sc, solver, collect)
-        experiment.first_step(exp)
+        sc, _ = load_scenario(path, sets)
+        with progress.job(f"{sc.name}: building and checking"):
+            exp = experiment.build(sc, solver, collect)
+            experiment.first_step(exp)
     except BaseException as err:
         if exp is not None:
             exp.close()
@@ -188,19 +273,31 @@ def _build(path: Path, solver: Optional[str] = None, collect: bool = False):
     return exp
 
 
+def _progress(quiet: bool) -> None:
+    """Progress on the terminal for this command (usvx.io.progress), unless quiet or piped: also each
+    first compile of a CasADi Function."""
+    from .control import compiled  # lazy: casadi
+
+    progress.enable(quiet)
+    compiled.on_compile(lambda name: progress.job(f"compiling {name} (first use, then cached)"))
+
+
 def _warnings(exp) -> list[str]:
     return [f"warning: terminal condition {c.name} fails ({c.detail}; worst {c.worst:.4g})"
             for c in exp.checks if not c.holds]
 
 
 @command()
-def validate(file: Path = typer.Argument(..., help="Scenario YAML file.")):
+def validate(file: Path = typer.Argument(..., help="Scenario YAML file."),
+             sets: Optional[list[str]] = typer.Option(None, "--set", metavar="FIELD=VALUE", help=_SET_HELP),
+             quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress on the terminal.")):
     """Check a scenario: schema, consistency (tube, terminal set, first QP) and terminal conditions 20-22.
 
     Every problem found is reported, one line each (FILE:LINE: field: message), as fmpy's validation
     does; the first MPC problem is tried once the other checks pass.
     """
-    exp = _build(file, collect=True)
+    _progress(quiet)
+    exp = _build(file, collect=True, sets=sets)
     exp.close()
     for w in _warnings(exp):
         typer.echo(w, err=True)
@@ -250,6 +347,7 @@ def run(
     force: bool = typer.Option(False, "--force", help="Replace an output folder that is not a usvx run folder."),
     wait: bool = typer.Option(False, "--wait", help="If another usvx run is writing to the output folder, wait for "
                               "it to end (default: exit 2 naming its PID)."),
+    sets: Optional[list[str]] = typer.Option(None, "--set", metavar="FIELD=VALUE", help=_SET_HELP),
 ):
     """Run one experiment and write timeseries, metrics, the resolved scenario and plots.
 
@@ -263,7 +361,8 @@ def run(
     if solver is not None and solver not in CHOICES:
         _fail(f"--solver: {solver!r} is not one of {', '.join(CHOICES)}")
     stop_on_signals()
-    exp = _build(file, solver)
+    _progress(quiet)
+    exp = _build(file, solver, sets=sets)
     sc = exp.scenario
     for w in ([] if quiet else _warnings(exp)):
         typer.echo(w, err=True)
@@ -273,6 +372,8 @@ def run(
     dest = outputs.output_dir(sc, out)
     if out is not None:
         where = "--out"
+    elif _SOURCE.get("origin") and _SOURCE["origin"](("output", "dir")):
+        where = _SOURCE["origin"](("output", "dir"))
     else:
         line = load_yaml(file)[1].line(("output", "dir"))
         where = f"{file}:{line}: output.dir" if line and line > 1 else f"{file}: output.dir"
@@ -307,8 +408,10 @@ def _run_into(exp, dest: Path, where: str, csv: bool, plots: bool):
     where the results are when a stop signal or a write failure ends it."""
     from .io.runner import NotSaved, run_and_write  # lazy: casadi, pandas
 
+    dt, total = exp.problem.dt, exp.n_steps * exp.problem.dt
     try:
-        m, res = run_and_write(exp, dest, csv)
+        with progress.job(f"{exp.scenario.name}: simulating", total=total, detail=f"t = 0 / {total:g} s") as bar:
+            m, res = run_and_write(exp, dest, csv, lambda k: bar.update(k * dt, f"t = {k * dt:.4g} / {total:g} s"))
     except NotSaved as err:
         if err.kept is None:
             kept = "nothing was written"
@@ -333,6 +436,12 @@ def _run_into(exp, dest: Path, where: str, csv: bool, plots: bool):
         except OSError as err:
             _fail(f"{where}: cannot write the plots into {dest / 'plots'}: {err.strerror or err}; the results are in "
                   f"{dest}")
+    from .io import report_html  # lazy: light, but only a finished run writes it
+
+    try:
+        report_html.write_run(dest)
+    except OSError as err:
+        _fail(f"{where}: cannot write {dest / report_html.REPORT}: {err.strerror or err}; the results are in {dest}")
     return m, res
 
 
@@ -464,7 +573,12 @@ def sweep(
     if scheduler is not None and not _DASK_ADDRESS.match(scheduler):
         _fail(f"--scheduler: {scheduler!r} is not the address of a Dask scheduler (e.g. tcp://127.0.0.1:8786)")
     stop_on_signals()
-    sw, points = grid.load(file, max_points=max_points)
+    try:
+        sw, points = grid.load(file, max_points=max_points)
+    except InputError:
+        _not_a_scenario(file)  # a scenario file: one line saying which command runs it
+        raise
+    _check_sort_by(file, sort_by, sw)
     if dry_run:
         for p in points:
             typer.echo(f"{p.index:>5}  {p.id}  {p.label()}")
@@ -489,7 +603,64 @@ def sweep(
         _fail(f"interrupted (the finished points are kept in {dest})", stop_exit_code(err))
 
 
+def _file_kind(file: Path) -> tuple[str | None, dict]:
+    """("scenario" or "sweep" or None, data) of a YAML file by its top-level keys: a sweep names a base
+    scenario; a scenario has none but only scenario sections."""
+    from .spec.scenario import Scenario  # lazy: pydantic and numpy
+    from .spec.sweep import SweepFile  # lazy: pydantic
+
+    data = load_yaml(file)[0]
+    keys = set(data)
+    if "base" in keys and keys <= set(SweepFile.model_fields) and not keys <= set(Scenario.model_fields):
+        return "sweep", data
+    if "base" not in keys and keys <= set(Scenario.model_fields) and keys - set(SweepFile.model_fields):
+        return "scenario", data
+    return None, data
+
+
+def _not_a_scenario(file: Path) -> None:
+    if _file_kind(file)[0] == "scenario":
+        _fail(f"{file}: a scenario file, not a sweep (it names no base scenario); run it with `usvx run {file}`")
+
+
+def _not_a_sweep(file: Path) -> None:
+    if _file_kind(file)[0] == "sweep":
+        _fail(f"{file}: a sweep file, not a scenario (it names a base scenario); run it with `usvx sweep {file}`")
+
+
+def _unknown(what: str, name: str, known, where: str = "") -> str:
+    """'no WHAT 'name' [where]; did you mean 'x'?' (the closest known name, if one is close)."""
+    from .spec.loader import did_you_mean  # lazy: pydantic
+
+    return f"no {what} {name!r}{where}{did_you_mean(name, known)}"
+
+
+def _check_sort_by(file: Path, option: Optional[str], sw) -> None:
+    """Exit 2 before any point runs if --sort-by or the file's sort_by names no summary column."""
+    from .sweep.report import known_columns  # lazy: pandas
+
+    known = known_columns(sw.axis_names())
+    name = option if option is not None else sw.sort_by
+    if name in known or name.startswith("terminal_conditions_"):
+        return
+    if option is not None:
+        _fail(f"--sort-by: {_unknown('metric', name, known)}")
+    line = load_yaml(file)[1].line(("sort_by",))
+    _fail(f"{file}{f':{line}' if line and line > 1 else ''}: sort_by: {_unknown('metric', name, known)}")
+
+
 _DASK_ADDRESS = re.compile(r"^((tcp|tls|ws|wss|ucx|inproc)://)?\[?[A-Za-z0-9_.:-]+\]?(:\d{1,5})?$")
+
+
+def _sweep_page(dest: Path, df) -> None:
+    """OUT/report.html of a sweep (its manifest and summary, the plots there are)."""
+    from .io import report_html  # lazy: light, but only sweeps and reports write it
+    from .sweep.report import load_manifest  # lazy: pandas
+
+    try:
+        report_html.write_sweep(dest, load_manifest(dest / "sweep.json"), df)
+    except OSError as err:
+        _fail(f"cannot write {dest / report_html.REPORT}: {err.strerror or err}")
 
 
 class StoreFailed(UsvxError):
@@ -560,13 +731,17 @@ def _sweep_locked(file, sw, points, dest, store, workers, scheduler, keep_runs, 
         typer.echo(report.table(df, axes, sort_by or sw.sort_by))
         if not interrupted:  # a stopped sweep ends now; `usvx report OUT` draws them
             typer.echo(report.plots(df, axes, dest / "plots").line())
+    if not interrupted:
+        _sweep_page(dest, df)
     if interrupted:
         _fail(f"the sweep stopped ({interrupted}); {len(records)} of {len(points)} points are saved in {dest}; run "
               "the same command again to finish it", code)
     n_failed = int((df.status != "ok").sum()) if len(df) else 0
     if n_failed:
-        typer.echo(f"error: {n_failed} of {len(points)} points failed: "
-                   + ", ".join(str(p) for p in df.loc[df.status != "ok", "point"]), err=True)
+        bad = [str(p) for p in df.loc[df.status != "ok", "point"]]
+        typer.echo(f"error: {n_failed} of {len(points)} points failed (point{'s' if len(bad) > 1 else ''} "
+                   f"{', '.join(bad[:20])}{' ...' if len(bad) > 20 else ''}); their errors: usvx report {dest}",
+                   err=True)
         raise typer.Exit(1)
 
 
@@ -586,6 +761,7 @@ def calibrate(
     from .studies.calibrate import calibrate as run_calibration  # lazy: casadi, scipy
     from .io.outputs import calibrated_text  # lazy: yaml
 
+    _progress(quiet)
     exp = _build(file)  # every check of `usvx run` first: nothing runs on a bad scenario
     sc = exp.scenario
     exp.close()
@@ -594,14 +770,18 @@ def calibrate(
         _fail(f"--out: {out} is a directory; give the calibrated scenario's file name")
     _check_out_file(out, file, sc)
 
-    def progress(k, r):
+    def said(k, r):
         if not quiet:
             seen = [round(float(x), 6) for x in r.w_axes_seen]
             typer.echo(f"round {k}: tube.w_max {r.w_max} -> max |w_i| seen {seen}, max ||w|| {r.w_norm_seen:.6g}, "
                        f"tube max ratio {r.tube_max_ratio:.4g}, {r.violations} violations"
                        + (f", {len(r.failed)} failed runs" if r.failed else ""))
 
-    cal = run_calibration(sc, data, file, workers, progress)  # Ctrl-C: the handler says nothing was written
+    with progress.job(f"{sc.name}: calibrating") as bar:
+        def run_done(k, done, total):  # the bar of round k: its runs
+            bar.update(done, f"round {k}: {done}/{total} runs", total=total, refresh=True)
+
+        cal = run_calibration(sc, data, file, workers, said, run_done)  # Ctrl-C: the handler says nothing was written
     if cal.rounds[-1].failed:
         _fail(f"{len(cal.rounds[-1].failed)} calibration run(s) failed, nothing was written: "
               + "; ".join(cal.rounds[-1].failed[:3]), 1)
@@ -622,6 +802,7 @@ def identify(
     out: Optional[Path] = typer.Option(None, "--out", help="YAML file for M and D (default: print them)."),
     diagonal: bool = typer.Option(False, "--diagonal", help="Fit diagonal M and D (default: full 3x3)."),
     strict: bool = typer.Option(False, "--strict", help="Exit 2, writing nothing, when the fit draws a warning."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress on the terminal."),
 ):
     """Estimate the velocity loop's M and D from step responses of the plant (docs/method.md section 6.6):
     one experiment with zero force and one force step per body axis, each on a fresh plant; prints
@@ -635,8 +816,14 @@ def identify(
     sc, _ = load_scenario(file)
     if out is not None:
         _check_out_file(out, file, sc)
+    _progress(quiet)
+    names = ("zero force", "force step on x", "force step on y", "torque step on psi")
     try:
-        result = run_identify(sc, diagonal)
+        with progress.job(f"{sc.name}: identifying", total=None) as bar:
+            def step(i, k, n):
+                bar.update(i * n + k, f"experiment {i + 1}/4 ({names[i]})", total=4 * n, refresh=k == 1)
+
+            result = run_identify(sc, diagonal, step)
     except IdentifyFailed as err:
         _fail(f"{file}: {err}; nothing was written", 1)
     for w in result.warnings:
@@ -671,18 +858,41 @@ def report(
         names = [c.strip() for c in columns.split(",") if c.strip()]
         missing = [c for c in names if c not in df.columns]
         if missing:
-            _fail(f"--columns: no column {', '.join(map(repr, missing))} in {summary} (it has: {', '.join(df.columns)})")
+            _fail(f"--columns: {'; '.join(_unknown('column', c, df.columns, f' in {summary}') for c in missing)}")
         typer.echo(rep.markdown(df.sort_values("point")[names]))
         return
+    if sort_by is not None and sort_by not in df.columns:
+        _fail(f"--sort-by: {_unknown('column', sort_by, df.columns, f' in {summary}')}")
     bad_types = (TypeError, ValueError, KeyError, AttributeError)  # a summary's columns of the wrong types
     try:
         typer.echo(rep.table(df, meta["axes"], sort_by or meta["sort_by"]))
         if plots:
             typer.echo(rep.plots(df, meta["axes"], out / "plots").line())
+        _sweep_page(out, df)
     except bad_types as err:
         _fail(f"{summary}: not a summary written by usvx sweep ({type(err).__name__}: {str(err)[:200]})")
     except OSError as err:
         _fail(f"{out / 'plots'}: cannot write the plots ({err.strerror or err})")
+
+
+@command("runs")
+def runs_cmd(folder: Path = typer.Argument(Path("runs"), help="Folder to look in (default: runs).")):
+    """List the run and sweep folders at or below FOLDER with their key metrics and dates."""
+    from .io import runs as found  # lazy: light, but only this command needs it
+
+    if not folder.is_dir():
+        _fail(f"{folder}: not a folder" if folder.exists() else f"{folder}: no such folder")
+    typer.echo(found.listing(folder))
+
+
+@command()
+def compare(runs: list[Path] = typer.Argument(..., help="Run folders (two or more).")):
+    """Print the key metrics and the provenance of run folders side by side."""
+    from .io import runs as found  # lazy: light, but only this command needs it
+
+    if len(runs) < 2:
+        _fail("compare: give two or more run folders")
+    typer.echo(found.compare(runs))
 
 
 @command()
@@ -800,6 +1010,7 @@ def export_system_cmd(
             typer.echo(f"{paths[key]}")
     step = exp.scenario.mpc.dt / exp.scenario.simulation.substeps
     if paths["ssp"] is not None:
-        typer.echo(f"run it with ecos: ecos simulate --path {paths['ssp']} --stepSize {step:g} --stopTime "
-                   f"{exp.scenario.simulation.duration:g}")
+        typer.echo(f"run it with ecos (the program in the ecospy wheel, copied out and made executable: README "
+                   f"\"The controller as an FMU\"): ecos simulate --path {paths['ssp']} --stepSize {step:g} --stopTime "
+                   f"{exp.scenario.simulation.duration:g} -l warn")
     typer.echo(f"run it with libcosimpy: CosimExecution.from_osp_config_file('{paths['structure']}')")

@@ -29,6 +29,7 @@ The cache folder is `$USVX_CACHE_DIR`, else the user cache directory (`~/.cache/
 """
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import hashlib
 import os
@@ -54,6 +55,12 @@ MEMO_SIZE = 128
 COMPILE_TIMEOUT_S = 45.0  # default limit of one compiler run, s (USVX_COMPILE_TIMEOUT); then interpreted
 _SAID: set[str] = set()
 _C_LOADED: dict = {}  # C source -> its ctypes library or None, for this process
+_ON_COMPILE: list[Callable[[str], contextlib.AbstractContextManager]] = [lambda name: contextlib.nullcontext()]
+
+
+def on_compile(hook: Callable[[str], contextlib.AbstractContextManager]) -> None:
+    """hook(name) is the context each compiler run happens in (the CLI shows it as progress)."""
+    _ON_COMPILE[0] = hook
 
 
 def enabled() -> bool:
@@ -266,7 +273,8 @@ def _library(name: str, source: str) -> Path | None:
             c = Path(tmp) / f"{name}.c"
             c.write_text(source)
             built = Path(tmp) / lib.name
-            failed, stderr = _run_compiler([cc, *FLAGS, str(c), "-o", str(built), "-lm"], Path(tmp), limit)
+            with _ON_COMPILE[0](name):
+                failed, stderr = _run_compiler([cc, *FLAGS, str(c), "-o", str(built), "-lm"], Path(tmp), limit)
             if failed == "timeout":
                 _write_atomic(gave_up, f"{limit:g}\n")
                 say_once(f"the C compiler {cc} gave no result within {limit:g} s (USVX_COMPILE_TIMEOUT): CasADi "

@@ -26,9 +26,9 @@ def first_step(exp) -> None:
         checks.first_step(exp)
 
 
-def run(exp) -> RunResult:
-    """Simulate the closed loop of a built experiment."""
-    return ship.run(exp) if isinstance(exp, ship.ShipExperiment) else kinematic_run.run(exp)
+def run(exp, on_step=None) -> RunResult:
+    """Simulate the closed loop of a built experiment; on_step(k) after each sample k is done (progress)."""
+    return (ship.run if isinstance(exp, ship.ShipExperiment) else kinematic_run.run)(exp, on_step)
 
 
 __all__ = ["Experiment", "RunResult", "build", "first_step", "run"]

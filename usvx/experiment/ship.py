@@ -146,8 +146,9 @@ def _check_reference(sref: ShipReference, model: ShipModel, t: np.ndarray, horiz
 SHIP_SIGNALS = ("tau_c", "tau_hat", "tau_bar", "b_hat")
 
 
-def run(exp: ShipExperiment) -> RunResult:
-    """The closed loop on the ship's model; the plant is released at the end, on every path."""
+def run(exp: ShipExperiment, on_step=None) -> RunResult:
+    """The closed loop on the ship's model; the plant is released at the end, on every path. on_step(k), if
+    given, after each sample (progress)."""
     sc, S, n, pb = exp.scenario, exp.substeps, exp.n_steps, exp.problem
     ctl, sref, ref = exp.controller, exp.ship_ref, exp.ref
     h = pb.dt / S
@@ -200,6 +201,8 @@ def run(exp: ShipExperiment) -> RunResult:
                 plans.append((k, plan.cost, pb.dt * float(x0 @ (pb.Q * x0) + u0 @ (pb.R * u0))))
             eta, nu = etas[:, -1], nus[:, -1]
             done = k + 1
+            if on_step is not None:
+                on_step(done)
     except KeyboardInterrupt as err:
         stopped_by = getattr(err, "signal", "SIGINT")
         how = "Ctrl-C" if stopped_by == "SIGINT" else stopped_by

@@ -19,6 +19,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from ..errors import InputError
+from ..io import metric_names
 from ..io.atomic import atomic_write
 
 # the metrics the sweep plots draw (summary columns) and their axis labels with units; per axis, not
@@ -68,6 +69,16 @@ def _cell(v):
 # the columns every summary has (also an empty one: a sweep stopped before its first point finished)
 BASE_COLUMNS = ["point", "id", "seed", "repeat", "status", "error", "wall_time_s"]
 MAX_MANIFEST_BYTES = 64 * 2**20
+SUMMARY_SKIPS = ("scenario", "controller", "error", "wall_time_s")  # metrics the summary has as its own columns
+
+
+def known_columns(axes: list[str]) -> list[str]:
+    """The columns a summary of a sweep with these axes can have, before any point has run (the
+    metrics' from metric_names.example, with and without its lists; the terminal conditions'
+    columns, named by the checks, aside)."""
+    names = [*flatten(metric_names.example()), *flatten(metric_names.example(null=True))]
+    from_metrics = [k for k in names if k not in SUMMARY_SKIPS]
+    return list(dict.fromkeys(["point", "id", "base", *axes, *BASE_COLUMNS[2:], *from_metrics]))
 
 
 def summary_frame(records: list[dict], axes: list[str]) -> pd.DataFrame:
@@ -81,7 +92,7 @@ def summary_frame(records: list[dict], axes: list[str]) -> pd.DataFrame:
         row.update(seed=rec.get("seed"), repeat=rec.get("repeat"), status=rec["status"], error=rec.get("error"),
                    wall_time_s=rec.get("wall_time_s"))
         for k, v in flatten(rec.get("metrics")).items():
-            if k not in ("scenario", "controller", "error", "wall_time_s"):
+            if k not in SUMMARY_SKIPS:
                 row[k] = v
         rows.append(row)
     df = pd.DataFrame(rows)
@@ -114,6 +125,11 @@ def load(out: Path) -> tuple[dict, pd.DataFrame]:
     if missing:
         raise InputError(f"{summary}: not a summary written by usvx sweep (no column {', '.join(missing)})")
     return meta, df
+
+
+def load_manifest(path: Path) -> dict:
+    """A sweep.json usvx wrote (InputError naming the file otherwise)."""
+    return _manifest(path)
 
 
 def _manifest(path: Path) -> dict:
