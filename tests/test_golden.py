@@ -35,12 +35,7 @@ ATOL = 1e-10
 # cosim_vessel_dynamic (controller.model: dynamic) condenses its QP with numpy's matrix products, whose sums
 # a BLAS may order by the machine's threads and vector width; its forces are in N (up to 20). Recorded and
 # rerun on one machine it agrees to 1e-10; 1e-6 leaves room for another BLAS, not for another result.
-# cosim_vessel_paper and cosim_vessel_forces: their QPs are solved by usvx's structured DAQP
-# (usvx/control/c/tube_qp.c, issue 22) since the recording, x within 9e-16 of DAQP's plugin on every QP
-# (tests/test_tube_qp.py); through the CyberShip II FMU's closed loop that reaches 4.4e-9 in rms_error
-# (with USVX_COMPILE=0, the plugin, they reproduce to 1e-10).
-TOLERANCE = {"offset_start": 1e-6, "cosim_vessel_dynamic": 1e-6, "cosim_vessel_paper": 2e-8,
-             "cosim_vessel_forces": 2e-8}
+TOLERANCE = {"offset_start": 1e-6, "cosim_vessel_dynamic": 1e-6}
 
 
 @pytest.fixture(scope="module")

@@ -31,6 +31,11 @@ Who recorded what:
   unchanged by construction (checked: paper, paper_fmu, circle_current, lemniscate_current,
   offset_start, paper_random and paper_nmpc reproduce their goldens).
 
+- the structured tube QP (issue 22: `qp_solver: daqp` and `auto` solve the tube MPC's QP with usvx's own C,
+  usvx/control/c/tube_qp.c, x within 9e-16 of DAQP's plugin per QP, tests/test_tube_qp.py):
+  cosim_vessel_paper and cosim_vessel_forces rerecorded, the two goldens it moves by more than 1e-10:
+  through the CyberShip II FMU's closed loop their iae moved by 4.6e-7 and 8.4e-7 (of 1.13 and 0.050),
+  rms_error by 4.4e-9. With USVX_COMPILE=0 (the plugin) the old references reproduced to 1e-10.
 - the ship-model change (issue 19, `controller.model: dynamic`): both files of cosim_vessel_dynamic, the only
   shipped run of the dynamic model without third-party FMUs; the other goldens are unchanged.
 
