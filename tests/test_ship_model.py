@@ -246,3 +246,20 @@ def test_the_condensed_qp_is_the_sparse_qp_solved_by_another_solver():
     us = np.array([z[i + nx:i + nx + nu] for i in ix[:-1]])
     assert np.max(np.abs(xs - plan.x) / np.maximum(1.0, np.abs(xs))) < 1e-4
     assert np.max(np.abs(us - plan.u)) < 1e-4 * np.max(MODEL.force_max)
+
+
+@pytest.mark.parametrize("T,rate,amp", [(1.0, 4000.0, 2.0e5), (0.5, 2.0, 1.5), (3.0, 1.0e3, 500.0)])
+def test_the_actuator_fit_recovers_a_rate_limited_lag(T, rate, amp):
+    """usvx identify's actuator fit against scipy's solution of T tau_dot = tau_c - tau, |tau_dot| <= rate,
+    sampled every 0.2 s after a step of the demand."""
+    from usvx.control.identify import fit_actuator, rate_reached
+
+    t = np.arange(0.0, 20 * T + amp / rate, 0.2)
+    rhs = lambda _, x: np.clip((amp - x) / T, -rate, rate)  # noqa: E731
+    realised = solve_ivp(rhs, (0, t[-1]), [0.0], t_eval=t, rtol=1e-11, atol=1e-9 * amp, max_step=0.01).y[0]
+    T_fit, rate_fit, err = fit_actuator(t, np.full(len(t) - 1, amp), realised)
+    assert abs(T_fit - T) < 0.02 * T and err < 1e-3
+    if amp > T * rate:  # the step ramps at the limit: the limit is measured
+        assert rate_reached(amp, T_fit, rate_fit) and abs(rate_fit - rate) < 0.01 * rate
+    else:  # a pure lag: the limit is not seen, the fit says so and gives the steepest slope, below it
+        assert not rate_reached(amp, T_fit, rate_fit) and rate_fit < rate

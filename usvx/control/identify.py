@@ -180,11 +180,14 @@ def simulate_linear(M, D, b, tau, nu0, t) -> np.ndarray:
 @dataclass(frozen=True)
 class ActuatorFit:
     """A first-order lag with a rate limit per axis (docs/method.md sections 6.6 and 10.1): time constant T (s),
-    rate limit (N/s, N/s, N m/s), and the RMS of the fit's residual relative to the step's amplitude."""
+    rate limit (N/s, N/s, N m/s), the RMS of the fit's residual relative to the step's amplitude, and whether
+    the step reached the rate limit (False: the step was smaller than T rate, the response a pure lag, and the
+    rate given is the steepest seen: a lower bound of the limit)."""
 
     T: np.ndarray
     rate: np.ndarray
     error: np.ndarray
+    rate_reached: np.ndarray
 
 
 def fit_actuator(t: np.ndarray, demand: np.ndarray, realised: np.ndarray) -> tuple[float, float, float]:
@@ -225,7 +228,14 @@ def fit_actuator(t: np.ndarray, demand: np.ndarray, realised: np.ndarray) -> tup
 def fit_actuators(records) -> ActuatorFit:
     """The actuator of each axis from its own step experiment (records: zero force, then X, Y, N, each with
     `realised`)."""
-    T, rate, err = np.zeros(3), np.zeros(3), np.zeros(3)
+    T, rate, err, reached = np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3, bool)
     for axis, rec in enumerate(records[1:4]):
         T[axis], rate[axis], err[axis] = fit_actuator(rec.t, rec.tau[:, axis], rec.realised[:, axis])
-    return ActuatorFit(T, rate, err)
+        reached[axis] = rate_reached(float(np.max(np.abs(rec.tau[:, axis]))), T[axis], rate[axis])
+    return ActuatorFit(T, rate, err, reached)
+
+
+def rate_reached(amplitude: float, T: float, rate: float) -> bool:
+    """Whether a step of `amplitude` ramps at the rate limit before the lag takes over: |step| > T rate
+    (with 5 % to spare: a pure lag's steepest slope is amplitude / T, the same as the limit at equality)."""
+    return amplitude > 1.05 * T * rate

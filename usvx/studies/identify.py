@@ -41,6 +41,7 @@ class Identification:
     duration: float
     h: float
     warnings: list  # what is doubtful about the fit (control.identify.judge): axis and what to do
+    actuator: fit_mod.ActuatorFit | None = None  # with plant.velocity_loop.realised_forces: the lag and rate limit
 
 
 def check(sc: Scenario):
@@ -66,18 +67,27 @@ def check(sc: Scenario):
     return vl
 
 
-def _experiment(plant, force: np.ndarray, duration: float, on_step=None) -> fit_mod.StepRecord:
+def _experiment(plant, force: np.ndarray, duration: float, on_step=None, realised=None) -> fit_mod.StepRecord:
     """Hold the body force `force` over round(duration / h) communication steps of a fresh plant;
-    on_step(k, n), if given, after each of its n steps."""
+    on_step(k, n), if given, after each of its n steps. realised: the outputs {X, Y, N} of the force the
+    actuators deliver (plant.velocity_loop.realised_forces, in the force frame), recorded in the body frame."""
     session, h = plant.session, plant.h
     loop = VelocityLoop(plant.loop)
     earth = plant.loop.force_frame == "earth"
-    out_refs = list(plant.output_refs) + list(plant.vel_refs)
+    extra = [] if not realised else session.refs([realised[a] for a in AXES])
+    out_refs = list(plant.output_refs) + list(plant.vel_refs) + list(extra)
     n = max(1, int(round(duration / h)))
     y = np.asarray(session.get_real(out_refs), float)
     t = np.zeros(n + 1)
     nu = np.zeros((n + 1, 3))
+    got = np.zeros((n + 1, 3))
+
+    def delivered(y):
+        return rotation(y[2]).T @ y[6:9] if earth else y[6:9]
+
     nu[0] = loop.body_velocity(y[3:6], y[2])
+    if extra:
+        got[0] = delivered(y)
     for k in range(n):
         values = rotation(y[2]) @ force if earth else force
         try:
@@ -90,9 +100,11 @@ def _experiment(plant, force: np.ndarray, duration: float, on_step=None) -> fit_
                                  f"the experiment with force {force.tolist()}")
         t[k + 1] = (k + 1) * h
         nu[k + 1] = loop.body_velocity(y[3:6], y[2])
+        if extra:
+            got[k + 1] = delivered(y)
         if on_step is not None:
             on_step(k + 1, n)
-    return fit_mod.StepRecord(t, nu, np.tile(force, (n, 1)))
+    return fit_mod.StepRecord(t, nu, np.tile(force, (n, 1)), got if extra else None)
 
 
 def identify(sc: Scenario, diagonal: bool = False, on_step=None) -> Identification:
@@ -111,7 +123,7 @@ def identify(sc: Scenario, diagonal: bool = False, on_step=None) -> Identificati
         try:
             h = plant.h
             step = None if on_step is None else (lambda k, n, i=i: on_step(i, k, n))
-            records.append(_experiment(plant, force, float(vl.identify.duration), step))
+            records.append(_experiment(plant, force, float(vl.identify.duration), step, vl.realised_forces))
         finally:
             plant.close()
     fit = fit_mod.fit(records, diagonal=diagonal, field=FIELD)
@@ -120,7 +132,8 @@ def identify(sc: Scenario, diagonal: bool = False, on_step=None) -> Identificati
                          "the step responses do not fit M nu_dot + D nu = tau + b (fit error per axis "
                          f"{fit.error.tolist()}); check the force and velocity mapping and their signs")
     warnings = fit_mod.judge(fit, float(vl.identify.max_fit_error), float(vl.identify.max_condition))
-    return Identification(fit, records, amp, float(vl.identify.duration), float(h), warnings)
+    actuator = fit_mod.fit_actuators(records) if vl.realised_forces else None
+    return Identification(fit, records, amp, float(vl.identify.duration), float(h), warnings, actuator)
 
 
 def _num(x: float) -> str:
@@ -152,4 +165,15 @@ def snippet(result: Identification, source: str) -> str:
         "D:",
         _matrix(f.D, "  "),
     ]
+    a = result.actuator
+    if a is not None:  # for controller.model: dynamic (the section dynamics, docs/method.md section 10.1)
+        lines += [
+            "# the actuator, from the realised forces of each axis's step (first-order lag with a rate limit, "
+            "body frame; relative RMS residual " + ", ".join(f"{x} {e:.3g}" for x, e in zip(AXES, a.error)) + "):",
+            f"# dynamics: {{actuator_lag: [{', '.join(_num(v) for v in a.T)}], "
+            f"force_rate_max: [{', '.join(_num(v) for v in a.rate)}]}}",
+            *(f"#   WARNING: the {x} step ({_num(amp)}) stayed below T force_rate_max: its rate limit was not reached, "
+              f"{_num(r)} is the steepest change seen (a lower bound); raise the amplitude to measure it"
+              for x, amp, r, ok in zip(AXES, result.amplitude, a.rate, a.rate_reached) if not ok),
+        ]
     return "\n".join(lines) + "\n"
