@@ -708,7 +708,7 @@ def test_resume_after_ctrl_c(tmp_path, s12_reference):
     # the partial summary and table hold the finished points
     part = summary(out)
     assert len(part) == k and set(part.status) == {"ok"} and set(part.id) == set(point_files(out))
-    assert f"{k} points: {k} ran, 0 failed" in stdout
+    assert f"{k} points: {k} ok, 0 failed" in stdout
     _resume_and_check(f, out, cmd, s12_reference)
 
 
@@ -752,7 +752,7 @@ def test_changed_base_recomputes_every_point(tmp_path, s12_reference):
     assert list(df.point) == list(range(12)) and set(df.status) == {"ok"}
     assert (df.duration_s == 3.0).all() and (df.steps == 30).all()
     assert json.loads((out / "sweep.json").read_text())["points"] == [{"index": i, "id": p} for i, p in enumerate(new_ids)]
-    assert "12 points: 12 ran, 0 failed" in res.stdout
+    assert "12 points: 12 ok, 0 failed" in res.stdout
 
     # back to the old base: the old results are found again, nothing runs, the summary is the old one
     write_base(tmp_path, duration=S12_DURATION)
@@ -787,7 +787,7 @@ def test_failing_point_is_reported_and_the_others_complete(tmp_path):
     assert np.isfinite(df.iae[:2]).all() and df.iae[2:].isna().all()
     assert (df.steps[:2] == 30).all()
     # the table names the failures; failed points have a point file but no run folder
-    assert "4 points: 2 ran, 2 failed" in res.stdout
+    assert "4 points: 2 ok, 2 failed" in res.stdout
     assert "failed points:\n  point 2: tube.w_max: the tube" in res.stdout
     assert "\n  point 3: tube.w_max: the tube" in res.stdout
     recs = {json.loads(c)["index"]: json.loads(c) for c, _ in point_files(out).values()}
@@ -838,7 +838,7 @@ def test_report_reprints_the_table_and_redraws_the_plots(tmp_path, s12_reference
     assert drawn.startswith(f"plots: 1 written to {out / 'plots'} (not drawn: ")  # one line naming the folder
     assert ref_stdout.rstrip("\n").splitlines()[-1].startswith(f"plots: 1 written to {ref_out / 'plots'}")
     assert "\n".join(ref_stdout.rstrip("\n").splitlines()[:-1]).endswith(table)  # the sweep printed the same table
-    assert table.splitlines()[0].startswith("12 points: 12 ran, 0 failed; tube held in ")
+    assert table.splitlines()[0].startswith("12 points: 12 ok, 0 failed; tube held in ")
     assert "best by iae:" in table and "worst by iae:" in table
     assert _best_points(table, "iae") == list(df.sort_values("iae", kind="stable").point[:5])
     header = table.splitlines()[table.splitlines().index("best by iae:") + 1].split()
@@ -883,8 +883,9 @@ def test_report_of_a_folder_that_is_not_a_sweep(tmp_path):
 # ---------------------------------------------------------- 8. Monte-Carlo summary
 
 
-FRACTIONS = re.compile(r"^(\d+) points: (\d+) ran, (\d+) failed; tube held in (\d+) \(([\d.]+)%\), no constraint "
-                       r"violated in (\d+) \(([\d.]+)%\), both in (\d+) \(([\d.]+)%\); w bound exceeded in (\d+)$")
+FRACTIONS = re.compile(r"^(\d+) points: (\d+) ok, (\d+) failed; tube held in (\d+) of 6 \(([\d.]+)%\) with a tube, no "
+                       r"constraint violated in (\d+) of 6 \(([\d.]+)%\) ok, both in (\d+) of 6 \(([\d.]+)%\); w bound "
+                       r"exceeded in (\d+)$")
 
 
 def test_monte_carlo_robustness_summary(tmp_path):
@@ -909,7 +910,7 @@ def test_monte_carlo_robustness_summary(tmp_path):
     both = int(((df.tube_max_ratio <= 1 + 1e-9) & (df.constraint_violations == 0)).sum())
     exceeded = int(df.w_bound_exceeded.sum())
     assert 0 < in_tube < 6, "the fixture should mix runs inside and outside the tube"
-    assert report.robustness(df) == {"points": 6, "ok": 6, "failed": 0, "in_tube": in_tube,
+    assert report.robustness(df) == {"points": 6, "ok": 6, "failed": 0, "with_tube": 6, "in_tube": in_tube,
                                      "no_violation": no_violation, "both": both, "w_bound_exceeded": exceeded}
 
     rep = usvx("report", out)
@@ -969,3 +970,17 @@ def test_a_point_record_interrupted_mid_write_leaves_the_previous_one_intact(tmp
              "error": None, "metrics": None, "note": "first"}
     assert json.loads((points / "p0.json").read_text()) == first
     assert Store(tmp_path).done() == {"p0": first}
+
+
+def test_the_robustness_counts_only_runs_with_a_tube_and_sets_failed_points_apart():
+    """Issue 23's misleading words: 'tube held' counted nominal and nmpc (no tube) and failed points."""
+    df = pd.DataFrame({"status": ["ok", "ok", "ok", "ok", "failed"],
+                       "controller": ["tube", "offset_free", "nominal", "nmpc", "tube"],
+                       "tube_max_ratio": [0.5, 1.5, 0.2, 0.3, float("nan")],
+                       "constraint_violations": [0, 0, 0, 2, 0], "w_bound_exceeded": [False, True, False, False, False]})
+    r = report.robustness(df)
+    assert r == {"points": 5, "ok": 4, "failed": 1, "with_tube": 2, "in_tube": 1, "no_violation": 3, "both": 1,
+                 "w_bound_exceeded": 1}
+    first = report.table(df.assign(point=range(5), error=None, seed=None), [], "tube_max_ratio").splitlines()[0]
+    assert first == ("5 points: 4 ok, 1 failed; tube held in 1 of 2 (50.0%) with a tube, no constraint violated in "
+                     "3 of 4 (75.0%) ok, both in 1 of 2 (50.0%); w bound exceeded in 1")

@@ -495,7 +495,7 @@ def test_report_of_a_well_formed_folder(tmp_path):
     out = _summary_folder(tmp_path / "OUT")
     res = _invoke("report", out, "--no-plots")
     assert res.exit_code == 0, (res.output, res.exception)
-    assert res.stdout.splitlines()[0].startswith("1 points: 1 ran, 0 failed; tube held in 1 (100.0%)")
+    assert res.stdout.splitlines()[0].startswith("1 points: 1 ok, 0 failed; tube held in 1 of 1 (100.0%) with a tube")
     # an empty summary (a sweep stopped before its first point finished) is one too
     df = report.summary_frame([], ["mpc.horizon"])
     report.write_summary(out, df)

@@ -15,6 +15,8 @@ import matplotlib
 import numpy as np
 import pandas as pd
 
+from ..control.kinds import named
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
@@ -69,7 +71,7 @@ def _cell(v):
 # the columns every summary has (also an empty one: a sweep stopped before its first point finished)
 BASE_COLUMNS = ["point", "id", "seed", "repeat", "status", "error", "wall_time_s"]
 MAX_MANIFEST_BYTES = 64 * 2**20
-SUMMARY_SKIPS = ("scenario", "controller", "error", "wall_time_s")  # metrics the summary has as its own columns
+SUMMARY_SKIPS = ("scenario", "error", "wall_time_s")  # metrics the summary has as its own columns
 
 
 def known_columns(axes: list[str]) -> list[str]:
@@ -160,17 +162,25 @@ def _first_line(err: Exception) -> str:
 
 
 def robustness(df: pd.DataFrame) -> dict:
-    """Counts over all points (a failed point counts as neither held nor safe): tube held,
-    every constraint met, both."""
+    """Counts over the points that ran to the end ("ok"; a failed point is counted apart): with_tube, those
+    whose controller kind has a tube (usvx.control.kinds: the `controller` column; a summary without it
+    counts every ok point); in_tube, those of them whose tube held; no_violation, the ok points with every
+    constraint met; both, the points with a tube that did both."""
     ok = df[df.status == "ok"]
     n = len(df)
     if not n:
         return {"points": 0}
-    in_tube = (ok.tube_max_ratio <= 1 + 1e-9) if "tube_max_ratio" in ok else pd.Series(dtype=bool)
-    safe = (ok.constraint_violations == 0) if "constraint_violations" in ok else pd.Series(dtype=bool)
-    return {"points": n, "ok": int(len(ok)), "failed": int(n - len(ok)),
+    tubed = ok.controller.isin(named(tube=True)) if "controller" in ok else pd.Series(True, index=ok.index)
+    held = (ok.tube_max_ratio <= 1 + 1e-9) if "tube_max_ratio" in ok else pd.Series(False, index=ok.index)
+    safe = (ok.constraint_violations == 0) if "constraint_violations" in ok else pd.Series(False, index=ok.index)
+    in_tube = tubed & held
+    return {"points": n, "ok": int(len(ok)), "failed": int(n - len(ok)), "with_tube": int(tubed.sum()),
             "in_tube": int(in_tube.sum()), "no_violation": int(safe.sum()), "both": int((in_tube & safe).sum()),
             "w_bound_exceeded": int(ok.w_bound_exceeded.sum()) if "w_bound_exceeded" in ok else 0}
+
+
+def _share(k: int, of: int) -> str:
+    return f"{k} of {of} ({100 * k / of:.1f}%)" if of else f"{k} of 0"
 
 
 def table(df: pd.DataFrame, axes: list[str], sort_by: str, n: int = 5) -> str:
@@ -178,10 +188,10 @@ def table(df: pd.DataFrame, axes: list[str], sort_by: str, n: int = 5) -> str:
     lines = []
     r = robustness(df)
     if r["points"]:
-        lines.append(f"{r['points']} points: {r['ok']} ran, {r['failed']} failed; tube held in {r['in_tube']} "
-                     f"({100 * r['in_tube'] / r['points']:.1f}%), no constraint violated in {r['no_violation']} "
-                     f"({100 * r['no_violation'] / r['points']:.1f}%), both in {r['both']} "
-                     f"({100 * r['both'] / r['points']:.1f}%); w bound exceeded in {r['w_bound_exceeded']}")
+        lines.append(f"{r['points']} points: {r['ok']} ok, {r['failed']} failed; tube held in "
+                     f"{_share(r['in_tube'], r['with_tube'])} with a tube, no constraint violated in "
+                     f"{_share(r['no_violation'], r['ok'])} ok, both in {_share(r['both'], r['with_tube'])}; "
+                     f"w bound exceeded in {r['w_bound_exceeded']}")
     ok = df[df.status == "ok"]
     if sort_by not in df.columns:
         lines.append(f"(no metric {sort_by!r} to sort by; columns: {', '.join(c for c in df.columns[:40])})")
