@@ -179,8 +179,8 @@ CASES = [
                                                                               "error_max": [5.0, 5.0, 5.0]}},
          "constraints.velocity_max", ("tightened input set V (-) K Omega is empty", "the reference itself exceeds",
                                       "about wn <= 1.4")),
-    # the first QP fails on the weights (DAQP with R = 1e-7 I), not on the start
-    Case("weights_spread", changed(gains={"R": [1e-7, 1e-7, 1e-7]}), "gains.R", ("solves it with Q = R = P = I",)),
+    # (weights_spread, R = 1e-7 I, is gone: DAQP's plugin failed on it, and usvx's structured QP, PROXQP, OSQP
+    # and qpOASES solve it; the schema's WEIGHT_SPREAD still refuses spreads above 1e12)
     # `usvx run` stops at the same checks and writes nothing
     Case("run_name_dotdot_default_out", changed(name="..", simulation=SHORT), "name", ("'..'",), command="run-default"),
     Case("run_dt_tiny", changed(mpc={"dt": 1e-300}, simulation=SHORT), "mpc.dt", command="run"),

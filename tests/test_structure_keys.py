@@ -199,11 +199,15 @@ def qp_built(recording: Recording, pb: MpcProblem, solver: str) -> QpBuilt:
     recording.clear()
     m = TubeMpc(pb, solver)
     fn = m.functions
+    structured = fn.run_bounds is not None  # the structured DAQP path (usvx/control/c/tube_qp.c) has two more
     graphs = (fn.data.serialize(), fn.zero.serialize(), fn.qp.serialize(),
-              None if fn.step is None else fn.step.serialize())
+              None if fn.step is None else fn.step.serialize(),
+              *((fn.bounds.serialize(), fn.dynamics.serialize()) if structured else ()))
     for key, graph in recording.index:  # the index keys of usvx.control.compiled
         REGISTRY.add(("index",) + key, graph)
-    assert sorted(k[0] for k, _ in recording.index) == ["tube_mpc_data", "tube_mpc_zero_feasible"]
+    names = ["tube_mpc_data", "tube_mpc_zero_feasible"] + (["tube_mpc_dynamics", "tube_mpc_zero_bounds"]
+                                                            if structured else [])
+    assert sorted(k[0] for k, _ in recording.index) == sorted(names)
     (key,) = recording.process
     REGISTRY.add(("process",) + key, graphs)
     outputs = [np.asarray(v) for v in fn.data(E, _ref(pb.horizon), m.p)]

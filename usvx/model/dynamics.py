@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..errors import InputError
 from .vessel import rotation, rotation_sym
 
 
@@ -32,13 +33,13 @@ def _vector(parts, symbolic: bool):
     return ca.vertcat(*parts) if symbolic else np.array(parts, dtype=float)
 
 
-class ModelError(ValueError):
+class ModelError(InputError, ValueError):
     """A ship model whose numbers cannot describe a vessel: `name` is the number at fault (M, D, T, force_max,
     force_rate_max), the message what is wrong."""
 
     def __init__(self, name: str, message: str):
         super().__init__(message)
-        self.name = name
+        self.name = name  # experiment.ship names the scenario's field from it
 
 
 @dataclass(frozen=True)
