@@ -63,6 +63,13 @@ class _Interrupt:
         self._old = {}
 
 
+def stop_message(err: KeyboardInterrupt, t: float) -> tuple[str, str]:
+    """(the stop signal's name, the run's error text) of a run stopped at t s by err (Ctrl-C: SIGINT)."""
+    stopped_by = getattr(err, "signal", "SIGINT")
+    how = "Ctrl-C" if stopped_by == "SIGINT" else stopped_by
+    return stopped_by, f"interrupted ({how}) at t = {t:g} s"
+
+
 def run(exp: Experiment, on_step=None) -> RunResult:
     """Simulate the closed loop; the plant is released at the end, on every path. on_step(k), if
     given, is called after each of the exp.n_steps sampling intervals (k of them done)."""
@@ -111,9 +118,7 @@ def run(exp: Experiment, on_step=None) -> RunResult:
     except InfeasibleStart as err:
         error = str(err)
     except KeyboardInterrupt as err:  # keep what was computed; the caller re-raises after writing it
-        stopped_by = getattr(err, "signal", "SIGINT")
-        how = "Ctrl-C" if stopped_by == "SIGINT" else stopped_by
-        error, interrupted = f"interrupted ({how}) at t = {done * pb.dt:g} s", True
+        (stopped_by, error), interrupted = stop_message(err, done * pb.dt), True
     except Exception as err:  # the run never crashes: keep what was computed
         error = f"{type(err).__name__}: {err}"
     finally:

@@ -29,7 +29,7 @@ from ..spec.scenario import Scenario
 from .build import make_plant, reference_on_grid, velocity_loop_design
 from .checks import numeric
 from .columns import COLUMNS, timeseries
-from .run import RunResult, _Interrupt
+from .run import RunResult, _Interrupt, stop_message
 
 
 @dataclass
@@ -204,9 +204,7 @@ def run(exp: ShipExperiment, on_step=None) -> RunResult:
             if on_step is not None:
                 on_step(done)
     except KeyboardInterrupt as err:
-        stopped_by = getattr(err, "signal", "SIGINT")
-        how = "Ctrl-C" if stopped_by == "SIGINT" else stopped_by
-        error, interrupted = f"interrupted ({how}) at t = {done * pb.dt:g} s", True
+        (stopped_by, error), interrupted = stop_message(err, done * pb.dt), True
     except Exception as err:  # the run never crashes: keep what was computed
         error = f"{type(err).__name__}: {err}"
     finally:
