@@ -113,3 +113,61 @@ def test_the_dynamic_model_is_not_exported_as_a_controller_fmu(tmp_path):
     res = usvx_in_process("export-controller", SCENARIO, "--out", tmp_path / "c.fmu", cwd=tmp_path)
     assert res.returncode == 2 and ": controller.model: " in res.stderr and "kinematic" in res.stderr, res.stderr
     assert not (tmp_path / "c.fmu").exists()
+
+
+# the closed loop of the ship model creates the marker as it starts sample `at` (ShipController.decide wrapped):
+# the event the stop test waits for, not a fixed sleep
+_SHIP_MARKER = """
+import sys
+from pathlib import Path
+from usvx.control.ship_mpc import ShipController
+marker, at = Path(sys.argv.pop(1)), int(sys.argv.pop(1))
+decide = ShipController.decide
+def marking(self, k, eta, nu):
+    if k == at:
+        marker.touch()
+    return decide(self, k, eta, nu)
+ShipController.decide = marking
+from usvx.cli import app
+app()
+"""
+
+
+def test_a_stopped_ship_run_keeps_every_sample_it_computed(vessel_fmu, tmp_path):
+    """SIGTERM in the middle of a controller.model: dynamic run: exit 143, the partial run in place marked
+    stopped, each sample (pose and commanded force) equal to an uninterrupted run of that length to 1e-12."""
+    import json
+    import signal
+    import subprocess
+    import sys
+
+    import pandas as pd
+
+    from conftest import wait_for
+
+    data = yaml.safe_load(SCENARIO.read_text())
+    data["plant"]["fmu"] = str(vessel_fmu)
+    data["simulation"]["duration"] = 600.0  # far longer than the test waits
+    path = tmp_path / "long.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    out, marker = tmp_path / "X", tmp_path / "in-the-loop"
+    proc = subprocess.Popen([sys.executable, "-c", _SHIP_MARKER, str(marker), "20", "run", str(path), "--out", str(out),
+                             "--no-plots", "-q"], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for("the ship run reached sample 20 of its loop", marker.exists, proc)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 143 and "Traceback" not in err, err
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["completed"] is False and m["stopped_by"] == "SIGTERM", m
+    ts = pd.read_parquet(out / "timeseries.parquet")
+    assert ts.qp_status.iloc[-1] == "end" and 21 < len(ts) < 6001
+    data["simulation"]["duration"] = (len(ts) - 1) * data["mpc"]["dt"]
+    quiet = experiment.run(experiment.build(Scenario.model_validate(data))).timeseries
+    assert len(quiet) == len(ts)
+    for col in ("x", "y", "psi", "tauc_X", "tauc_Y", "tauc_N", "bhat_X"):
+        np.testing.assert_allclose(ts[col].to_numpy(), quiet[col].to_numpy(), rtol=0, atol=1e-12, err_msg=col)
