@@ -166,9 +166,14 @@ def lqr_at_rest(model: ShipModel, Q, R, dt: float) -> tuple[np.ndarray, np.ndarr
     return K, P
 
 
-def gain(K0: np.ndarray, psi) -> np.ndarray:
-    """K(t) = K0 blockdiag(R(psi_bar)^T, I, I): (..., 3, 9) for an array of headings."""
+def frame(psi) -> np.ndarray:
+    """F = blockdiag(R(psi_bar)^T, I, I) (..., 9, 9): the deviation in the reference's body frame."""
     psi = np.asarray(psi, float)
     F = np.broadcast_to(np.eye(NX), psi.shape + (NX, NX)).copy()
     F[..., 0:3, 0:3] = np.swapaxes(rotation(psi), -1, -2)
-    return K0 @ F
+    return F
+
+
+def gain(K0: np.ndarray, psi) -> np.ndarray:
+    """K(t) = K0 F(psi_bar): (..., 3, 9) for an array of headings."""
+    return K0 @ frame(psi)

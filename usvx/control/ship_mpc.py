@@ -34,8 +34,7 @@ import numpy as np
 from ..model.dynamics import ShipModel
 from . import qp as qp_factory
 from .mpc import EMPTY_TOL, VIOLATION_TOL
-from ..model.vessel import rotation
-from .ship import NU, NX, ShipReference, discretize, gain, input_matrix, jacobians, lqr_at_rest
+from .ship import NU, NX, ShipReference, discretize, frame, gain, input_matrix, jacobians, lqr_at_rest
 
 
 REGULARIZATION = 1e-4  # added to the scaled Hessian's diagonal: DAQP needs it positive definite (1e-8 and 0: it
@@ -106,7 +105,10 @@ class ShipMpc:
         self.solver = qp_factory.resolve(solver, N)
         self.nv = NX + NU * N
         xs = np.concatenate([pb.error_max, np.maximum(np.abs(pb.velocity_min), np.abs(pb.velocity_max)), m.force_max])
-        self._xs, self._d = xs, np.concatenate([xs, np.tile(m.force_max, N)])  # state scales, variable scales
+        self._d = np.concatenate([xs, np.tile(m.force_max, N)])  # variable scales
+        self._r = np.concatenate([np.tile(xs, N), np.tile(m.force_max, N)])  # row scales: state rows, rate rows
+        self._Qs = np.concatenate([np.tile(pb.dt * pb.Q, N), np.zeros(NX)])  # the stage weights of x~ = S v
+        self._R2 = 2 * np.diag(np.tile(pb.dt * pb.R, N))  # the inputs' block of the Hessian
         self._B = input_matrix(m)
         self._E = np.zeros((NU, NX))
         self._E[:, 6:9] = np.eye(NU)
@@ -170,7 +172,7 @@ class ShipMpc:
     def solve(self, x: np.ndarray, window: np.ndarray) -> ShipPlan:
         """One sample: x the measured deviation x~(t_k) (9), window REF_ROWS x (2N+1)."""
         t0 = time.perf_counter()
-        pb, N = self.problem, self.problem.horizon
+        N = self.problem.horizon
         lo_x, hi_x, lo_u, hi_u, lo_g, hi_g = self.bounds(np.asarray(x, float), window)
         lbv = np.concatenate([lo_x[0], lo_u.ravel()])
         ubv = np.concatenate([hi_x[0], hi_u.ravel()])
@@ -191,14 +193,11 @@ class ShipMpc:
         for k in range(N):
             G[NX * N + NU * k:NX * N + NU * (k + 1)] = -self._E @ S[k * NX:(k + 1) * NX]
             G[NX * N + NU * k:NX * N + NU * (k + 1), NX + NU * k:NX + NU * (k + 1)] += np.eye(NU)
-        Qs = np.concatenate([np.tile(pb.dt * pb.Q, N), np.zeros(NX)])
-        F = np.eye(NX)
-        F[0:3, 0:3] = rotation(window[0, -1]).T
-        H = 2 * (S.T * Qs) @ S + 2 * S[N * NX:].T @ (F.T @ self.P0 @ F) @ S[N * NX:]
-        H[NX:, NX:] += 2 * np.diag(np.tile(pb.dt * pb.R, N))
+        F = frame(window[0, -1])
+        H = 2 * (S.T * self._Qs) @ S + 2 * S[N * NX:].T @ (F.T @ self.P0 @ F) @ S[N * NX:]
+        H[NX:, NX:] += self._R2
         # scaled: v = d v_s, rows divided by their scales, a small regularization (REGULARIZATION)
-        d = self._d
-        r = np.concatenate([np.tile(self._xs, N), np.tile(pb.model.force_max, N)])
+        d, r = self._d, self._r
         Hs = (H * d).T * d + REGULARIZATION * np.eye(self.nv)
         Gs = (G * d) / r[:, None]
         sol = self._qp(h=Hs, a=Gs, lbx=lbv / d, ubx=ubv / d, lba=lba / r, uba=uba / r)

@@ -63,6 +63,22 @@ class _Interrupt:
         self._old = {}
 
 
+def table(exp, rows: dict, scalars: dict, done: int) -> pd.DataFrame:
+    """The timeseries of a run that computed `done` samples (rows and scalars hold samples 0..done, the
+    final state's row included): the reference's columns filled in, the plant's extra columns read, and the
+    plant released, on every path. exp: an Experiment or a usvx.experiment.ship.ShipExperiment."""
+    n = done + 1
+    idx = np.arange(n) * 2 * exp.substeps
+    ref = exp.ref
+    rows["eta_bar"][:n], rows["eta_com"][:n], rows["nu_bar"][:n] = ref.eta_bar[idx], ref.eta_com[idx], ref.nu_bar[idx]
+    try:
+        extra = exp.plant.extra_columns(n)
+    finally:
+        exp.close()
+    return timeseries(exp.grid_t[idx], {k: v[:n] for k, v in rows.items()}, {k: v[:n] for k, v in scalars.items()},
+                      extra)
+
+
 def stop_message(err: KeyboardInterrupt, t: float) -> tuple[str, str]:
     """(the stop signal's name, the run's error text) of a run stopped at t s by err (Ctrl-C: SIGINT)."""
     stopped_by = getattr(err, "signal", "SIGINT")
@@ -130,16 +146,8 @@ def run(exp: Experiment, on_step=None) -> RunResult:
         rows["e_bar"][done] = carried
     status[done] = "end"
     n = done + 1
-    idx = np.arange(n) * 2 * S
-    rows["eta_bar"][:n], rows["eta_com"][:n], rows["nu_bar"][:n] = exp.ref.eta_bar[idx], exp.ref.eta_com[idx], exp.ref.nu_bar[idx]
-    signals = {k: v[:n] for k, v in rows.items()}
-    scalars = {"z_ratio": exp.tube.ratio(signals["e"] - signals["e_bar"]), "qp_status": status[:n],
-               "solve_time_us": solve_us[:n], "cost": cost[:n]}
-    try:
-        extra = exp.plant.extra_columns(n)
-    finally:
-        exp.close()
-    df = timeseries(exp.grid_t[idx], signals, scalars, extra)
+    z_ratio = exp.tube.ratio(rows["e"][:n] - rows["e_bar"][:n])
+    df = table(exp, rows, {"z_ratio": z_ratio, "qp_status": status, "solve_time_us": solve_us, "cost": cost}, done)
     subs = {"z_ratio": exp.tube.ratio(z_sub[:done]), "w": w_sub[:done]}
     if observed:
         subs["w_tilde"] = w_tilde[:done]

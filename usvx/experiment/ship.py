@@ -28,8 +28,8 @@ from ..plant import Plant
 from ..spec.scenario import Scenario
 from .build import make_plant, reference_on_grid, velocity_loop_design
 from .checks import numeric
-from .columns import COLUMNS, timeseries
-from .run import RunResult, _Interrupt, stop_message
+from .columns import COLUMNS
+from .run import RunResult, _Interrupt, stop_message, table
 
 
 @dataclass
@@ -213,16 +213,7 @@ def run(exp: ShipExperiment, on_step=None) -> RunResult:
     rows["eta"][done], rows["e"][done], rows["nu"][done] = eta, eta - ref.eta_bar[g], nu
     rows["tau_hat"][done], rows["tau_bar"][done] = ctl.tau_hat, sref.tau_bar[g]
     status[done] = "end"
-    m = done + 1
-    idx = np.arange(m) * 2 * S
-    rows["eta_bar"][:m], rows["eta_com"][:m], rows["nu_bar"][:m] = ref.eta_bar[idx], ref.eta_com[idx], ref.nu_bar[idx]
-    signals = {k: v[:m] for k, v in rows.items()}
-    scalars = {"z_ratio": z_ratio[:m], "qp_status": status[:m], "solve_time_us": solve_us[:m], "cost": cost[:m]}
-    try:
-        extra = exp.plant.extra_columns(m)
-    finally:
-        exp.close()
-    df = timeseries(exp.grid_t[idx], signals, scalars, extra)
+    df = table(exp, rows, {"z_ratio": z_ratio, "qp_status": status, "solve_time_us": solve_us, "cost": cost}, done)
     return RunResult(df, {"z_ratio": z_sub[:done], "w": w_sub[:done]}, plans, time.perf_counter() - t0, error,
                      interrupted, stopped_by)
 
