@@ -5,13 +5,14 @@ file and two writers never share a temporary file; `folder_lock` keeps a second 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import signal
 import tempfile
 import time
 from pathlib import Path
 
-from ..errors import UsvxError
+from ..errors import InputError, UsvxError
 
 
 class LockedError(UsvxError):
@@ -32,6 +33,20 @@ def atomic_write(path, write) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def read_json(path: Path, what: str, max_bytes: int):
+    """The JSON value of a file usvx wrote (the reading side of atomic_write); InputError naming the file when
+    it cannot be read, is over max_bytes, or is not UTF-8 JSON text. what: what the file should be, as in
+    'not {what}' (e.g. 'a sweep manifest')."""
+    try:
+        if path.stat().st_size > max_bytes:
+            raise InputError(f"{path}: not {what} (over {max_bytes // 2**20} MB)")
+        return json.loads(path.read_bytes().decode("utf-8"))
+    except OSError as err:
+        raise InputError(f"{path}: cannot read it ({err.strerror or err})") from None
+    except (ValueError, RecursionError):  # not UTF-8 or not JSON
+        raise InputError(f"{path}: not {what} (not JSON text)") from None
 
 
 def atomic_write_text(path, text: str) -> Path:

@@ -9,6 +9,7 @@ import os
 from pathlib import Path
 
 from ..errors import InputError
+from .atomic import read_json
 
 MAX_METRICS_BYTES = 16 * 2**20  # a metrics.json is a few kB; a bigger file is not one usvx wrote
 # (column title, metrics key or (key, axis index), format) of `usvx runs`
@@ -32,14 +33,7 @@ def read_metrics(folder: Path) -> dict:
         what = "a sweep's output folder (see it with `usvx report`)" if is_sweep(folder) else \
             "not a run folder (needs metrics.json and scenario.resolved.yaml)"
         raise InputError(f"{folder}: {what}")
-    try:
-        if path.stat().st_size > MAX_METRICS_BYTES:
-            raise InputError(f"{path}: not a metrics file written by usvx run (over {MAX_METRICS_BYTES // 2**20} MB)")
-        m = json.loads(path.read_bytes().decode("utf-8"))
-    except OSError as err:
-        raise InputError(f"{path}: cannot read it ({err.strerror or err})") from None
-    except (ValueError, RecursionError):
-        raise InputError(f"{path}: not a metrics file written by usvx run (not JSON text)") from None
+    m = read_json(path, "a metrics file written by usvx run", MAX_METRICS_BYTES)
     if not isinstance(m, dict) or not isinstance(m.get("scenario"), str):
         raise InputError(f"{path}: not a metrics file written by usvx run (no scenario name)")
     return m

@@ -22,7 +22,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from ..errors import InputError
 from ..io import metric_names
-from ..io.atomic import atomic_write
+from ..io.atomic import atomic_write, read_json
 
 # the metrics the sweep plots draw (summary columns) and their axis labels with units; per axis, not
 # summed over axes (iae and w_norm_max_seen add metres to radians)
@@ -135,14 +135,7 @@ def load_manifest(path: Path) -> dict:
 
 
 def _manifest(path: Path) -> dict:
-    try:
-        if path.stat().st_size > MAX_MANIFEST_BYTES:
-            raise InputError(f"{path}: not a sweep manifest (over {MAX_MANIFEST_BYTES // 2**20} MB)")
-        meta = json.loads(path.read_bytes().decode("utf-8"))
-    except OSError as err:
-        raise InputError(f"{path}: cannot read it ({err.strerror or err})") from None
-    except (ValueError, RecursionError):  # not UTF-8 or not JSON
-        raise InputError(f"{path}: not a sweep manifest (not JSON text)") from None
+    meta = read_json(path, "a sweep manifest", MAX_MANIFEST_BYTES)
     if not isinstance(meta, dict):
         kind = {list: "array", str: "text", bool: "boolean", type(None): "null"}.get(type(meta), "number")
         raise InputError(f"{path}: not a sweep manifest (a JSON {kind}, expected an object with axes and sort_by)")
