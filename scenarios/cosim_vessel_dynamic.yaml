@@ -13,7 +13,7 @@ constraints:
 disturbance: {kind: none}  # the FMU's own current acts on the plant; usvx adds none
 command: {kind: setpoint, pose: [2.0, 2.0, 0.7853981633974483]}
 filter: {zeta: 0.9, wn: 0.5, order: 3}
-controller: {kind: tube, model: dynamic}
+controller: {kind: offset_free, model: dynamic}  # offset_free: with the bias observer
 dynamics:
   # the FMU delivers its force input at once; the model's 0.1 s lag is a margin, and the rate limit a
   # choice of ours (the FMU has none)

@@ -16,7 +16,7 @@ disturbance: {kind: none}
 # order 4: the reference's jerk starts at 0, so its force rate stays within ThMPC's 4 kN/s (a 20 m sway leg
 # needs 3.0 kN/s at wn = 0.045; 90 % of a move in 148 s)
 filter: {zeta: 1.0, wn: 0.045, order: 4}
-controller: {kind: tube, model: dynamic}
+controller: {kind: offset_free, model: dynamic}  # offset_free: with the bias observer
 dynamics:
   # ThMPC, measured by force steps on refx, refy, refMz through this system: it realises a demand at 4 kN/s
   # in X and Y and about 1.9e5 N m/s in N, then settles within about 1 s

@@ -89,7 +89,8 @@ def _set(path, value):
      "positive definite"),
     (("plant", "velocity_loop", "D"), [-0.7, 0.9, 1.9], "plant.velocity_loop.D", "not stable at rest"),
     (("filter", "order"), 2, "filter.order", "3 or 4"),
-    (("controller", "kind"), "offset_free", "controller.kind", "only 'tube'"),
+    (("controller", "kind"), "nominal", "controller.kind", "only 'tube' and 'offset_free'"),
+    (("dynamics", "observer_bandwidth"), None, "dynamics.observer_bandwidth", "missing"),
     (("constraints", "velocity_bounds_on"), "deviation", "constraints.velocity_bounds_on", "'absolute'"),
     (("filter", "wn"), 5.0, "filter.wn", "on axis"),  # the reference asks more force or rate than the actuators have
     (("dynamics", "tube"), [0.02] * 6 + [50.0, 50.0, 20.0], "dynamics.tube", "is empty (by"),

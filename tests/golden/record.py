@@ -38,6 +38,11 @@ Who recorded what:
   rms_error by 4.4e-9. With USVX_COMPILE=0 (the plugin) the old references reproduced to 1e-10.
 - the ship-model change (issue 19, `controller.model: dynamic`): both files of cosim_vessel_dynamic, the only
   shipped run of the dynamic model without third-party FMUs; the other goldens are unchanged.
+- the model comparison (issue 19 item 4): `metrics_added.json` of every golden (model, steady_rms_xy,
+  true_steady_rms_xy, true_steady_max_xy, peak_force, deviation_max_seen: metrics added), and
+  cosim_vessel_dynamic rerecorded because its controller.kind became offset_free (the dynamic model's bias
+  observer is now chosen by the kind): its timeseries came out byte for byte the same and its metrics differ
+  only in `controller` and the added ones.
 
 Files written here are Parquet with zstd (level 22) and byte-stream-split floats, without the
 timings, every sample kept (no decimation).
@@ -114,8 +119,12 @@ EXCLUDED = {
     "dp_ship_dynamic_move_east.yaml": _DP_SHIP,
     "dp_ship_dynamic_turn.yaml": _DP_SHIP,
     "dp_ship_dynamic_box.yaml": _DP_SHIP,
+    "dp_ship_move_east.yaml": _DP_SHIP,
+    "dp_ship_turn.yaml": _DP_SHIP,
+    "sweep_dp_models.yaml": _DP_SHIP,
     "sweep_bench100.yaml": _SWEEP,
     "sweep_controllers.yaml": _SWEEP,
+    "sweep_cosim_models.yaml": _SWEEP,
     "sweep_cosim_forces_mc.yaml": _SWEEP,
     "sweep_montecarlo.yaml": _SWEEP,
     "sweep_montecarlo_10k.yaml": _SWEEP,

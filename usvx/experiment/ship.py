@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..control import reference, tube as tube_stage
+from ..control.kinds import KINDS
 from ..control.linearization import A_matrix, lumped_w
 from ..control.ship import ShipReference, ship_reference
 from ..control.ship_mpc import BiasObserver, ShipController, ShipMpc, ShipMpcProblem
@@ -58,6 +59,9 @@ class ShipExperiment:
         self.plant.close()
 
 
+SHIP_KINDS = ("tube", "offset_free")  # the kinds built on the ship's dynamics: without and with the bias observer
+
+
 def model_of(sc: Scenario) -> ShipModel:
     """The ShipModel of a scenario: M, D and force_max from plant.velocity_loop, the actuator from dynamics.
     With an earth force frame, the body-frame force limit is the box that fits the earth-frame limits at
@@ -86,9 +90,9 @@ def build(sc: Scenario, solver: str | None = None, collect: bool = False) -> Shi
     """Resolve a controller.model: dynamic scenario. FieldError on the first bad setting (collect is accepted
     for `usvx validate`'s call; the ship build has one check at a time)."""
     c, m, S = sc.constraints, sc.mpc, sc.simulation.substeps
-    if sc.controller.kind != "tube":
-        raise FieldError("controller.kind", f"'{sc.controller.kind}' with controller.model 'dynamic': only 'tube' "
-                         "is built on the ship's dynamics")
+    if sc.controller.kind not in SHIP_KINDS:
+        raise FieldError("controller.kind", f"'{sc.controller.kind}' with controller.model 'dynamic': only "
+                         f"{' and '.join(repr(k) for k in SHIP_KINDS)} are built on the ship's dynamics")
     if sc.filter.order < 3:
         raise FieldError("filter.order", "controller.model 'dynamic' needs filter.order 3 or 4 (the inverse "
                          "dynamics differentiate the reference's acceleration)")
@@ -105,8 +109,13 @@ def build(sc: Scenario, solver: str | None = None, collect: bool = False) -> Shi
                                 dy.tube, dy.bias_max)
     mpc = numeric("dynamics.Q", "the ship MPC (its LQR gain at rest, from dynamics.Q and dynamics.R)", ShipMpc,
                   problem, solver or m.qp_solver, finite=False)
-    observer = None if dy.observer_bandwidth is None else BiasObserver(
-        model, np.broadcast_to(np.asarray(dy.observer_bandwidth, float), 3).copy())
+    observer = None
+    if KINDS[sc.controller.kind].observer:  # offset_free: the bias observer, its estimate cancelled by the law
+        if dy.observer_bandwidth is None:
+            raise FieldError("dynamics.observer_bandwidth", "missing: controller.kind 'offset_free' with "
+                             "controller.model 'dynamic' estimates the force bias with this bandwidth (rad/s, a "
+                             "number or per axis; 0.3 on the DP ship)")
+        observer = BiasObserver(model, np.broadcast_to(np.asarray(dy.observer_bandwidth, float), 3).copy())
     controller = ShipController(mpc, sref, S, observer)
     h = np.asarray(dy.tube[:3], float)
     tube = tube_stage.TubeDesign("box", np.full(3, np.inf), float("inf"), h, h, "dynamics.tube (empirical)")
@@ -156,6 +165,7 @@ def run(exp: ShipExperiment, on_step=None) -> RunResult:
     status, solve_us, cost = [""] * (n + 1), np.full(n + 1, np.nan), np.full(n + 1, np.nan)
     z_sub, w_sub = np.full((n, S + 1), np.nan), np.full((n, S + 1, 3), np.nan)
     z_ratio = np.full(n + 1, np.nan)
+    dev_peak = np.full((n, 9), np.nan)  # max |x~ - x~_nom| per component over each interval's points
     plans, error, done, interrupted, stopped_by = [], None, 0, False, None
     eta = np.asarray(sc.vessel.initial_pose, float)
     nu = exp.plant._nu.copy()
@@ -179,7 +189,9 @@ def run(exp: ShipExperiment, on_step=None) -> RunResult:
             etas, nus = exp.plant.forces_interval(command)
             x_end = ctl.deviation(k + 1, 0, etas[:, -1], nus[:, -1])
             dev.append(x_end - ctl.nominal_end)
-            z = np.abs(np.asarray(dev)) / halfwidth
+            size = np.abs(np.asarray(dev))
+            dev_peak[k] = size.max(axis=0)
+            z = size / halfwidth
             z_sub[k] = np.where(np.isfinite(z), z, 0.0).max(axis=1)
             e_pts = etas.T - ref.eta_bar[g:g + 2 * S + 1:2]
             omega = nus.T - ref.nu_bar[g:g + 2 * S + 1:2]
@@ -214,7 +226,8 @@ def run(exp: ShipExperiment, on_step=None) -> RunResult:
     rows["tau_hat"][done], rows["tau_bar"][done] = ctl.tau_hat, sref.tau_bar[g]
     status[done] = "end"
     df = table(exp, rows, {"z_ratio": z_ratio, "qp_status": status, "solve_time_us": solve_us, "cost": cost}, done)
-    return RunResult(df, {"z_ratio": z_sub[:done], "w": w_sub[:done]}, plans, time.perf_counter() - t0, error,
+    traces = {"z_ratio": z_sub[:done], "w": w_sub[:done], "deviation": dev_peak[:done]}
+    return RunResult(df, traces, plans, time.perf_counter() - t0, error,
                      interrupted, stopped_by)
 
 

@@ -37,7 +37,10 @@ def compute(exp: Experiment, res: RunResult) -> dict:
         exceeded = bool(np.any(s_axes > tube.w_axes * (1 + 1e-9)))
     t = ts["t"].to_numpy()
     window = min(sc.simulation.steady_window, float(t[-1]))
-    steady = np.linalg.norm(e[t >= t[-1] - window - 1e-9, :2], axis=1)
+    in_window = t >= t[-1] - window - 1e-9
+    steady = np.linalg.norm(e[in_window, :2], axis=1)
+    true_steady = _true_planar_error(ts, sc.plant)
+    true_steady = None if true_steady is None else true_steady[in_window]
     status = ts["qp_status"].to_numpy()[controlled]
     st = ts["solve_time_us"].to_numpy()[controlled]
     st = st[np.isfinite(st) & (st > 0)]
@@ -50,6 +53,7 @@ def compute(exp: Experiment, res: RunResult) -> dict:
     return {
         "scenario": sc.name,
         "controller": sc.controller.kind,
+        "model": sc.controller.model,
         "completed": res.error is None,
         "error": res.error,
         "stopped_by": res.stopped_by,  # the stop signal (SIGINT, SIGTERM, SIGHUP) that ended the run, if one did
@@ -70,7 +74,13 @@ def compute(exp: Experiment, res: RunResult) -> dict:
         "w_tilde_norm_max_seen": s_norm if sized == "w_tilde" else None,
         "w_bound_exceeded": bool(exceeded),
         "steady_error_xy": float(steady.max()),
+        "steady_rms_xy": float(np.sqrt(np.mean(steady**2))),
+        "true_steady_rms_xy": None if true_steady is None else float(np.sqrt(np.nanmean(true_steady**2))),
+        "true_steady_max_xy": None if true_steady is None else float(np.nanmax(true_steady)),
         "steady_window_s": window,
+        "peak_force": _peak_force(ts, sc.plant),
+        "deviation_max_seen": (np.nanmax(res.substeps["deviation"].reshape(-1, 9), axis=0).tolist()
+                               if "deviation" in res.substeps and res.substeps["deviation"].size else None),
         "infeasible_steps": int(np.sum([s.startswith("fallback") for s in status])),
         "solve_time_us": {
             "median": float(np.median(st)) if st.size else 0.0,
@@ -89,6 +99,30 @@ def compute(exp: Experiment, res: RunResult) -> dict:
         "terminal_conditions": {ch.name: bool(ch.holds) for ch in exp.checks},
         "wall_time_s": res.wall_time_s,
     }
+
+
+def _true_planar_error(ts, plant) -> np.ndarray | None:
+    """|(x, y)_true - (x_bar, y_bar)| per row [m] where the scenario names the plant's true pose
+    (plant.true_pose: outputs that are an estimate), else None."""
+    true_pose = getattr(plant, "true_pose", None)
+    if not true_pose:
+        return None
+    q = np.column_stack([ts[f"fmu_{true_pose[k]}"].to_numpy(float) for k in ("x", "y")])
+    return np.linalg.norm(q - ts[columns("eta_bar")[:2]].to_numpy(float), axis=1)
+
+
+def _peak_force(ts, plant) -> list | None:
+    """max |force| per axis [N, N, N m] in the plant's force frame, over the run: the force the plant realised
+    where plant.velocity_loop.realised_forces names it, else the demand (the velocity loop's tau_*, the dynamic
+    model's tau_c in the body frame); None for a velocity-driven plant."""
+    loop = getattr(plant, "velocity_loop", None)
+    if loop is None:
+        return None
+    if loop.realised_forces:
+        names = [f"fmu_{loop.realised_forces[k]}" for k in ("X", "Y", "N")]
+    else:
+        names = ["tau_X", "tau_Y", "tau_N"] if "tau_X" in ts.columns else columns("tau_c")
+    return np.nanmax(np.abs(ts[names].to_numpy(float)), axis=0).tolist()
 
 
 def _peak(W: np.ndarray) -> tuple[np.ndarray, float]:

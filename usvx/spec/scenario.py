@@ -425,7 +425,8 @@ class ControllerSpec(Strict):
     model: Literal["kinematic", "dynamic"] = Field(
         default="kinematic", description="The prediction model: 'kinematic' (the paper's, eq. 1), or 'dynamic' (the "
         "ship's 3-DOF dynamics with its actuators, section `dynamics`, docs/method.md section 10; a plant with force "
-        "inputs, plant.velocity_loop, whose M, D, force_max, variables and frames it uses; kind 'tube' only).")
+        "inputs, plant.velocity_loop, whose M, D, force_max, variables and frames it uses; kind 'tube', or "
+        "'offset_free' with the bias observer).")
 
 
 class DynamicsSpec(Strict):
@@ -445,8 +446,8 @@ class DynamicsSpec(Strict):
         default=[0.0] * 9, description="Half-widths of the box tube on the deviation from the nominal plan "
         "[m, m, rad, m/s, m/s, rad/s, N, N, N m]: an empirical bound (given, or calibrated on runs); zeros: none.")
     observer_bandwidth: Union[num(gt=0, le=WN_MAX), _vec(3, gt=0, le=WN_MAX), None] = Field(
-        default=None, description="Bandwidth wo (rad/s) of the bias observer per axis (section 10.7); null: no "
-        "bias estimate.")
+        default=None, description="Bandwidth wo (rad/s) of the bias observer per axis (section 10.7), which "
+        "controller.kind 'offset_free' runs and 'tube' does not.")
     bias_max: Union[num(ge=0, le=1e15), _vec(3, ge=0, le=1e15)] = Field(
         default=0.0, description="Largest |b_hat_i| the law cancels [N, N, N m]; the force limits reserve it.")
 
