@@ -44,3 +44,13 @@ plant:
     M: [[25.8, 0.0, 0.0], [0.0, 33.8, 1.0948], [0.0, 1.0948, 2.76]]
     D: [[0.7225, 0.0, 0.0], [0.0, 0.8612, 0.1079], [0.0, -0.1052, 1.9]]
 output: {dir: runs/cosim_vessel_dynamic}
+# `usvx calibrate scenarios/cosim_vessel_dynamic.yaml --out scenarios/cosim_vessel_dynamic_calibrated.yaml`:
+# dynamics.tube from the deviations seen over these runs (an empirical bound; docs/method.md section 10.6)
+calibration:
+  repeat: 10
+  seed: 1000
+  random:
+    vessel.initial_pose: {uniform: [[-0.05, -0.05, -0.05], [0.05, 0.05, 0.05]]}
+    plant.parameters.current_direction: {uniform: [0.0, 6.283185307179586]}
+  margin: 1.2
+  rounds: 4

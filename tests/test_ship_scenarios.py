@@ -172,3 +172,50 @@ def test_a_stopped_ship_run_keeps_every_sample_it_computed(vessel_fmu, tmp_path)
     assert len(quiet) == len(ts)
     for col in ("x", "y", "psi", "tauc_X", "tauc_Y", "tauc_N", "bhat_X"):
         np.testing.assert_allclose(ts[col].to_numpy(), quiet[col].to_numpy(), rtol=0, atol=1e-12, err_msg=col)
+
+
+def test_kind_tube_runs_the_dynamic_model_without_the_bias_observer_and_keeps_the_currents_offset(run, vessel_fmu):
+    """controller.kind picks the observer (docs/method.md section 10.7): 'tube' estimates nothing, so the FMU's
+    constant current leaves a steady offset; 'offset_free' (the shipped file) cancels its estimate and, the
+    bias being constant, removes the offset (the offset-free property of a constant-disturbance estimate)."""
+    data = _scenario(vessel_fmu).model_dump(mode="json")
+    data["controller"]["kind"] = "tube"
+    exp = experiment.build(Scenario.model_validate(data))
+    res = experiment.run(exp)
+    bhat = res.timeseries[["bhat_X", "bhat_Y", "bhat_N"]].to_numpy()
+    assert np.all(bhat[:-1] == 0.0)
+    without = np.hypot(*res.timeseries[["e_x", "e_y"]].to_numpy()[-1])
+    with_observer = np.hypot(*run[1].timeseries[["e_x", "e_y"]].to_numpy()[-1])
+    assert without > 1e-4, without  # the current's force (0.86 kg/s x 0.02 m/s) is not cancelled
+    assert with_observer < without / 100, (with_observer, without)
+
+
+def test_calibrate_sizes_the_dynamic_models_tube_from_the_deviations_it_saw(vessel_fmu, tmp_path):
+    """`usvx calibrate` of a controller.model: dynamic scenario writes dynamics.tube: margin times the largest
+    deviation from the plan per component, which separate `usvx run`s of the same two points reproduce, and
+    with which those runs stay within the tube (ratio <= 1), as the calibration claims."""
+    data = yaml.safe_load(SCENARIO.read_text())
+    data["plant"]["fmu"] = str(vessel_fmu)
+    data["simulation"]["duration"] = 6.0
+    poses = [[0.0, 0.0, 0.0], [0.05, -0.04, 0.03]]
+    data["calibration"] = {"axes": {"vessel.initial_pose": poses}, "margin": 1.5, "rounds": 3}
+    src = tmp_path / "s.yaml"
+    src.write_text(yaml.safe_dump(data, sort_keys=False))
+    out = tmp_path / "cal.yaml"
+    res = usvx_in_process("calibrate", src, "--out", out, "-q", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    tube = yaml.safe_load(out.read_text())["dynamics"]["tube"]
+    assert "dynamics.tube = 1.5 x the largest deviation" in out.read_text()
+    seen, ratios = np.zeros(9), []
+    for i, pose in enumerate(poses):
+        one = dict(yaml.safe_load(out.read_text()), vessel={"initial_pose": pose})
+        path = tmp_path / f"p{i}.yaml"
+        path.write_text(yaml.safe_dump(one, sort_keys=False))
+        r = usvx_in_process("run", path, "--out", tmp_path / f"run{i}", "-q", cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        m = yaml.safe_load((tmp_path / f"run{i}" / "metrics.json").read_text())
+        seen = np.maximum(seen, m["deviation_max_seen"])
+        ratios.append(m["tube_max_ratio"])
+    assert np.allclose(tube, 1.5 * seen, rtol=1e-3), (tube, seen)  # rounded up to 4 digits
+    assert np.all(np.asarray(tube) >= 1.5 * seen * (1 - 1e-12))
+    assert max(ratios) <= 1.0, ratios

@@ -753,7 +753,8 @@ def calibrate(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress on the terminal."),
 ):
     """Size the tube on the scenario's own plant: run its calibration runs, take the largest lumped w
-    seen (w_tilde for offset_free) times the margin, and write the scenario with that tube.w_max.
+    seen (w_tilde for offset_free) times the margin, and write the scenario with that tube.w_max
+    (controller.model dynamic: the largest deviations from the plan, into dynamics.tube).
 
     The bound is empirical (it holds on the runs it came from): verify it with a Monte-Carlo sweep
     over other seeds.
@@ -772,9 +773,10 @@ def calibrate(
 
     def said(k, r):
         if not quiet:
-            seen = [round(float(x), 6) for x in r.w_axes_seen]
-            typer.echo(f"round {k}: tube.w_max {r.w_max} -> max |w_i| seen {seen}, max ||w|| {r.w_norm_seen:.6g}, "
-                       f"tube max ratio {r.tube_max_ratio:.4g}, {r.violations} violations"
+            seen = [float(f"{x:.6g}") for x in r.w_axes_seen]
+            what = (f"dynamics.tube {r.w_max} -> max |deviation_i| seen {seen}" if sc.controller.model == "dynamic"
+                    else f"tube.w_max {r.w_max} -> max |w_i| seen {seen}, max ||w|| {r.w_norm_seen:.6g}")
+            typer.echo(f"round {k}: {what}, tube max ratio {r.tube_max_ratio:.4g}, {r.violations} violations"
                        + (f", {len(r.failed)} failed runs" if r.failed else ""))
 
     with progress.job(f"{sc.name}: calibrating") as bar:
@@ -792,7 +794,7 @@ def calibrate(
     except OSError as err:
         _fail(f"--out: cannot write {out}: {err.strerror or err}")
     if not quiet:
-        typer.echo(f"tube.w_max = {cal.w_max} ({cal.margin:g} x the largest {cal.signal} seen over {len(cal.runs)} "
+        typer.echo(f"{cal.field} = {cal.w_max} ({cal.margin:g} x the largest {cal.signal} seen over {len(cal.runs)} "
                    f"runs) -> {out}" + ("" if cal.consistent else " (WARNING: not verified: no round stayed within it)"))
 
 

@@ -42,7 +42,8 @@ Who recorded what:
   true_steady_rms_xy, true_steady_max_xy, peak_force, deviation_max_seen: metrics added), and
   cosim_vessel_dynamic rerecorded because its controller.kind became offset_free (the dynamic model's bias
   observer is now chosen by the kind): its timeseries came out byte for byte the same and its metrics differ
-  only in `controller` and the added ones.
+  only in `controller` and the added ones; both files of cosim_vessel_dynamic_calibrated (new: the dynamic
+  model's tube from `usvx calibrate`).
 
 Files written here are Parquet with zstd (level 22) and byte-stream-split floats, without the
 timings, every sample kept (no decimation).
@@ -97,6 +98,7 @@ GOLDENS = {
     "cosim_vessel_forces": Golden("cosim_vessel_forces.yaml", fmu=VESSEL),  # force-driven: plant.velocity_loop
     "cosim_vessel_forces_calibrated": Golden("cosim_vessel_forces_calibrated.yaml", fmu=VESSEL),
     "cosim_vessel_dynamic": Golden("cosim_vessel_dynamic.yaml", fmu=VESSEL),  # controller.model: dynamic
+    "cosim_vessel_dynamic_calibrated": Golden("cosim_vessel_dynamic_calibrated.yaml", fmu=VESSEL),
     "paper_nmpc": Golden("paper.yaml", overrides={"name": "paper_nmpc", "controller": {"kind": "nmpc"}},
                          why="controller.kind nmpc: no shipped single-run scenario uses it (sweep_controllers.yaml "
                              "runs it on paper.yaml among 15 points)"),
@@ -125,6 +127,7 @@ EXCLUDED = {
     "sweep_bench100.yaml": _SWEEP,
     "sweep_controllers.yaml": _SWEEP,
     "sweep_cosim_models.yaml": _SWEEP,
+    "sweep_cosim_dynamic_mc.yaml": _SWEEP,
     "sweep_cosim_forces_mc.yaml": _SWEEP,
     "sweep_montecarlo.yaml": _SWEEP,
     "sweep_montecarlo_10k.yaml": _SWEEP,

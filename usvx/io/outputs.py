@@ -258,7 +258,8 @@ def calibrated_text(data: dict, source: Path, dest: Path, cal, command: str) -> 
     if isinstance(output.get("dir"), str) and name in output["dir"]:
         output["dir"] = output["dir"].replace(name, data["name"])
         data["output"] = output
-    data["tube"] = dict(data.get("tube") or {}) | {"w_max": cal.w_max}
+    section, sized = cal.field.split(".")
+    data[section] = dict(data.get(section) or {}) | {sized: cal.w_max}
     plant = dict(data.get("plant") or {})
     def moved(value: str) -> str:  # a path relative to the source's folder, made relative to dest's
         if not value or "$" in value or Path(value).is_absolute():
@@ -277,19 +278,20 @@ def calibrated_text(data: dict, source: Path, dest: Path, cal, command: str) -> 
     def fmt(v):
         return "[" + ", ".join(f"{x:.6g}" for x in v) + "]"
 
+    norm = cal.signal != "deviation"  # the dynamic model's nine deviations have no norm
     lines = [
         f"# Calibrated by `{command}` on {datetime.date.today().isoformat()} from {source.name}.",
-        f"# tube.w_max = {cal.margin:g} x the largest {cal.signal} seen over {len(cal.runs)} run(s) on this plant"
+        f"# {cal.field} = {cal.margin:g} x the largest {cal.signal} seen over {len(cal.runs)} run(s) on this plant"
         + (f", seeds {min(seeds)}-{max(seeds)}" if seeds else "")
         + (f", varying {', '.join(cal.varied)}" if cal.varied else "") + ",",
-        f"# in {len(cal.rounds)} round(s); per round: w_max used -> max |{cal.signal}_i| seen, max ||{cal.signal}|| seen, "
-        "tube max ratio, violations:",
+        f"# in {len(cal.rounds)} round(s); per round: {sized} used -> max |{cal.signal}_i| seen, "
+        + (f"max ||{cal.signal}|| seen, " if norm else "") + "tube max ratio, violations:",
     ]
     for k, r in enumerate(cal.rounds):
         used = r.w_max if isinstance(r.w_max, str) else (fmt(r.w_max) if isinstance(r.w_max, list) else f"{r.w_max:.6g}")
-        lines.append(f"#   {k}: {used} -> {fmt(r.w_axes_seen)}, {r.w_norm_seen:.6g}, {r.tube_max_ratio:.4g}, "
-                     f"{r.violations}")
+        lines.append(f"#   {k}: {used} -> {fmt(r.w_axes_seen)}, " + (f"{r.w_norm_seen:.6g}, " if norm else "")
+                     + f"{r.tube_max_ratio:.4g}, {r.violations}")
     lines.append("# " + ("The last round stayed within the calibrated bound." if cal.consistent else
-                        "WARNING: no round stayed within its bound; this w_max is not verified."))
+                        f"WARNING: no round stayed within its bound; this {sized} is not verified."))
     lines.append("# EMPIRICAL: the bound holds on these runs only; verify it on other seeds (a Monte-Carlo sweep).")
     return "\n".join(lines) + "\n" + yaml.safe_dump(data, sort_keys=False, allow_unicode=True, default_flow_style=None)

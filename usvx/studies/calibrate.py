@@ -8,6 +8,10 @@ substep of every run. The calibrated bound is that value times `margin`, written
 looser tube changes the plan and with it the w seen), until the largest w seen is within the bound
 or `rounds` is reached. The bound is empirical: it holds on the runs it was taken from; other seeds
 verify it (a Monte-Carlo sweep).
+
+With controller.model: dynamic the runs record the largest deviation from the nominal plan of each of
+the nine components [e_x, e_y, e_psi, u, v, r, X, Y, N] (docs/method.md section 10.6) at every
+communication point, and the bound, margin times that, is written into dynamics.tube.
 """
 from __future__ import annotations
 
@@ -30,9 +34,9 @@ from ..sweep.grid import expand
 class Round:
     """One round: the w_max it ran with, and what the runs saw."""
 
-    w_max: object  # the tube.w_max of this round ('auto', a number or a 3-list)
-    w_axes_seen: np.ndarray  # max |w_i| over runs and substeps [m/s, m/s, rad/s]
-    w_norm_seen: float  # max ||w|| over runs and substeps
+    w_max: object  # the tube.w_max of this round ('auto', a number or a 3-list), or its dynamics.tube
+    w_axes_seen: np.ndarray  # max |w_i| over runs and substeps [m/s, m/s, rad/s]; the nine deviations' maxima
+    w_norm_seen: float  # max ||w|| over runs and substeps (the dynamic model: 0, unused)
     tube_max_ratio: float  # the largest tube ratio of the round's runs
     violations: int  # constraint violations, summed over the runs
     failed: list[str] = field(default_factory=list)  # 'label: error' of runs that did not complete
@@ -42,8 +46,9 @@ class Round:
 class Calibration:
     """The result: the calibrated tube.w_max, the rounds, and whether the last round stayed within it."""
 
-    w_max: object  # a 3-list (box) or a number (ball)
-    signal: str  # 'w' or 'w_tilde' (a kind with an observer: offset_free)
+    w_max: object  # a 3-list (box) or a number (ball); the dynamic model: its nine half-widths
+    signal: str  # 'w' or 'w_tilde' (a kind with an observer: offset_free); the dynamic model: 'deviation'
+    field: str  # the field it sizes: 'tube.w_max', or 'dynamics.tube' (controller.model: dynamic)
     margin: float
     runs: list[str]  # the runs' labels (seeds and drawn values)
     seeds: list  # each run's seed (None: no seed)
@@ -104,13 +109,15 @@ def calibrate(sc: Scenario, data: dict, path: str | Path = "scenario", workers: 
     cal = sc.calibration
     resolved = sc.model_dump(mode="json")  # the paths resolved: the points run from anywhere
     points = calibration_points(resolved, path)
-    signal = "w_tilde" if kind.observer else "w"  # an observer's tube is sized for w - d_hat
-    shape = sc.tube.shape
-    w_max = sc.tube.w_max
+    if sc.controller.model == "dynamic":  # the box on the nine deviations from the plan (section 10.6)
+        signal, shape, w_max, section, key = "deviation", "box", list(sc.dynamics.tube), "dynamics", "tube"
+    else:  # an observer's tube is sized for w - d_hat
+        signal, shape, w_max = "w_tilde" if kind.observer else "w", sc.tube.shape, sc.tube.w_max
+        section, key = "tube", "w_max"
     rounds: list[Round] = []
     for k in range(cal.rounds):
         for p in points:
-            p.scenario["tube"]["w_max"] = w_max
+            p.scenario[section][key] = w_max
         results: dict = {}
         tasks = tasks_for(points, keep_runs=False)
 
@@ -124,7 +131,7 @@ def calibrate(sc: Scenario, data: dict, path: str | Path = "scenario", workers: 
         else:
             for point, task in tasks:
                 finished(point, run_point(task))
-        axes, norm, ratio, viol, failed = np.zeros(3), 0.0, 0.0, 0, []
+        axes, norm, ratio, viol, failed = np.zeros(len(w_max) if signal == "deviation" else 3), 0.0, 0.0, 0, []
         for point in points:
             r = results[point.index]
             m = r.get("metrics")
@@ -133,7 +140,8 @@ def calibrate(sc: Scenario, data: dict, path: str | Path = "scenario", workers: 
                 if m is None:
                     continue
             axes = np.maximum(axes, np.asarray(m[f"{signal}_max_seen"], float))
-            norm = max(norm, float(m[f"{signal}_norm_max_seen"]))
+            if signal != "deviation":  # the nine deviations have no norm of one unit
+                norm = max(norm, float(m[f"{signal}_norm_max_seen"]))
             ratio = max(ratio, float(m["tube_max_ratio"]))
             viol += int(m["constraint_violations"])
         rnd = Round(w_max, axes, norm, ratio, viol, failed)
@@ -148,5 +156,5 @@ def calibrate(sc: Scenario, data: dict, path: str | Path = "scenario", workers: 
     last = rounds[-1]
     consistent = not last.failed and len(rounds) > 1 and _within(shape, last.w_max, last.w_axes_seen, last.w_norm_seen)
     final = last.w_max if consistent else _bound(shape, last.w_axes_seen, last.w_norm_seen, cal.margin)
-    return Calibration(final, signal, cal.margin, [p.label() for p in points], [p.seed for p in points],
+    return Calibration(final, signal, f"{section}.{key}", cal.margin, [p.label() for p in points], [p.seed for p in points],
                        list(cal.axes) + list(cal.random), rounds, consistent)
