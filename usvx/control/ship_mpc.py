@@ -115,6 +115,9 @@ class ShipMpc:
         rows = NX * N + NU * N
         self._qp = qp_factory.make(self.solver, ca.Sparsity.dense(self.nv, self.nv), ca.Sparsity.dense(rows, self.nv),
                                    N, NX, NU)
+        # DAQP's path first tries the previous sample's active set, accepted by its KKT conditions (exact)
+        self._guess = qp_factory.ActiveSet() if qp_factory.structured(self.solver) else None
+        self.guessed = 0  # QPs solved on the guessed active set, without the plugin
 
     def gain(self, psi) -> np.ndarray:
         """K(t) at the reference heading(s) psi: (..., 3, 9)."""
@@ -200,15 +203,23 @@ class ShipMpc:
         d, r = self._d, self._r
         Hs = (H * d).T * d + REGULARIZATION * np.eye(self.nv)
         Gs = (G * d) / r[:, None]
-        sol = self._qp(h=Hs, a=Gs, lbx=lbv / d, ubx=ubv / d, lba=lba / r, uba=uba / r)
-        vs = np.asarray(sol["x"]).ravel()
-        Gv = Gs @ vs
-        viol = max(np.max(lbv / d - vs), np.max(vs - ubv / d), np.max(lba / r - Gv), np.max(Gv - uba / r))
-        if not (np.all(np.isfinite(vs)) and viol <= VIOLATION_TOL):
-            return failed("failed")
+        scaled = (lbv / d, ubv / d, lba / r, uba / r)
+        vs = None if self._guess is None else self._guess.solve(Hs, Gs, *scaled)
+        if vs is not None:
+            self.guessed += 1
+        else:
+            vs = np.asarray(self._qp(h=Hs, a=Gs, lbx=scaled[0], ubx=scaled[1], lba=scaled[2], uba=scaled[3])["x"]).ravel()
+            Gv = Gs @ vs
+            viol = max(np.max(scaled[0] - vs), np.max(vs - scaled[1]), np.max(scaled[2] - Gv), np.max(Gv - scaled[3]))
+            if not (np.all(np.isfinite(vs)) and viol <= VIOLATION_TOL):
+                if self._guess is not None:
+                    self._guess.forget()
+                return failed("failed")
+            if self._guess is not None:
+                self._guess.learn(vs, Gs, *scaled)
         v = vs * d
         X = (S @ v).reshape(N + 1, NX)
-        return ShipPlan(X, v[NX:].reshape(N, NU), float(sol["cost"]), "ok", (time.perf_counter() - t0) * 1e6)
+        return ShipPlan(X, v[NX:].reshape(N, NU), float(0.5 * vs @ Hs @ vs), "ok", (time.perf_counter() - t0) * 1e6)
 
 
 @dataclass
