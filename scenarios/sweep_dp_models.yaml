@@ -9,9 +9,9 @@
 # (README, "Kinematic and dynamic models compared").
 name: dp_models
 description: kinematic vs dynamic prediction model, without and with the observer, on five DP-ship manoeuvres.
-base: [dp_ship_hold.yaml, dp_ship_move_north.yaml, dp_ship_move_east.yaml, dp_ship_turn.yaml, dp_ship_box.yaml,
-       dp_ship_dynamic_hold.yaml, dp_ship_dynamic_move_north.yaml, dp_ship_dynamic_move_east.yaml,
-       dp_ship_dynamic_turn.yaml, dp_ship_dynamic_box.yaml]
+base: [dp_ship_dynamic_hold.yaml, dp_ship_dynamic_move_north.yaml, dp_ship_dynamic_move_east.yaml,
+       dp_ship_dynamic_turn.yaml, dp_ship_dynamic_box.yaml,
+       dp_ship_hold.yaml, dp_ship_move_north.yaml, dp_ship_move_east.yaml, dp_ship_turn.yaml, dp_ship_box.yaml]
 axes:
   controller.kind: [tube, offset_free]
   simulation.steady_window: [100.0]
