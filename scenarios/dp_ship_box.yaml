@@ -27,6 +27,10 @@ gains: {Lambda: [-0.1, -0.03, -0.1], P: lyapunov, terminal_level: 0.03}
 # points, margin 1.2; see scenarios/dp_ship_calibrated.yaml): an empirical bound
 tube: {shape: box, w_max: [0.05272, 0.009967, 0.0001935]}
 mpc: {horizon: 20, dt: 1.0}
+# the disturbance observer of controller.kind offset_free (sweep_dp_models.yaml runs it; kind tube does not):
+# 0.05 rad/s holds the ship; the default 4 rad/s and 0.2 rad/s diverge on the hold (NLPobserver's
+# estimate and ThMPC's lag in the loop)
+observer: {bandwidth: 0.05}
 simulation: {duration: 1700.0, substeps: 5, steady_window: 100.0}
 plant:
   kind: system
