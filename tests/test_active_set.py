@@ -1,6 +1,7 @@
-"""usvx.control.qp.ActiveSet (docs/method.md section 10.5): a QP solved on a guessed active set, accepted only
-by the KKT conditions. Checked against DAQP (CasADi's plugin, a second implementation) on random convex QPs:
-an accepted guess is DAQP's solution, and a guess that is not the active set is refused."""
+"""usvx.control.qp.ActiveSet (docs/method.md section 10.5): a QP solved by active-set iterations from a guessed
+active set, each answer accepted only by the KKT conditions. Checked against DAQP (CasADi's plugin, a second
+implementation) on random convex QPs: every answer is DAQP's solution, from the right guess, from the previous
+QP's, from none and from a wrong one."""
 import casadi as ca
 import numpy as np
 from hypothesis import given
@@ -35,8 +36,7 @@ def daqp(H, G, lbx, ubx, lba, uba):
 def test_the_learned_active_set_solves_the_same_qp_as_daqp(seed):
     qp = random_qp(seed)
     v = daqp(*qp)
-    guess = qp_factory.ActiveSet()
-    assert guess.solve(*qp) is None  # nothing learned yet
+    guess = qp_factory.ActiveSet(iterations=1)  # the right guess: solved in its first round
     guess.learn(v, *qp[1:])
     got = guess.solve(*qp)
     assert got is not None
@@ -57,19 +57,31 @@ def test_an_accepted_guess_on_a_changed_qp_is_its_solution(seed, change):
         assert np.max(np.abs(got - v)) < 1e-8 * (1 + np.max(np.abs(v)))
 
 
-def test_a_guess_that_is_not_the_active_set_is_refused():
-    """The empty guess where v = 0 violates the bounds, and every row at its lower bound where the solution is
-    interior to most of them: both refused."""
-    for seed in range(20):
-        H, G, lbx, ubx, lba, uba = qp = random_qp(seed, shift=3.0)  # v = 0 outside the box
-        guess = qp_factory.ActiveSet()
-        guess.rows, guess.upper = np.zeros(0, int), np.zeros(0, bool)
-        assert guess.solve(*qp) is None
-        v = daqp(*qp)
-        guess.learn(v, G, lbx, ubx, lba, uba)
-        wrong = np.setdiff1d(np.arange(N_V), guess.rows)[:1]  # one more bound, free at the solution
-        if wrong.size:
-            guess.rows = np.concatenate([guess.rows, wrong])
-            guess.upper = np.concatenate([guess.upper, [False]])
-            got = guess.solve(*qp)
-            assert got is None or np.max(np.abs(got - v)) < 1e-8 * (1 + np.max(np.abs(v)))
+def test_from_the_previous_qps_set_most_moved_qps_are_solved_and_every_answer_is_daqps():
+    """The receding-horizon use: the previous QP's active set on a QP whose bounds moved by 0.1. The iteration
+    finds the new solution on most of them within its 10 rounds, and every answer is DAQP's; from the empty
+    set (v = 0 outside the box) and from a wrong set (a bound that is free at the solution added) an answer,
+    where one comes, is DAQP's too."""
+    solved = 0
+    for seed in range(40):
+        H, G, lbx, ubx, lba, uba = qp = random_qp(seed, shift=1.0)
+        previous = qp_factory.ActiveSet()
+        previous.learn(daqp(*qp), *qp[1:])
+        moved = (H, G, lbx + 0.1, ubx + 0.1, lba - 0.1, uba + 0.1)
+        v = daqp(*moved)
+        wrong = qp_factory.ActiveSet()
+        wrong.learn(v, G, *moved[2:])
+        extra = np.setdiff1d(np.arange(N_V), wrong.rows)[:1]
+        wrong.rows, wrong.upper = np.append(wrong.rows, extra), np.append(wrong.upper, [False] * extra.size)
+        for k, guess in enumerate((previous, qp_factory.ActiveSet(), wrong)):
+            got = guess.solve(*moved)
+            if got is not None:
+                solved += k == 0
+                assert np.max(np.abs(got - v)) < 1e-8 * (1 + np.max(np.abs(v))), (seed, k)
+    assert solved >= 32, solved
+
+
+def test_a_guess_with_too_few_rounds_gives_up():
+    """One round from the empty set, where v = 0 violates the box: no answer (the caller's solver runs)."""
+    qp = random_qp(0, shift=3.0)
+    assert qp_factory.ActiveSet(iterations=1).solve(*qp) is None

@@ -58,63 +58,76 @@ def make(name: str, H: ca.Sparsity, A: ca.Sparsity, horizon: int, nx: int = 3, n
 
 
 class ActiveSet:
-    """A dense QP min 1/2 v'Hv s.t. lbx <= v <= ubx, lba <= G v <= uba (H positive definite) solved on a
-    guessed active set and accepted only when the KKT conditions hold (docs/method.md section 10.5): with the
-    guessed rows at their bounds, [H C_A'; C_A 0] [v; lam] = [0; b_A]; then every row within its bounds and
-    every multiplier of the right sign (a row at its lower bound lam <= 0, at its upper lam >= 0, an equality
-    either). For a convex QP these conditions are sufficient, so an accepted v is the solution, as exact as
-    the linear solve. The guess is the previous QP's active set (receding horizon: it rarely changes from
-    one sample to the next); a guess that fails leaves the QP to the solver, whose active set is the next
-    guess. construct: ActiveSet(tol); execute: solve(...) -> v or None, then learn(v, ...) after the solver."""
+    """A dense QP min 1/2 v'Hv s.t. lbx <= v <= ubx, lba <= G v <= uba (H positive definite) solved by a
+    primal-dual active-set iteration from a guessed active set, each answer accepted only when the KKT
+    conditions hold (docs/method.md section 10.5). Per iteration, with the set's rows held at their bounds,
+    [H C_A'; C_A 0] [v; lam] = [0; b_A]; if every row is within its bounds and every multiplier has the right
+    sign (a row at its lower bound lam <= 0, at its upper lam >= 0, an equality either), v is the solution
+    (for a convex QP these conditions are sufficient); else the row with the multiplier of the worst sign
+    leaves the set and the most violated row joins it, for at most `iterations` rounds. The first guess is
+    the previous QP's active set (receding horizon: it changes little from one sample to the next), empty at
+    the start. construct: ActiveSet(iterations, tol); execute: solve(...) -> v or None (then the caller's
+    solver, and learn(v, ...) from its answer)."""
 
-    def __init__(self, tol: float = 1e-9):
-        self.tol = tol
-        self.rows: np.ndarray | None = None  # indices into [bounds; general rows] of the guess
-        self.upper: np.ndarray | None = None  # per guessed row: at its upper bound (else its lower)
+    def __init__(self, iterations: int = 10, tol: float = 1e-9):
+        self.iterations, self.tol = iterations, tol
+        self.rows = np.zeros(0, int)  # indices into [bounds; general rows] of the guess
+        self.upper = np.zeros(0, bool)  # per guessed row: at its upper bound (else its lower)
 
-    @staticmethod
-    def _stack(G, lbx, ubx, lba, uba):
-        return np.concatenate([lbx, lba]), np.concatenate([ubx, uba]), lbx.size
-
-    def solve(self, H, G, lbx, ubx, lba, uba) -> np.ndarray | None:
-        """v if the guess satisfies the KKT conditions, else None."""
-        if self.rows is None:
-            return None
-        lo, hi, n = self._stack(G, lbx, ubx, lba, uba)
-        rows, upper = self.rows, self.upper
+    def _kkt(self, H, G, lo, hi, rows, upper):
+        """(v, lam) with the rows held at their bounds, or None when the rows are dependent."""
+        n = H.shape[0]
         C = np.zeros((rows.size, n))
         bound = rows < n
         C[np.flatnonzero(bound), rows[bound]] = 1.0
         C[~bound] = G[rows[~bound] - n]
-        b = np.where(upper, hi[rows], lo[rows])
+        rhs = np.concatenate([np.zeros(n), np.where(upper, hi[rows], lo[rows])])
         K = np.block([[H, C.T], [C, np.zeros((rows.size, rows.size))]])
         try:
-            sol = np.linalg.solve(K, np.concatenate([np.zeros(n), b]))
+            sol = np.linalg.solve(K, rhs)
         except np.linalg.LinAlgError:
             return None
-        v, lam = sol[:n], sol[n:]
-        if not np.all(np.isfinite(sol)) or np.abs(K @ sol - np.concatenate([np.zeros(n), b])).max() > self.tol * (
-                1.0 + np.abs(sol).max()):
-            return None  # a guess whose rows are dependent: no reliable multipliers
-        scale = 1.0 + np.abs(lo).max(initial=0.0, where=np.isfinite(lo)) + np.abs(hi).max(initial=0.0,
-                                                                                             where=np.isfinite(hi))
-        tol = self.tol * scale
-        Cv = np.concatenate([v, G @ v])
-        if np.any(Cv < lo - tol) or np.any(Cv > hi + tol):
-            return None
-        equal = hi[rows] - lo[rows] <= tol
-        lam_tol = self.tol * (1.0 + np.abs(lam).max(initial=0.0))
-        if np.any(~equal & upper & (lam < -lam_tol)) or np.any(~equal & ~upper & (lam > lam_tol)):
-            return None
-        return v
+        if not np.all(np.isfinite(sol)) or np.abs(K @ sol - rhs).max() > self.tol * (1.0 + np.abs(sol).max()):
+            return None  # no reliable multipliers
+        return sol[:n], sol[n:]
+
+    def solve(self, H, G, lbx, ubx, lba, uba) -> np.ndarray | None:
+        """The solution v (and its active set kept as the next guess), or None after `iterations` rounds."""
+        lo, hi = np.concatenate([lbx, lba]), np.concatenate([ubx, uba])
+        finite = np.concatenate([lo[np.isfinite(lo)], hi[np.isfinite(hi)]])
+        tol = self.tol * (1.0 + np.abs(finite).max(initial=0.0))
+        rows, upper = self.rows, self.upper
+        for _ in range(self.iterations):
+            found = self._kkt(H, G, lo, hi, rows, upper)
+            if found is None:
+                return None
+            v, lam = found
+            Cv = np.concatenate([v, G @ v])
+            below, above = lo - Cv, Cv - hi
+            violation = np.maximum(below, above)
+            equal = hi[rows] - lo[rows] <= tol
+            wrong = np.where(equal, -np.inf, np.where(upper, -lam, lam))  # > 0: the multiplier's sign is wrong
+            lam_tol = self.tol * (1.0 + np.abs(lam).max(initial=0.0))
+            p = int(np.argmax(violation))
+            d = int(np.argmax(wrong)) if rows.size else -1
+            primal_ok, dual_ok = violation[p] <= tol, d < 0 or wrong[d] <= lam_tol
+            if primal_ok and dual_ok:
+                self.rows, self.upper = rows, upper
+                return v
+            if not dual_ok:
+                keep = np.arange(rows.size) != d
+                rows, upper = rows[keep], upper[keep]
+            if not primal_ok:
+                rows, upper = np.append(rows, p), np.append(upper, above[p] > below[p])
+        return None
 
     def learn(self, v, G, lbx, ubx, lba, uba, tol: float = 1e-8) -> None:
         """Take the rows at their bounds in the solver's v as the next guess."""
-        lo, hi, n = self._stack(G, lbx, ubx, lba, uba)
+        lo, hi = np.concatenate([lbx, lba]), np.concatenate([ubx, uba])
         Cv = np.concatenate([v, G @ v])
         at_lo, at_hi = np.abs(Cv - lo) <= tol * (1 + np.abs(lo)), np.abs(Cv - hi) <= tol * (1 + np.abs(hi))
         self.rows = np.flatnonzero(at_lo | at_hi)
         self.upper = at_hi[self.rows]  # an equality row (both) counts as upper; its multiplier is free
 
     def forget(self) -> None:
-        self.rows = self.upper = None
+        self.rows, self.upper = np.zeros(0, int), np.zeros(0, bool)
