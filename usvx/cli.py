@@ -992,7 +992,7 @@ def export_controller_cmd(
 
 @command("export-system")
 def export_system_cmd(
-    file: Path = typer.Argument(..., help="Scenario YAML file (plant.kind builtin or fmu)."),
+    file: Path = typer.Argument(..., help="Scenario YAML file (plant.kind builtin, fmu or system)."),
     out: Path = typer.Option(..., "--out", help="Folder to write the FMUs, OspSystemStructure.xml and system.ssp into."),
 ):
     """Export the closed loop (controller FMU, plant FMU, OspSystemStructure.xml, system.ssp) for other masters."""
@@ -1005,7 +1005,7 @@ def export_system_cmd(
         paths = export_system(exp, out)
     finally:
         exp.close()
-    for key in ("controller", "plant", "structure", "ssp"):
+    for key in ("controller", "model_description", "plant", "structure", "ssp"):
         if paths[key] is not None:
             typer.echo(f"{paths[key]}")
     step = exp.scenario.mpc.dt / exp.scenario.simulation.substeps

@@ -2,15 +2,19 @@
 files that connect them, for co-simulation masters that own time.
 
     DIR/controller.fmu         usvx.export.controller: pose in, velocity command out
+    DIR/<model>_OspModelDescription.xml  the controller's OSP variable groups (pose and velocity in, demand out)
     DIR/<plant>.fmu            the built-in plant exported by usvx.export.plant, or a copy of the scenario's FMU
-    DIR/OspSystemStructure.xml libcosim (OSP): both FMUs, the connections, the base step dt / substeps
+    DIR/OspSystemStructure.xml libcosim (OSP): both FMUs, the connections, the base step dt / substeps and the
+                               plant's initial values (plant.parameters, plant.pose_parameters)
     DIR/system.ssp             SSP 1.0 (SystemStructure.ssd and the FMUs in resources/): libcosim, ecos
 
 FMI 2.0 Co-Simulation, the version that libcosim, ecos and fmpy all run. For `plant.kind: system` (a
 structure of FMUs, e.g. the OSP DP-ship demonstrator without its DP controller) the written
 OspSystemStructure.xml is the scenario's, with the controller FMU added in the place usvx took (its
 pose and velocity inputs from the mapped outputs, its forces into the mapped inputs, stepped every
-dt / substeps) and the other FMUs' sources made absolute; those FMUs are not copied and no SSP is written.
+dt / substeps), plant.parameters added to its initial values and the other FMUs' sources made absolute;
+those FMUs are not copied. Its system.ssp holds the controller FMU and references the others by absolute
+file: URI (written unless the structure has OSP functions, which SSP 1.0 cannot express).
 """
 from __future__ import annotations
 
@@ -25,16 +29,18 @@ from ..errors import FieldError
 from ..io.atomic import atomic_write
 from .controller import check_exportable, export_controller, velocity_inputs
 from ..fmi.session import read
-from ..fmi.system import load_structure
+from ..fmi.system import SystemStructure, load_structure, split_name
 from ..fmi.variables import interfaces
 from .plant import export_fmu
 
-__all__ = ["export_system", "OSP_NS", "SSD_NS", "SSC_NS"]
+__all__ = ["export_system", "structure_ssd", "OSP_NS", "OSP_MD_NS", "SSD_NS", "SSC_NS", "SSV_NS"]
 
 OSP_NS = "http://opensimulationplatform.com/MSMI/OSPSystemStructure"
 SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
+SSV_NS = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
 OSP_SSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
+OSP_MD_NS = "http://opensimulationplatform.com/MSMI/OSPModelDescription"  # libcosim's OspModelDescription.xsd
 CONTROLLER = "controller"
 PLANT = "plant"
 
@@ -66,12 +72,17 @@ def _plant(sc, out_dir: Path) -> tuple[Path, dict, dict, dict]:
     shutil.copyfile(src, path)
     outputs, inputs = _mapping(sc)
     types = {v.name: v.type for v in md.modelVariables}
+    values = {k: typed(types.get(k, "Real"), v) for k, v in _parameters(sc).items()}
+    return path, outputs, inputs, values
+
+
+def _parameters(sc) -> dict:
+    """The plant's values set before initialization: plant.parameters and the pose parameters (the initial pose)."""
     raw = dict(sc.plant.parameters or {})
     for i, a in enumerate(("x", "y", "psi")):
         if sc.plant.pose_parameters and a in sc.plant.pose_parameters:
             raw[sc.plant.pose_parameters[a]] = float(sc.vessel.initial_pose[i])
-    values = {k: typed(types.get(k, "Real"), v) for k, v in raw.items()}
-    return path, outputs, inputs, values
+    return raw
 
 
 def typed(fmi_type: str, value) -> tuple[str, str]:
@@ -122,42 +133,97 @@ def osp_structure(plant_file: str, conns, values: dict, step: float) -> ET.Eleme
     return root
 
 
-def ssd(name: str, plant_file: str, conns, values: dict, stop: float, step: float) -> ET.Element:
-    """SystemStructure.ssd (SSP 1.0): the two components, their connectors and connections."""
-    ET.register_namespace("ssd", SSD_NS)
-    ET.register_namespace("ssc", SSC_NS)
-    d, c = f"{{{SSD_NS}}}", f"{{{SSC_NS}}}"
+def ssd(name: str, components: list, conns, values: dict, stop: float, step: float,
+        types: dict | None = None) -> ET.Element:
+    """SystemStructure.ssd (SSP 1.0): components [(instance, source, own step s or None)], their connectors
+    and connections (types: {(instance, variable): 'Integer' | 'Boolean' | 'String'}, else Real), their
+    initial values {instance: {variable: (type, text)}} as inline parameter bindings, and libcosim's
+    fixed-step algorithm at `step` s (OSP annotations; a component's own step as its StepSizeHint)."""
+    for prefix, uri in (("ssd", SSD_NS), ("ssc", SSC_NS), ("ssv", SSV_NS), ("osp", OSP_SSP_NS)):
+        ET.register_namespace(prefix, uri)  # libcosim reads these prefixes as they are
+    d, c, v, o = (f"{{{uri}}}" for uri in (SSD_NS, SSC_NS, SSV_NS, OSP_SSP_NS))
+    types = types or {}
     root = ET.Element(d + "SystemStructureDescription", {"name": name, "version": "1.0"})
     system = ET.SubElement(root, d + "System", name=name)
     elements = ET.SubElement(system, d + "Elements")
-    kinds = {}
+    kinds: dict = {}
     for a, av, b, bv in conns:
-        kinds.setdefault(a, []).append((av, "output"))
-        kinds.setdefault(b, []).append((bv, "input"))
-    for inst, src in ((CONTROLLER, f"resources/{CONTROLLER}.fmu"), (PLANT, f"resources/{plant_file}")):
+        kinds.setdefault(a, {}).setdefault(av, "output")
+        kinds.setdefault(b, {})[bv] = "input"
+    for inst, src, own_step in components:
         comp = ET.SubElement(elements, d + "Component", {"name": inst, "source": src,
                                                           "type": "application/x-fmu-sharedlibrary"})
-        connectors = ET.SubElement(comp, d + "Connectors")
-        for var, kind in kinds[inst]:
-            ET.SubElement(ET.SubElement(connectors, d + "Connector", name=var, kind=kind), c + "Real")
-        if inst == PLANT and values:
-            bindings = ET.SubElement(comp, d + "ParameterBindings")
-            binding = ET.SubElement(bindings, d + "ParameterBinding")
-            pvalues = ET.SubElement(binding, d + "ParameterValues")
-            ns = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
-            ET.register_namespace("ssv", ns)
-            pset = ET.SubElement(pvalues, f"{{{ns}}}ParameterSet", version="1.0", name="initial")
-            params = ET.SubElement(pset, f"{{{ns}}}Parameters")
-            for var, (kind, text) in values.items():
-                ET.SubElement(ET.SubElement(params, f"{{{ns}}}Parameter", name=var), f"{{{ns}}}{kind}", value=text)
+        if kinds.get(inst):
+            connectors = ET.SubElement(comp, d + "Connectors")
+            for var, kind in kinds[inst].items():
+                ET.SubElement(ET.SubElement(connectors, d + "Connector", name=var, kind=kind),
+                              c + types.get((inst, var), "Real"))
+        if values.get(inst):
+            binding = ET.SubElement(ET.SubElement(comp, d + "ParameterBindings"), d + "ParameterBinding")
+            pset = ET.SubElement(ET.SubElement(binding, d + "ParameterValues"), v + "ParameterSet", version="1.0",
+                                 name="initial")
+            params = ET.SubElement(pset, v + "Parameters")
+            for var, (kind, text) in values[inst].items():
+                ET.SubElement(ET.SubElement(params, v + "Parameter", name=var), v + kind, value=text)
+        if own_step is not None:
+            note = ET.SubElement(ET.SubElement(comp, d + "Annotations"), c + "Annotation", type="com.opensimulationplatform")
+            ET.SubElement(note, o + "StepSizeHint", value=repr(own_step))
     connections = ET.SubElement(system, d + "Connections")
     for a, av, b, bv in conns:
         ET.SubElement(connections, d + "Connection", startElement=a, startConnector=av, endElement=b, endConnector=bv)
     experiment = ET.SubElement(root, d + "DefaultExperiment", startTime="0", stopTime=repr(stop))
-    ET.register_namespace("osp", OSP_SSP_NS)  # libcosim's fixed-step algorithm, read from the annotation
     note = ET.SubElement(ET.SubElement(experiment, d + "Annotations"), c + "Annotation", type="com.opensimulationplatform")
-    algorithm = ET.SubElement(note, f"{{{OSP_SSP_NS}}}Algorithm")
-    ET.SubElement(algorithm, f"{{{OSP_SSP_NS}}}FixedStepAlgorithm", baseStepSize=repr(step))
+    ET.SubElement(ET.SubElement(note, o + "Algorithm"), o + "FixedStepAlgorithm", baseStepSize=repr(step))
+    ET.indent(root)
+    return root
+
+
+def structure_ssd(st: SystemStructure, name: str, stop: float, added: tuple = (), conns: list = (),
+                  values: dict | None = None) -> ET.Element:
+    """The SystemStructure.ssd of an OSP system (usvx.fmi.system.load_structure), its FMUs referenced by
+    absolute file: URI, its initial values and own step sizes kept; added: further components (instance,
+    source, own step) with their connections conns; values: further initial values {instance: {var: (type,
+    text)}} (over the structure's). FieldError if the structure has OSP functions (none in SSP 1.0)."""
+    if st.functions:
+        raise FieldError("plant.structure", f"{st.path}: its functions ({', '.join(st.functions)}) have no SSP 1.0 "
+                         "form: no .ssp is written for it")
+    components = [(inst, fmu.resolve().as_uri(), st.step_sizes.get(inst)) for inst, fmu in st.instances.items()]
+    merged = {inst: dict(st.initial.get(inst, {})) for inst in st.instances}
+    for inst, vals in (values or {}).items():
+        merged.setdefault(inst, {}).update(vals)
+    kind = {"Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean", "String": "String"}
+    types = {(inst, v.name): kind[v.type] for inst, md in st.mds.items() for v in md.modelVariables if v.type in kind}
+    return ssd(name, components + list(added), list(st.connections) + list(conns), merged, stop, st.base_step, types)
+
+
+def osp_model_description(sc) -> ET.Element:
+    """The controller FMU's OspModelDescription.xml (libcosim's schema): its variable groups, the pose in
+    (x, y, psi), with a velocity loop the measured velocity in, and the demand out: the velocity command
+    (u, v; r) or the loop's forces (tau_X, tau_Y; tau_N)."""
+    root = ET.Element("OspModelDescription", {"xmlns": OSP_MD_NS, "version": "0.1"})
+    groups = ET.SubElement(root, "VariableGroups")
+
+    def generic(parent, name, refs=()):
+        g = ET.SubElement(parent, "Generic", name=name)
+        for ref in refs:
+            ET.SubElement(g, "Variable", ref=ref)
+        return g
+
+    generic(groups, "pose", ("x", "y", "psi"))
+    vl = getattr(sc.plant, "velocity_loop", None)  # the built-in plant has none
+    if vl is None:
+        demand = generic(groups, "velocityDemand")
+        lin = ET.SubElement(demand, "LinearVelocity", name="linearVelocityDemand")
+        for ref in ("u", "v"):
+            ET.SubElement(lin, "Variable", ref=ref)
+        generic(demand, "angularVelocityDemand", ("r",))
+    else:
+        generic(groups, "velocity", velocity_inputs(vl))
+        demand = generic(groups, "forceDemand")
+        force = ET.SubElement(demand, "Force", name="linearForceDemand")
+        for ref in ("tau_X", "tau_Y"):
+            ET.SubElement(force, "Variable", ref=ref)
+        generic(demand, "torqueDemand", ("tau_N",))
     ET.indent(root)
     return root
 
@@ -166,10 +232,56 @@ def _write_xml(path: Path, root: ET.Element) -> Path:
     return atomic_write(path, lambda tmp: ET.ElementTree(root).write(tmp, encoding="UTF-8", xml_declaration=True))
 
 
-def system_structure(sc, controller: Path, step: float) -> ET.Element:
-    """The scenario's system structure with the controller FMU in usvx's place (plant.kind: system)."""
-    st = load_structure(sc.plant.structure, sc.plant.fmu_dir)
-    root = ET.fromstring(lxml_etree.tostring(st.tree.getroot()))  # the file is read by lxml (comments and all)
+def _osp_of(st: SystemStructure) -> ET.Element:
+    """An OspSystemStructure of a system read from an SSP: its components, base step, initial values, own
+    step sizes and connections."""
+    root = ET.Element(f"{{{OSP_NS}}}OspSystemStructure", {"version": "0.1"})
+    ET.SubElement(root, f"{{{OSP_NS}}}BaseStepSize").text = repr(st.base_step)
+    ET.SubElement(root, f"{{{OSP_NS}}}Algorithm").text = "fixedStep"
+    sims = ET.SubElement(root, f"{{{OSP_NS}}}Simulators")
+    for inst in st.instances:
+        sim = ET.SubElement(sims, f"{{{OSP_NS}}}Simulator", name=inst, source="")
+        if inst in st.step_sizes:
+            sim.set("stepSize", repr(st.step_sizes[inst]))
+    _set_initial(root, f"{{{OSP_NS}}}", st.initial)
+    _add_connections(ET.SubElement(root, f"{{{OSP_NS}}}Connections"), st.connections, f"{{{OSP_NS}}}")
+    return root
+
+
+def _set_initial(root: ET.Element, ns: str, values: dict) -> None:
+    """Set {instance: {variable: (type, text)}} as the Simulators' <InitialValue>s (replacing one of the same
+    variable)."""
+    for sim in root.find(f"{ns}Simulators").findall(f"{ns}Simulator"):
+        vals = values.get(sim.get("name"))
+        if not vals:
+            continue
+        init = sim.find(f"{ns}InitialValues")
+        if init is None:
+            init = ET.Element(f"{ns}InitialValues")
+            sim.insert(0, init)  # the schema's only child of a Simulator
+        for var, (kind, text) in vals.items():
+            for old in [iv for iv in init.findall(f"{ns}InitialValue") if iv.get("variable") == var]:
+                init.remove(old)
+            ET.SubElement(ET.SubElement(init, f"{ns}InitialValue", variable=var), ns + kind, value=text)
+
+
+def _system_values(sc, st: SystemStructure) -> dict:
+    """plant.parameters and the pose parameters of a system plant: {instance: {variable: (type, text)}}."""
+    out: dict = {}
+    for name, value in _parameters(sc).items():
+        inst, var = split_name(st, name, f"plant.parameters.{name}")
+        fmi_type = next((v.type for v in st.mds[inst].modelVariables if v.name == var), "Real")
+        out.setdefault(inst, {})[var] = typed(fmi_type, value)
+    return out
+
+
+def system_structure(sc, st: SystemStructure, controller: Path, step: float) -> ET.Element:
+    """The scenario's system structure with the controller FMU in usvx's place (plant.kind: system) and
+    plant.parameters in its initial values; an SSP's system is written as an OspSystemStructure."""
+    if st.kind == "ssp":
+        root = _osp_of(st)
+    else:
+        root = ET.fromstring(lxml_etree.tostring(st.tree.getroot()))  # the file is read by lxml (comments and all)
     ns = root.tag.split("}")[0] + "}" if root.tag.startswith("{") else ""
     ET.register_namespace("", ns.strip("{}"))
     sims = root.find(f"{ns}Simulators")
@@ -177,6 +289,7 @@ def system_structure(sc, controller: Path, step: float) -> ET.Element:
         sim.set("source", str(Path(st.instances[sim.get("name")]).resolve()))
     if CONTROLLER in st.instances:
         raise FieldError("plant.structure", f"{st.path}: it has an instance named {CONTROLLER!r} already")
+    _set_initial(root, ns, _system_values(sc, st))
     ET.SubElement(sims, f"{ns}Simulator", name=CONTROLLER, source=controller.name, stepSize=repr(step))
     cons = root.find(f"{ns}Connections")
     if cons is None:
@@ -188,29 +301,46 @@ def system_structure(sc, controller: Path, step: float) -> ET.Element:
     return root
 
 
+def _write_ssp(path: Path, ssd_root: ET.Element, fmus: list[Path]) -> Path:
+    """An .ssp archive: SystemStructure.ssd and the FMUs under resources/."""
+    def write(tmp: Path) -> None:
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
+            zf.writestr("SystemStructure.ssd", ET.tostring(ssd_root, encoding="UTF-8", xml_declaration=True))
+            for fmu in fmus:
+                zf.write(fmu, f"resources/{fmu.name}")
+
+    return atomic_write(path, write)
+
+
 def export_system(exp, out_dir: Path) -> dict[str, Path | None]:
     """Write the closed loop of a built experiment into out_dir (created if missing); return the paths
-    {'controller', 'plant', 'structure', 'ssp'} (plant and ssp None for a system plant)."""
+    {'controller', 'model_description', 'plant', 'structure', 'ssp'} (plant None for a system plant; ssp
+    None for a system with OSP functions)."""
     sc = exp.scenario
     check_exportable(sc)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     controller = export_controller(exp, out_dir / f"{CONTROLLER}.fmu", fmi_version=2)
+    model_description = _write_xml(out_dir / f"{read(controller).modelName}_OspModelDescription.xml",
+                                   osp_model_description(sc))
     step = sc.mpc.dt / sc.simulation.substeps
+    name = f"usvx_{sc.name}"
     if sc.plant.kind == "system":
-        root = system_structure(sc, controller, step)
-        structure = _write_xml(out_dir / "OspSystemStructure.xml", root)
-        return {"controller": controller, "plant": None, "structure": structure, "ssp": None}
+        st = load_structure(sc.plant.structure, sc.plant.fmu_dir)
+        structure = _write_xml(out_dir / "OspSystemStructure.xml", system_structure(sc, st, controller, step))
+        ssp = None
+        if not st.functions:
+            ssd_root = structure_ssd(st, name, sc.simulation.duration, [(CONTROLLER, f"resources/{controller.name}",
+                                                                         step)],
+                                     _connections(*_mapping(sc), plant=None), _system_values(sc, st))
+            ssp = _write_ssp(out_dir / "system.ssp", ssd_root, [controller])
+        return {"controller": controller, "model_description": model_description, "plant": None,
+                "structure": structure, "ssp": ssp}
     plant, outputs, inputs, values = _plant(sc, out_dir)
     conns = _connections(outputs, inputs)
     structure = _write_xml(out_dir / "OspSystemStructure.xml", osp_structure(plant.name, conns, values, step))
-    ssd_root = ssd(f"usvx_{sc.name}", plant.name, conns, values, sc.simulation.duration, step)
-
-    def write_ssp(tmp: Path) -> None:
-        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
-            zf.writestr("SystemStructure.ssd", ET.tostring(ssd_root, encoding="UTF-8", xml_declaration=True))
-            zf.write(controller, f"resources/{controller.name}")
-            zf.write(plant, f"resources/{plant.name}")
-
-    ssp = atomic_write(out_dir / "system.ssp", write_ssp)
-    return {"controller": controller, "plant": plant, "structure": structure, "ssp": ssp}
+    ssd_root = ssd(name, [(CONTROLLER, f"resources/{controller.name}", None), (PLANT, f"resources/{plant.name}", None)],
+                   conns, {PLANT: values}, sc.simulation.duration, step)
+    ssp = _write_ssp(out_dir / "system.ssp", ssd_root, [controller, plant])
+    return {"controller": controller, "model_description": model_description, "plant": plant,
+            "structure": structure, "ssp": ssp}

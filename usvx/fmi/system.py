@@ -26,6 +26,7 @@ import os
 import shutil
 import tempfile
 import weakref
+import zipfile
 from dataclasses import dataclass, field as dc_field
 from pathlib import Path
 from urllib.parse import unquote, urlparse
@@ -34,7 +35,7 @@ import numpy as np
 
 from ..errors import FieldError
 from .interval import IntervalRunner
-from .session import read
+from .session import extract, read
 from .variables import check_force_input, check_parameter, check_variable
 
 NS = 1_000_000_000  # libcosim's time unit: integer nanoseconds
@@ -45,12 +46,20 @@ OSP_NS = "http://opensimulationplatform.com/MSMI/OSPSystemStructure"
 class SystemStructure:
     """What usvx knows of a system before libcosim loads it."""
 
-    path: Path  # the structure file
-    base_ns: int  # BaseStepSize in ns
+    path: Path  # the structure file (an OspSystemStructure.xml or an .ssp)
+    base_ns: int  # the base step in ns (BaseStepSize, or the SSP's osp:FixedStepAlgorithm baseStepSize)
     instances: dict  # instance name -> resolved FMU path
     mds: dict  # instance name -> fmpy model description
     driven: dict  # (instance, variable) of an input -> (instance, variable) of the output driving it
-    tree: object = dc_field(repr=False)  # the parsed structure (lxml)
+    tree: object = dc_field(repr=False)  # the parsed structure (lxml): the OSP file, or the SSP's SystemStructure.ssd
+    kind: str = "osp"  # "osp" (OspSystemStructure.xml) or "ssp" (an SSP 1.0 archive)
+    connections: list = dc_field(default_factory=list)  # (from inst, var, to inst, var): every variable connection,
+    # groups expanded (an OSP function's ends are in `driven` only)
+    functions: list = dc_field(default_factory=list)  # the OSP structure's function names (no SSP equivalent)
+    step_sizes: dict = dc_field(default_factory=dict)  # instance -> its own step in s (OSP stepSize, SSP StepSizeHint)
+    initial: dict = dc_field(default_factory=dict)  # instance -> {variable: (FMI type element, value text)}
+    unpacked: Path | None = None  # an .ssp's unpacked copy (removed with the structure)
+    _owner: object = dc_field(default=None, repr=False)
 
     @property
     def base_step(self) -> float:
@@ -68,12 +77,12 @@ def _quiet() -> None:
     log_output_level(CosimLogLevel.ERROR)
 
 
-def _parse_xml(path: Path, field: str):
+def _parse_xml(path: Path, field: str, what: str = "the OspSystemStructure.xml file"):
     """The file's XML tree, parsed safely (no entities, no DTD, no network); FieldError if it is not XML."""
     from lxml import etree
 
     if path.is_dir():
-        raise FieldError(field, f"{path}: is a directory; give the OspSystemStructure.xml file")
+        raise FieldError(field, f"{path}: is a directory; give {what}")
     if not path.is_file():
         raise FieldError(field, f"{path}: file not found")
     parser = etree.XMLParser(resolve_entities=False, no_network=True, load_dtd=False, huge_tree=False)
@@ -92,89 +101,295 @@ def _source(source: str, folder: Path) -> Path:
     return p if p.is_absolute() else folder / p
 
 
+def _local(elem) -> str:
+    """An element's name without its namespace ('' for comments and processing instructions)."""
+    return elem.tag.split("}")[-1] if isinstance(elem.tag, str) else ""
+
+
+def _children(elem, name: str) -> list:
+    return [e for e in elem if _local(e) == name]
+
+
+def _step(text, path: Path, what: str) -> int:
+    """A step size in s (text) -> ns; FieldError unless it is a positive number."""
+    try:
+        step = float((text or "").strip())
+    except ValueError:
+        step = float("nan")
+    if not (0 < step < 1e6):
+        raise FieldError("plant.structure", f"{path}: {what} is {text!r}: it must be a positive number of seconds")
+    return round(step * NS)
+
+
+def _fmu(path: Path, name: str, source: str, folder: Path, fmu_dir) -> tuple[Path, object]:
+    """A simulator's (component's) FMU and its model description, checked (FieldError)."""
+    src_field = "plant.fmu_dir" if fmu_dir else "plant.structure"
+    fmu = _source(source, folder)
+    if not fmu.is_file():
+        where = f"plant.fmu_dir {fmu_dir}" if fmu_dir else "the structure's folder"
+        raise FieldError(src_field, f"{path}: the FMU of simulator {name!r} (source {source!r}) is not found: "
+                         f"{fmu} does not exist (relative sources are found in {where})")
+    md = read(fmu, src_field, runnable=False)
+    if md.coSimulation is None:
+        raise FieldError("plant.structure", f"{path}: simulator {name!r}: {fmu} has no Co-Simulation interface; "
+                         "libcosim runs Co-Simulation FMUs only")
+    return fmu, md
+
+
+def _variable(path: Path, line, mds: dict, instances: dict, inst: str, var: str):
+    """The model variable inst.var of a connection at `line` (FieldError naming what is missing)."""
+    if inst not in instances:
+        raise FieldError("plant.structure", f"{path}: line {line}: a connection names simulator {inst!r}, which is "
+                         f"not in the structure ({', '.join(instances)})")
+    v = next((x for x in mds[inst].modelVariables if x.name == var), None)
+    if v is None:
+        raise FieldError("plant.structure", f"{path}: line {line}: a connection names {inst}.{var}, but "
+                         f"{instances[inst].name} has no variable {var!r}")
+    return v
+
+
+def _connect(st: SystemStructure, line, a: tuple, b: tuple) -> None:
+    """Record the connection between the variables a and b, (instance, variable): the input is driven by the
+    other end (the direction from the causalities, else a -> b)."""
+    causes = [_variable(st.path, line, st.mds, st.instances, *end).causality for end in (a, b)]
+    src, dst = (b, a) if causes[0] == "input" else (a, b)
+    st.driven[dst] = src
+    st.connections.append((*src, *dst))
+
+
+def _initial_values(sim) -> dict:
+    """{variable: (type element, value text)} of an OSP Simulator's <InitialValues>."""
+    out = {}
+    for group in _children(sim, "InitialValues"):
+        for iv in _children(group, "InitialValue"):
+            typed = [e for e in iv if _local(e)]
+            if iv.get("variable") and typed:
+                out[iv.get("variable")] = (_local(typed[0]), typed[0].get("value"))
+    return out
+
+
+def _osp_groups(path: Path, md_file: Path) -> dict:
+    """An OspModelDescription.xml's variable groups: {name: (variables, [nested group names])}, every level."""
+    tree = _parse_xml(md_file, "plant.structure", "an OspModelDescription.xml file")
+    groups: dict = {}
+
+    def walk(elem) -> None:
+        for g in elem:
+            if not _local(g) or _local(g) == "Variable":
+                continue
+            name = g.get("name")
+            variables = [v.get("ref") for v in _children(g, "Variable")]
+            nested = [n.get("name") for n in g if _local(n) and _local(n) != "Variable"]
+            if name is not None and name not in groups:
+                groups[name] = (variables, nested)
+            walk(g)
+
+    for top in _children(tree.getroot(), "VariableGroups"):
+        walk(top)
+    return groups
+
+
+def _osp_model_description(st: SystemStructure, inst: str) -> Path | None:
+    """Where libcosim finds the OspModelDescription.xml of instance inst: <modelName>_OspModelDescription.xml
+    beside its FMU, else in the structure's folder (None: neither exists)."""
+    name = f"{st.mds[inst].modelName}_OspModelDescription.xml"
+    for folder in (st.instances[inst].parent, st.path.parent):
+        if (folder / name).is_file():
+            return folder / name
+    return None
+
+
+def _group(st: SystemStructure, line, inst: str, name: str, groups: dict) -> tuple[list, list]:
+    """The variable group inst.name of an OSP connection: (its variables, its nested groups' names); groups
+    caches each instance's OspModelDescription.xml (FieldError if the group is not found)."""
+    if inst not in st.instances:
+        raise FieldError("plant.structure", f"{st.path}: line {line}: a connection names simulator {inst!r}, "
+                         f"which is not in <Simulators> ({', '.join(st.instances)})")
+    if inst not in groups:
+        md_file = _osp_model_description(st, inst)
+        groups[inst] = _osp_groups(st.path, md_file) if md_file is not None else {}
+    if name not in groups[inst]:
+        known = ", ".join(groups[inst]) or "none: no OspModelDescription.xml found beside its FMU or the structure"
+        raise FieldError("plant.structure", f"{st.path}: line {line}: a connection names the variable group "
+                         f"{inst}.{name}, which {inst}'s OspModelDescription.xml does not define (its groups: {known})")
+    return groups[inst][name]
+
+
+def _connect_groups(st: SystemStructure, line, a: tuple, b: tuple, groups: dict) -> None:
+    """A VariableGroupConnection between the groups a and b, (instance, group), expanded as libcosim does: their
+    nested groups pairwise, then their variables pairwise."""
+    (va, na), (vb, nb) = _group(st, line, *a, groups), _group(st, line, *b, groups)
+    if len(va) != len(vb) or len(na) != len(nb):
+        raise FieldError("plant.structure", f"{st.path}: line {line}: the variable groups {a[0]}.{a[1]} and "
+                         f"{b[0]}.{b[1]} differ in size ({len(va)} and {len(vb)} variables, {len(na)} and "
+                         f"{len(nb)} nested groups): a group connection joins groups of one shape")
+    for ga, gb in zip(na, nb):
+        _connect_groups(st, line, (a[0], ga), (b[0], gb), groups)
+    for x, y in zip(va, vb):
+        _connect(st, line, (a[0], x), (b[0], y))
+
+
 def load_structure(path, fmu_dir=None) -> SystemStructure:
-    """Read and check an OspSystemStructure.xml (FieldError naming plant.structure or plant.fmu_dir)."""
+    """Read and check an OspSystemStructure.xml or an SSP 1.0 archive (.ssp) (FieldError naming
+    plant.structure or plant.fmu_dir)."""
     path = Path(path)
-    if path.suffix.lower() in (".ssp", ".ssd"):
-        raise FieldError("plant.structure", f"{path}: usvx's system plant reads OspSystemStructure.xml files; SSP "
-                         "(.ssp, .ssd) is not supported yet: describe the system as an OspSystemStructure.xml")
+    if path.suffix.lower() == ".ssp":
+        return _load_ssp(path, fmu_dir)
+    if path.suffix.lower() == ".ssd":
+        raise FieldError("plant.structure", f"{path}: give the SSP archive (.ssp) that holds this SystemStructure.ssd, "
+                         "or an OspSystemStructure.xml")
     tree = _parse_xml(path, "plant.structure")
     root = tree.getroot()
-    if not isinstance(root.tag, str) or root.tag.split("}")[-1] != "OspSystemStructure":
+    if _local(root) != "OspSystemStructure":
         raise FieldError("plant.structure", f"{path}: the root element is <{root.tag}>, not <OspSystemStructure>: "
-                         "give an OSP system structure file")
-
-    def children(elem, name):
-        return [e for e in elem if isinstance(e.tag, str) and e.tag.split("}")[-1] == name]
-
-    step = children(root, "BaseStepSize")
+                         "give an OSP system structure file or an SSP archive (.ssp)")
+    step = _children(root, "BaseStepSize")
     if not step:
         raise FieldError("plant.structure", f"{path}: no <BaseStepSize>: usvx steps the system with libcosim's "
                          "fixed-step algorithm, which needs it (e.g. <BaseStepSize>0.04</BaseStepSize> and "
                          "<Algorithm>fixedStep</Algorithm>)")
-    try:
-        base = float((step[0].text or "").strip())
-    except ValueError:
-        base = float("nan")
-    if not (0 < base < 1e6):
-        raise FieldError("plant.structure", f"{path}: <BaseStepSize> is {step[0].text!r}: it must be a positive "
-                         "number of seconds")
-    base_ns = round(base * NS)
-    sims = [s for group in children(root, "Simulators") for s in children(group, "Simulator")]
+    base_ns = _step(step[0].text, path, "<BaseStepSize>")
+    sims = [s for group in _children(root, "Simulators") for s in _children(group, "Simulator")]
     if not sims:
         raise FieldError("plant.structure", f"{path}: no <Simulator> in <Simulators>: the system has no FMU")
     folder = Path(fmu_dir) if fmu_dir else path.parent
-    src_field = "plant.fmu_dir" if fmu_dir else "plant.structure"
-    instances, mds = {}, {}
+    st = SystemStructure(path, base_ns, {}, {}, {}, tree)
     for s in sims:
         name, source = s.get("name"), s.get("source")
         if not name or not source:
             raise FieldError("plant.structure", f"{path}: a <Simulator> needs a name and a source attribute "
                              f"(line {s.sourceline})")
-        if name in instances:
+        if name in st.instances:
             raise FieldError("plant.structure", f"{path}: two simulators are named {name!r}")
-        fmu = _source(source, folder)
-        if not fmu.is_file():
-            where = f"plant.fmu_dir {fmu_dir}" if fmu_dir else "the structure's folder"
-            raise FieldError(src_field, f"{path}: the FMU of simulator {name!r} (source {source!r}) is not found: "
-                             f"{fmu} does not exist (relative sources are found in {where})")
-        md = read(fmu, src_field, runnable=False)
-        if md.coSimulation is None:
-            raise FieldError("plant.structure", f"{path}: simulator {name!r}: {fmu} has no Co-Simulation interface; "
-                             "libcosim runs Co-Simulation FMUs only")
-        instances[name], mds[name] = fmu, md
-    driven = {}
-    for group in children(root, "Connections"):
-        for c in children(group, "VariableConnection"):
-            ends = [(v.get("simulator"), v.get("name")) for v in children(c, "Variable")]
-            if len(ends) != 2 or not all(a and b for a, b in ends):
-                raise FieldError("plant.structure", f"{path}: line {c.sourceline}: a <VariableConnection> needs two "
-                                 "<Variable simulator=... name=...>")
-            for inst, var in ends:
-                if inst not in instances:
-                    raise FieldError("plant.structure", f"{path}: line {c.sourceline}: a connection names simulator "
-                                     f"{inst!r}, which is not in <Simulators> ({', '.join(instances)})")
-            causes = []
-            for inst, var in ends:
-                v = next((x for x in mds[inst].modelVariables if x.name == var), None)
-                if v is None:
-                    raise FieldError("plant.structure", f"{path}: line {c.sourceline}: a connection names "
-                                     f"{inst}.{var}, but {instances[inst].name} has no variable {var!r}")
-                causes.append(v.causality)
-            if causes[0] == "input":
-                ends.reverse()
-            driven[ends[1]] = ends[0]
-    return SystemStructure(path, base_ns, instances, mds, driven, tree)
+        st.instances[name], st.mds[name] = _fmu(path, name, source, folder, fmu_dir)
+        if s.get("stepSize"):
+            st.step_sizes[name] = _step(s.get("stepSize"), path, f"the stepSize of simulator {name!r}") / NS
+        st.initial[name] = _initial_values(s)
+    st.functions = [f.get("name") for group in _children(root, "Functions") for f in group if _local(f)]
+    groups: dict = {}
+    for group in _children(root, "Connections"):
+        for c in group:
+            kind = _local(c)
+            if kind in ("VariableConnection", "VariableGroupConnection"):
+                tag = "Variable" if kind == "VariableConnection" else "VariableGroup"
+                ends = [(v.get("simulator"), v.get("name")) for v in _children(c, tag)]
+                if len(ends) != 2 or not all(a and b for a, b in ends):
+                    raise FieldError("plant.structure", f"{path}: line {c.sourceline}: a <{kind}> needs two "
+                                     f"<{tag} simulator=... name=...>")
+                if kind == "VariableConnection":
+                    _connect(st, c.sourceline, *ends)
+                else:
+                    _connect_groups(st, c.sourceline, *ends, groups)
+            elif kind in ("SignalConnection", "SignalGroupConnection"):
+                tag = "Variable" if kind == "SignalConnection" else "VariableGroup"
+                ends, signals = _children(c, tag), _children(c, tag.replace("Variable", "Signal"))
+                if len(ends) != 1 or len(signals) != 1 or not ends[0].get("simulator") or not ends[0].get("name"):
+                    raise FieldError("plant.structure", f"{path}: line {c.sourceline}: a <{kind}> needs one <{tag} "
+                                     f"simulator=... name=...> and one <{tag.replace('Variable', 'Signal')} function=... "
+                                     "name=...>")
+                inst, name = ends[0].get("simulator"), ends[0].get("name")
+                fn = (f"function {signals[0].get('function')}", signals[0].get("name"))
+                names = [name] if kind == "SignalConnection" else _group(st, c.sourceline, inst, name, groups)[0]
+                for var in names:
+                    if _variable(path, c.sourceline, st.mds, st.instances, inst, var).causality == "input":
+                        st.driven[(inst, var)] = fn
+    return st
+
+
+def _load_ssp(path: Path, fmu_dir) -> SystemStructure:
+    """An SSP 1.0 archive: its SystemStructure.ssd (one system of FMU components, no nested systems), the
+    base step of its osp:FixedStepAlgorithm annotation, its connections and parameter bindings. The archive
+    is unpacked into a temporary folder owned by the structure; sources inside the archive resolve there,
+    others against plant.fmu_dir (else the .ssp's folder)."""
+    if path.is_dir():
+        raise FieldError("plant.structure", f"{path}: is a directory; give the .ssp archive")
+    if not path.is_file():
+        raise FieldError("plant.structure", f"{path}: file not found")
+    if not zipfile.is_zipfile(path):
+        raise FieldError("plant.structure", f"{path}: not an SSP archive (not a zip archive)")
+    unpacked = Path(tempfile.mkdtemp(prefix="usvx-ssp-"))
+    try:
+        extract(path, unpacked, "plant.structure")
+        ssd_file = unpacked / "SystemStructure.ssd"
+        if not ssd_file.is_file():
+            raise FieldError("plant.structure", f"{path}: no SystemStructure.ssd at the root of the archive: not an "
+                             "SSP 1.0 file")
+        tree = _parse_xml(ssd_file, "plant.structure", "an SSP archive")
+        root = tree.getroot()
+        if _local(root) != "SystemStructureDescription":
+            raise FieldError("plant.structure", f"{path}: SystemStructure.ssd's root element is <{root.tag}>, not "
+                             "<ssd:SystemStructureDescription>")
+        base = None
+        for exp in _children(root, "DefaultExperiment"):
+            for note in (n for a in _children(exp, "Annotations") for n in _children(a, "Annotation")):
+                for algo in (x for a in _children(note, "Algorithm") for x in _children(a, "FixedStepAlgorithm")):
+                    base = algo.get("baseStepSize")
+        if base is None:
+            raise FieldError("plant.structure", f"{path}: no base step: usvx steps the system with libcosim's "
+                             "fixed-step algorithm, given in SystemStructure.ssd as <ssd:DefaultExperiment><ssd:"
+                             "Annotations><ssc:Annotation type=\"com.opensimulationplatform\"><osp:Algorithm>"
+                             "<osp:FixedStepAlgorithm baseStepSize=\"0.04\"/>")
+        systems = _children(root, "System")
+        if len(systems) != 1:
+            raise FieldError("plant.structure", f"{path}: SystemStructure.ssd has {len(systems)} <ssd:System>, not one")
+        system = systems[0]
+        st = SystemStructure(path, _step(base, path, "baseStepSize"), {}, {}, {}, tree, kind="ssp")
+        st.unpacked, st._owner = unpacked, weakref.finalize(st, _remove, str(unpacked))
+        folder = Path(fmu_dir) if fmu_dir else path.parent
+        for comp in (c for e in _children(system, "Elements") for c in e if _local(c)):
+            name, source = comp.get("name"), comp.get("source")
+            if _local(comp) != "Component" or comp.get("type", "application/x-fmu-sharedlibrary") != \
+                    "application/x-fmu-sharedlibrary":
+                raise FieldError("plant.structure", f"{path}: line {comp.sourceline}: <{_local(comp)}> {name!r}: usvx "
+                                 "runs SSPs whose elements are FMU components (no nested systems, no other types)")
+            if not name or not source:
+                raise FieldError("plant.structure", f"{path}: line {comp.sourceline}: a <ssd:Component> needs a name "
+                                 "and a source attribute")
+            if name in st.instances:
+                raise FieldError("plant.structure", f"{path}: two components are named {name!r}")
+            inside = unpacked / source
+            if not source.startswith("file:") and not Path(source).is_absolute() and inside.is_file():
+                st.instances[name], st.mds[name] = _fmu(path, name, str(inside), unpacked, None)
+            else:
+                st.instances[name], st.mds[name] = _fmu(path, name, source, folder, fmu_dir)
+            for hint in (h for a in _children(comp, "Annotations") for n in _children(a, "Annotation")
+                         for h in _children(n, "StepSizeHint")):
+                st.step_sizes[name] = _step(hint.get("value"), path, f"the StepSizeHint of component {name!r}") / NS
+            st.initial[name] = {p.get("name"): (_local(t), t.get("value"))
+                                for p in comp.iter() if _local(p) == "Parameter"
+                                for t in p if _local(t) in ("Real", "Integer", "Boolean", "String")}
+        for group in _children(system, "Connections"):
+            for c in _children(group, "Connection"):
+                ends = [(c.get(f"{k}Element"), c.get(f"{k}Connector")) for k in ("start", "end")]
+                if not all(a and b for a, b in ends):
+                    raise FieldError("plant.structure", f"{path}: line {c.sourceline}: a <ssd:Connection> needs "
+                                     "startElement, startConnector, endElement and endConnector (connections to the "
+                                     "system's own connectors are not supported)")
+                _connect(st, c.sourceline, *ends)
+        return st
+    except BaseException:
+        _remove(str(unpacked))
+        raise
 
 
 def write_resolved(structure: SystemStructure, folder: Path) -> Path:
-    """A copy of the structure in folder with every Simulator source an absolute file: URI."""
+    """A copy of the structure in folder with every Simulator (Component) source an absolute file: URI: an
+    OspSystemStructure.xml, or for an SSP a folder holding its SystemStructure.ssd (what libcosim loads)."""
     import copy
 
     tree = copy.deepcopy(structure.tree)
+    tag = "Component" if structure.kind == "ssp" else "Simulator"
+    inside = structure.unpacked.resolve() if structure.unpacked is not None else None
     for s in tree.getroot().iter():
-        if isinstance(s.tag, str) and s.tag.split("}")[-1] == "Simulator" and s.get("name") in structure.instances:
-            s.set("source", structure.instances[s.get("name")].resolve().as_uri())
+        if _local(s) == tag and s.get("name") in structure.instances:
+            fmu = structure.instances[s.get("name")].resolve()
+            if inside is None or inside not in fmu.parents:  # the archive's own FMUs keep their relative source
+                s.set("source", fmu.as_uri())
+    if structure.kind == "ssp":
+        out = Path(folder) / "ssp"
+        shutil.copytree(inside, out, dirs_exist_ok=True)  # the archive's files, its FMUs among them
+        tree.write(str(out / "SystemStructure.ssd"), xml_declaration=True, encoding="utf-8")
+        return out
     out = Path(folder) / "OspSystemStructure.xml"
     tree.write(str(out), xml_declaration=True, encoding="utf-8")
     return out
@@ -271,7 +486,8 @@ def _load_execution(config: Path, tmp: Path | None, label: str):
         os.environ["TMPDIR"] = str(tmp)  # read by libcosim (C getenv) when it unpacks the FMUs
     try:
         try:
-            ex = CosimExecution.from_osp_config_file(str(config))
+            ssp = Path(config).is_dir() or Path(config).suffix.lower() == ".ssp"  # write_resolved's SSP folder
+            ex = (CosimExecution.from_ssp_file if ssp else CosimExecution.from_osp_config_file)(str(config))
         except AssertionError as err:
             msg = str(err).replace("Unable to create execution from path: ", "")
             raise RuntimeError(f"libcosim refused {label}: {msg or get_last_error_message() or 'no reason given'}") from None
@@ -341,12 +557,17 @@ class SystemSession(IntervalRunner):
         self._steps = 0
 
     def _read_base_ns(self) -> int:
+        """The base step (ns) of the loaded file: BaseStepSize, or the SSP's osp:FixedStepAlgorithm."""
         from lxml import etree
 
         parser = etree.XMLParser(resolve_entities=False, no_network=True, load_dtd=False)
-        root = etree.parse(str(self._config), parser).getroot()
-        step = next(e for e in root if isinstance(e.tag, str) and e.tag.split("}")[-1] == "BaseStepSize")
-        return round(float(step.text.strip()) * NS)
+        config = self._config / "SystemStructure.ssd" if self._config.is_dir() else self._config
+        root = etree.parse(str(config), parser).getroot()
+        if config.suffix == ".ssd":
+            step = next(e.get("baseStepSize") for e in root.iter() if _local(e) == "FixedStepAlgorithm")
+        else:
+            step = next(e for e in root if _local(e) == "BaseStepSize").text
+        return round(float(step.strip()) * NS)
 
     # ------------------------------------------------------------------ values
     def _var(self, name: str):
