@@ -14,7 +14,7 @@ OspSystemStructure.xml is the scenario's, with the controller FMU added in the p
 pose and velocity inputs from the mapped outputs, its forces into the mapped inputs, stepped every
 dt / substeps), plant.parameters added to its initial values and the other FMUs' sources made absolute;
 those FMUs are not copied. Its system.ssp holds the controller FMU and references the others by absolute
-file: URI (written unless the structure has OSP functions, which SSP 1.0 cannot express).
+path (written unless the structure has OSP functions, which SSP 1.0 cannot express).
 """
 from __future__ import annotations
 
@@ -181,13 +181,13 @@ def ssd(name: str, components: list, conns, values: dict, stop: float, step: flo
 def structure_ssd(st: SystemStructure, name: str, stop: float, added: tuple = (), conns: list = (),
                   values: dict | None = None) -> ET.Element:
     """The SystemStructure.ssd of an OSP system (usvx.fmi.system.load_structure), its FMUs referenced by
-    absolute file: URI, its initial values and own step sizes kept; added: further components (instance,
+    absolute path (libcosim and ecos resolve it; ecos does not resolve file: URIs), its initial values and own step sizes kept; added: further components (instance,
     source, own step) with their connections conns; values: further initial values {instance: {var: (type,
     text)}} (over the structure's). FieldError if the structure has OSP functions (none in SSP 1.0)."""
     if st.functions:
         raise FieldError("plant.structure", f"{st.path}: its functions ({', '.join(st.functions)}) have no SSP 1.0 "
                          "form: no .ssp is written for it")
-    components = [(inst, fmu.resolve().as_uri(), st.step_sizes.get(inst)) for inst, fmu in st.instances.items()]
+    components = [(inst, str(fmu.resolve()), st.step_sizes.get(inst)) for inst, fmu in st.instances.items()]
     merged = {inst: dict(st.initial.get(inst, {})) for inst in st.instances}
     for inst, vals in (values or {}).items():
         merged.setdefault(inst, {}).update(vals)
