@@ -260,7 +260,8 @@ def fmu_options(p: FmuPlantSpec, identify: bool = False) -> FmuOptions:
 
 def system_options(p: SystemPlantSpec, identify: bool = False) -> SystemOptions:
     """plant (kind: system) -> SystemOptions."""
-    return SystemOptions(structure=p.structure, fmu_dir=p.fmu_dir, **_shared_options(p, identify))
+    return SystemOptions(structure=p.structure, fmu_dir=p.fmu_dir, command_delay=p.command_delay,
+                         **_shared_options(p, identify))
 
 
 def velocity_loop_design(vl, identify: bool = False) -> VelocityLoopDesign:

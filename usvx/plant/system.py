@@ -19,6 +19,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import FieldError
+import numpy as np
+
+from ..fmi.interval import IntervalRunner
 from ..fmi.isolated import FmuError, IsolatedSession
 from ..fmi.system import SystemSession, check_step, check_system_mapping, load_structure
 from .fmu import FmuPlant, PlantOptions, _pose_values
@@ -28,8 +31,9 @@ from .fmu import FmuPlant, PlantOptions, _pose_values
 class SystemOptions(PlantOptions):
     """The options of a system of FMUs (plant.kind: system); the mapping's names are 'instance.variable'."""
 
-    structure: str  # the OspSystemStructure.xml file
+    structure: str  # the OspSystemStructure.xml file or the .ssp archive
     fmu_dir: str | None  # the folder of its relative FMU sources (None: the structure's folder)
+    command_delay: str = "none"  # "one_step": DelayedSession (a Jacobi master's one-step command delay)
 
 
 class SystemPlant(FmuPlant):
@@ -67,7 +71,34 @@ class SystemPlant(FmuPlant):
             raise FieldError("plant.structure", f"cannot load the system: {_reason(err)}") from None
         except Exception as err:  # libcosim refusing the file, an FMU failing to load
             raise FieldError("plant.structure", f"{path}: cannot load the system ({_reason(err)})") from None
+        if o.command_delay == "one_step":
+            self.session = DelayedSession(self.session)
         self._start(values, initial_pose, self.loop, dt, substeps)
+
+
+class DelayedSession(IntervalRunner):
+    """A session that applies each command one communication step late, as a Jacobi master (libcosim,
+    ecos) does with usvx's exported controller FMU (docs/method.md section 7.3): the command computed at
+    t_i (eq. 27, or the velocity loop's force) is set at t_i+1, the first one at t_0 and t_1 both. The
+    intervals run here (run_interval over this session's `advance`; the velocity loop's state with it),
+    each step one `advance` of the wrapped session; the trace's nu, omega (and the loop's force) are what
+    was computed, so w holds the delay's effect. Everything else is the wrapped session's."""
+
+    def __init__(self, session):
+        self._session = session
+        self._pending = None  # the command computed at the last step, set at the next one
+
+    def __getattr__(self, name):
+        return getattr(self._session, name)
+
+    def advance(self, in_refs, values, h: float, out_refs):
+        """Set the command computed one step before (this one at the first step), step by h, read out_refs."""
+        applied = values if self._pending is None else self._pending
+        self._pending = np.array(values, float)
+        return self._session.advance(in_refs, applied, h, out_refs)
+
+    def close(self) -> None:
+        self._session.close()
 
 
 def _reason(err: Exception) -> str:

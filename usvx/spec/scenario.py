@@ -659,13 +659,17 @@ class SystemPlantSpec(_MappedPlantSpec):
 
     kind: Literal["system"]
     structure: Union[str, None] = Field(
-        default=None, description="kind: system: the OspSystemStructure.xml file, relative to the scenario file (SSP "
-        "files are not read yet).")
+        default=None, description="kind: system: the OspSystemStructure.xml file or the SSP 1.0 archive (.ssp), "
+        "relative to the scenario file.")
     fmu_dir: Union[str, None] = Field(
         default=None, description="kind: system: the folder the structure's FMU sources are found in (instead of the "
         "structure's own folder); relative to the scenario file; ${NAME} takes the environment variable NAME, ${NAME:-default} falls back to default.")
     interface: Literal["auto", "cs"] = Field(
         default="auto", description="libcosim runs the system's FMUs as Co-Simulation slaves: 'auto' or 'cs'.")
+    command_delay: Literal["none", "one_step"] = Field(
+        default="none", description="'one_step': the command computed at each communication point t_i (eq. 27, "
+        "or the velocity loop's force) is applied from t_i+1 on, as a Jacobi master (libcosim, ecos) running "
+        "usvx's exported controller FMU applies it (docs/method.md section 7.3); 'none': from t_i, usvx's own loop.")
 
     @field_validator("interface", mode="before")
     @classmethod
