@@ -1009,7 +1009,7 @@ def export_system_cmd(
         if paths[key] is not None:
             typer.echo(f"{paths[key]}")
     step = exp.scenario.mpc.dt / exp.scenario.simulation.substeps
-    if paths["ssp"] is not None:
+    if paths["ssp"] is not None and paths["plant"] is not None:  # a system's SSP: run by libcosim (tested), not ecos
         typer.echo(f"run it with ecos (the program in the ecospy wheel, copied out and made executable: README "
                    f"\"The controller as an FMU\"): ecos simulate --path {paths['ssp']} --stepSize {step:g} --stopTime "
                    f"{exp.scenario.simulation.duration:g} -l warn")
