@@ -335,3 +335,36 @@ def test_export_of_a_dp_ship_system_writes_its_parameters_and_an_ssp_that_libcos
     assert np.all(traj["osp"][:, 3] == -0.5)
     assert np.abs(traj["osp"][:, :3] - traj["ssp"][:, :3]).max() <= 1e-12
     assert np.abs(traj["osp"][-1, :2]).max() > 1e-6  # it moved (the current, the controller)
+
+
+def test_an_ssp_system_exports_the_structure_of_its_osp_twin(dp_ship, tmp_path, schemas):
+    """export-system's OspSystemStructure.xml of a system read from an .ssp (the hand-written DP-ship one)
+    has the same simulators, base step, initial values and connections as the one of the OspSystemStructure.xml
+    it was written from, and validates."""
+    from usvx.export.system import system_structure
+    from usvx.spec.scenario import load_scenario
+
+    ssp = hand_written_ssp(tmp_path / "dp_ship.ssp")
+    o = {"o": OSP}
+
+    def summary(structure: str):
+        path = _dp_scenario(tmp_path / "s.yaml", **{"plant.structure": structure,
+                                                   "plant.parameters": {"OSOM.Current.vcN": -0.5}})
+        sc, _ = load_scenario(path)
+        root = system_structure(sc, load_structure(sc.plant.structure, sc.plant.fmu_dir), tmp_path / "controller.fmu",
+                                0.2)
+        out = tmp_path / "out.xml"
+        ET.ElementTree(root).write(out, encoding="UTF-8", xml_declaration=True)
+        assert _errors(schemas["osp"], str(out)) == []
+        root = ET.parse(out).getroot()
+        sims = {s.get("name"): (s.get("source"), s.get("stepSize"),
+                                {v.get("variable"): v[0].get("value") for v in s.iterfind("o:InitialValues/o:InitialValue", o)})
+                for s in root.iterfind("o:Simulators/o:Simulator", o)}
+        conns = sorted(tuple((v.get("simulator"), v.get("name")) for v in c.iterfind("o:Variable", o))
+                       for c in root.iterfind("o:Connections/o:VariableConnection", o))
+        return root.find("o:BaseStepSize", o).text, sims, conns
+
+    a, b = summary(str(STRUCTURE)), summary(str(ssp))
+    assert float(a[0]) == float(b[0]) == 0.04
+    assert a[1] == b[1] and a[1]["OSOM"][2] == {"Current.vcN": "-0.5"} and a[1]["controller"][1] == "0.2"
+    assert a[2] == b[2] and len(a[2]) == 11 + 9  # the structure's, then the controller's

@@ -169,23 +169,21 @@ def _initial_values(sim) -> dict:
 
 
 def _osp_groups(path: Path, md_file: Path) -> dict:
-    """An OspModelDescription.xml's variable groups: {name: (variables, [nested group names])}, every level."""
+    """An OspModelDescription.xml's variable groups: {name: (variables, [nested group names])}, every level;
+    a name found at two levels is the outer group's (libcosim looks at the top level first)."""
     tree = _parse_xml(md_file, "plant.structure", "an OspModelDescription.xml file")
     groups: dict = {}
-
-    def walk(elem) -> None:
-        for g in elem:
-            if not _local(g) or _local(g) == "Variable":
+    level = [g for top in _children(tree.getroot(), "VariableGroups") for g in top if _local(g)]
+    while level:  # breadth first
+        nested_level = []
+        for g in level:
+            if _local(g) == "Variable":
                 continue
-            name = g.get("name")
-            variables = [v.get("ref") for v in _children(g, "Variable")]
-            nested = [n.get("name") for n in g if _local(n) and _local(n) != "Variable"]
-            if name is not None and name not in groups:
-                groups[name] = (variables, nested)
-            walk(g)
-
-    for top in _children(tree.getroot(), "VariableGroups"):
-        walk(top)
+            nested = [n for n in g if _local(n) and _local(n) != "Variable"]
+            if g.get("name") is not None and g.get("name") not in groups:
+                groups[g.get("name")] = ([v.get("ref") for v in _children(g, "Variable")], [n.get("name") for n in nested])
+            nested_level += nested
+        level = nested_level
     return groups
 
 
