@@ -1,9 +1,13 @@
 """A system of FMUs on libcosim (docs/method.md section 6.5): OSP's own co-simulation engine, through
 libcosimpy, as the plant.
 
-`load_structure` reads an OspSystemStructure.xml and checks it before anything runs: the file, its
-base step, each Simulator's FMU source (relative sources resolve against plant.fmu_dir, else the
-structure's folder) and model description, and the variables its connections drive.
+`load_structure` reads an OspSystemStructure.xml or an SSP 1.0 archive (.ssp, unpacked into a temporary
+folder the structure owns) and checks it before anything runs: the file, its base step (BaseStepSize, or
+the SSP's osp:FixedStepAlgorithm annotation), each FMU's source (relative sources resolve against
+plant.fmu_dir, else the structure's folder; an SSP's own FMUs inside the archive) and model
+description, and the inputs its connections drive: VariableConnection, VariableGroupConnection (the
+groups of each FMU's <modelName>_OspModelDescription.xml, expanded as libcosim expands them),
+SignalConnection and SignalGroupConnection (inputs fed by an OSP function), an SSP's Connection.
 `check_system_mapping` checks usvx's mapping onto 'instance.variable' names with the single-FMU
 checks of usvx.fmi.variables (name, causality, type, unit), plus: an input usvx sets must not be
 driven by a connection of the structure.
@@ -13,7 +17,7 @@ driven by a connection of the structure.
 an override manipulator (before the start: as initial values), read through a last-value
 observer, and `step(h)` takes h / BaseStepSize base steps of the structure's fixed-step
 algorithm (h must be a whole number of base steps). libcosim loads the FMUs from a resolved copy of
-the structure (absolute sources) written into a temporary folder the session owns and removes at
+the structure (absolute sources; for an SSP a folder with its files and SystemStructure.ssd) written into a temporary folder the session owns and removes at
 close() (or when it is garbage-collected); libcosim's own unpacked FMUs are put there too (TMPDIR
 points there while libcosim loads). libcosim initializes a system inside its first step and offers
 no values before it: the values at t = 0 are read from a throw-away execution of the same structure
