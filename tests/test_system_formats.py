@@ -211,8 +211,10 @@ def test_group_and_signal_connections_drive_what_libcosim_drives(dp_ship, tmp_pa
     assert st.functions == ["scale"]
     assert st.driven == {**SOURCES, ("OSOM", "Thrust_d[1]"): ("function scale", "out")}
 
+    resolved = write_resolved(st, tmp_path)  # the copy libcosim loads (absolute sources): valid too
+    assert _errors(schemas["osp"], str(resolved)) == []
     log_output_level(CosimLogLevel.ERROR)
-    ex = CosimExecution.from_osp_config_file(str(write_resolved(st, tmp_path)))
+    ex = CosimExecution.from_osp_config_file(str(resolved))
     idx = {i.name.decode(): i.index for i in ex.slave_infos()}
     refs = {(k, v.name.decode()): v.reference for k in idx for v in ex.slave_variables(idx[k])}
     man, obs = CosimManipulator.create_override(), CosimObserver.create_last_value()
@@ -346,6 +348,8 @@ def test_an_ssp_system_exports_the_structure_of_its_osp_twin(dp_ship, tmp_path, 
 
     ssp = hand_written_ssp(tmp_path / "dp_ship.ssp")
     o = {"o": OSP}
+    resolved = write_resolved(load_structure(ssp, dp_ship), tmp_path)  # the SSP copy libcosim loads: valid too
+    assert _errors(schemas["ssd"], (resolved / "SystemStructure.ssd").read_text()) == []
 
     def summary(structure: str):
         path = _dp_scenario(tmp_path / "s.yaml", **{"plant.structure": structure,
