@@ -29,7 +29,7 @@ xmlschema = need_module("xmlschema", "pip install -e '.[test]'")
 from usvx.errors import FieldError  # noqa: E402
 from usvx.fmi.system import check_system_mapping, load_structure, write_resolved  # noqa: E402
 
-XSD = ROOT / "tests" / "data" / "xsd"
+XSD = ROOT / "tests" / "data" / "xsd"  # libcosim/ and osp-validator/, MPL-2.0 (their LICENSE beside them)
 SSP_XSD = Path(fmpy.__file__).parent / "ssp" / "schema"
 OSP = "http://opensimulationplatform.com/MSMI/OSPSystemStructure"
 SSD, SSC = "http://ssp-standard.org/SSP1/SystemStructureDescription", "http://ssp-standard.org/SSP1/SystemStructureCommon"
@@ -43,12 +43,12 @@ def dp_ship() -> Path:
 
 @pytest.fixture(scope="module")
 def schemas() -> dict:
-    """The published XSDs: OSP system structure and model description; SSP 1.0 with OSP's annotations
-    (XSD 1.1: OSPAnnotations.xsd's <xs:any> beside FixedStepAlgorithm is not deterministic in XSD 1.0)."""
-    return {"osp": xmlschema.XMLSchema(str(XSD / "OspSystemStructure.xsd")),
-            "md": xmlschema.XMLSchema(str(XSD / "OspModelDescription.xsd")),
+    """The published XSDs: libcosim's OSP system structure, OSP-IS 1.0.1's model description (osp-validator's,
+    the DP-ship FMUs' form); SSP 1.0 with libcosim's OSP annotations (XSD 1.1: OSPAnnotations.xsd's <xs:any> beside FixedStepAlgorithm is not deterministic in XSD 1.0)."""
+    return {"osp": xmlschema.XMLSchema(str(XSD / "libcosim" / "OspSystemStructure.xsd")),
+            "md": xmlschema.XMLSchema(str(XSD / "osp-validator" / "OspModelDescription-1.0.1.xsd")),
             "ssd": xmlschema.XMLSchema11([str(SSP_XSD / "SystemStructureDescription.xsd"),
-                                          str(XSD / "OSPAnnotations.xsd")])}
+                                          str(XSD / "libcosim" / "OSPAnnotations.xsd")])}
 
 
 def _errors(schema, source) -> list[str]:
@@ -260,9 +260,10 @@ def _validate_export(folder: Path, schemas) -> ET.Element:
     assert osp_md.name == f"{md.modelName}_OspModelDescription.xml"  # where libcosim looks for it
     assert _errors(schemas["md"], str(osp_md)) == []
     causality = {v.name: v.causality for v in md.modelVariables}
-    ns = {"m": "http://opensimulationplatform.com/MSMI/OSPModelDescription"}
+    ns = {"m": "https://open-simulation-platform.com/OspModelDescription/1.0.1"}
     root = ET.parse(osp_md).getroot()
-    pose = [v.get("ref") for v in root.iterfind("m:VariableGroups/m:Generic[@name='pose']/m:Variable", ns)]
+    (pose,) = root.iterfind("m:VariableGroups/m:Generic[@name='pose']", ns)
+    pose = [v.get("ref") for v in pose.iter(f"{{{ns['m']}}}Variable")]
     assert pose == ["x", "y", "psi"] and {causality[n] for n in pose} == {"input"}
     demand = [v.get("ref") for g in root.iterfind("m:VariableGroups/m:Generic", ns)
               if g.get("name") in ("velocityDemand", "forceDemand") for v in g.iter(f"{{{ns['m']}}}Variable")]
@@ -283,7 +284,8 @@ def test_export_of_a_dp_ship_system_writes_its_parameters_and_an_ssp_that_libcos
     """`usvx export-system` of a DP-ship hold with plant.parameters OSOM.Current.vcN = -0.5: the OSP file and
     the .ssp (which references the FMUs of $USVX_DP_SHIP, copying none) validate and carry the parameter,
     which libcosim (from the OSP file) and ecos (from the SSP's parameter set) apply; libcosim runs the two
-    files alike (the ship's pose to 1e-12 over 100 base steps)."""
+    files alike (the ship's pose to 1e-12 over 100 base steps), and alike again with the controller connected
+    by its OspModelDescription.xml's variable groups alone to the DP-ship FMUs' own groups."""
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
@@ -336,6 +338,35 @@ def test_export_of_a_dp_ship_system_writes_its_parameters_and_an_ssp_that_libcos
         del obs, ex
     assert np.all(traj["osp"][:, 3] == -0.5)
     assert np.abs(traj["osp"][:, :3] - traj["ssp"][:, :3]).max() <= 1e-12
+
+    # the controller connected by its variable groups alone, to the DP-ship FMUs' groups: the same run
+    grouped = ET.parse(folder / "OspSystemStructure.xml")
+    cons = grouped.getroot().find("o:Connections", o)
+    for c in [c for c in cons if any(v.get("simulator") == "controller" for v in c)]:
+        cons.remove(c)
+    for (a, ga), (b, gb) in ((("NLPobserver", "filteredPosition"), ("controller", "pose")),
+                             (("NLPobserver", "filteredVelocity"), ("controller", "velocity")),
+                             (("controller", "forceDemand"), ("ThMPC", "thrust"))):
+        c = ET.SubElement(cons, f"{{{OSP}}}VariableGroupConnection")
+        ET.SubElement(c, f"{{{OSP}}}VariableGroup", simulator=a, name=ga)
+        ET.SubElement(c, f"{{{OSP}}}VariableGroup", simulator=b, name=gb)
+    ET.register_namespace("", OSP)
+    grouped.write(folder / "Grouped.xml", encoding="UTF-8", xml_declaration=True)
+    assert _errors(schemas["osp"], str(folder / "Grouped.xml")) == []
+    st = load_structure(folder / "Grouped.xml")
+    assert st.driven[("ThMPC", "refMz")] == ("controller", "tau_N") and st.driven[("controller", "psi")] == (
+        "NLPobserver", "y_hat[3]")
+    ex = CosimExecution.from_osp_config_file(str(folder / "Grouped.xml"))
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(obs)
+    ship = ex.slave_index_from_instance_name("OSOM")
+    refs = {v.name.decode(): v.reference for v in ex.slave_variables(ship)}
+    rows = []
+    for _ in range(100):
+        assert ex.step()
+        rows.append(obs.last_real_values(ship, [refs[n] for n in ("q[1]", "q[2]", "q[3]")]))
+    del obs, ex
+    assert np.abs(np.array(rows) - traj["osp"][:, :3]).max() <= 1e-12
     assert np.abs(traj["osp"][-1, :2]).max() > 1e-6  # it moved (the current, the controller)
 
 

@@ -40,7 +40,7 @@ SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
 SSV_NS = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
 OSP_SSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
-OSP_MD_NS = "http://opensimulationplatform.com/MSMI/OSPModelDescription"  # libcosim's OspModelDescription.xsd
+OSP_MD_NS = "https://open-simulation-platform.com/OspModelDescription/1.0.1"  # OSP-IS 1.0.1
 CONTROLLER = "controller"
 PLANT = "plant"
 
@@ -197,33 +197,27 @@ def structure_ssd(st: SystemStructure, name: str, stop: float, added: tuple = ()
 
 
 def osp_model_description(sc) -> ET.Element:
-    """The controller FMU's OspModelDescription.xml (libcosim's schema): its variable groups, the pose in
-    (x, y, psi), with a velocity loop the measured velocity in, and the demand out: the velocity command
-    (u, v; r) or the loop's forces (tau_X, tau_Y; tau_N)."""
-    root = ET.Element("OspModelDescription", {"xmlns": OSP_MD_NS, "version": "0.1"})
+    """The controller FMU's OspModelDescription.xml (OSP-IS 1.0.1, the form of the DP-ship FMUs'): its
+    variable groups, each a Generic of a linear and an angular part: `pose` in (x, y; psi), with a velocity
+    loop `velocity` in (the measured velocity), and the demand out, `velocityDemand` (u, v; r) or
+    `forceDemand` (tau_X, tau_Y; tau_N)."""
+    root = ET.Element("OspModelDescription", {"xmlns": OSP_MD_NS, "version": "1.0"})
     groups = ET.SubElement(root, "VariableGroups")
 
-    def generic(parent, name, refs=()):
-        g = ET.SubElement(parent, "Generic", name=name)
-        for ref in refs:
-            ET.SubElement(g, "Variable", ref=ref)
-        return g
+    def generic(name: str, linear: str, angular: str, refs) -> None:
+        g = ET.SubElement(groups, "Generic", name=name)
+        for kind, part, names in ((linear, "linear", refs[:2]), (angular, "angular", refs[2:])):
+            sub = ET.SubElement(g, kind, name=f"{part}{name[0].upper()}{name[1:]}")
+            for ref in names:
+                ET.SubElement(sub, "Variable", ref=ref)
 
-    generic(groups, "pose", ("x", "y", "psi"))
+    generic("pose", "LinearDisplacement", "AngularDisplacement", ("x", "y", "psi"))
     vl = getattr(sc.plant, "velocity_loop", None)  # the built-in plant has none
     if vl is None:
-        demand = generic(groups, "velocityDemand")
-        lin = ET.SubElement(demand, "LinearVelocity", name="linearVelocityDemand")
-        for ref in ("u", "v"):
-            ET.SubElement(lin, "Variable", ref=ref)
-        generic(demand, "angularVelocityDemand", ("r",))
+        generic("velocityDemand", "LinearVelocity", "AngularVelocity", ("u", "v", "r"))
     else:
-        generic(groups, "velocity", velocity_inputs(vl))
-        demand = generic(groups, "forceDemand")
-        force = ET.SubElement(demand, "Force", name="linearForceDemand")
-        for ref in ("tau_X", "tau_Y"):
-            ET.SubElement(force, "Variable", ref=ref)
-        generic(demand, "torqueDemand", ("tau_N",))
+        generic("velocity", "LinearVelocity", "AngularVelocity", velocity_inputs(vl))
+        generic("forceDemand", "Force", "Torque", ("tau_X", "tau_Y", "tau_N"))
     ET.indent(root)
     return root
 
