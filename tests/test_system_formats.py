@@ -323,19 +323,22 @@ def test_export_of_a_dp_ship_system_writes_its_parameters_and_an_ssp_that_libcos
         sim.terminate()
 
     log_output_level(CosimLogLevel.ERROR)
-    traj = {}
-    for kind, ex in (("osp", CosimExecution.from_osp_config_file(str(folder / "OspSystemStructure.xml"))),
-                     ("ssp", CosimExecution.from_ssp_file(str(folder / "system.ssp")))):
-        obs = CosimObserver.create_last_value()
+
+    def ship(load, path: Path) -> np.ndarray:
+        """OSOM's pose and Current.vcN after each of 100 base steps of libcosim's execution of path."""
+        ex, obs = load(str(path)), CosimObserver.create_last_value()
         ex.add_observer(obs)
-        ship = ex.slave_index_from_instance_name("OSOM")
-        refs = {v.name.decode(): v.reference for v in ex.slave_variables(ship)}
+        idx = ex.slave_index_from_instance_name("OSOM")
+        refs = {v.name.decode(): v.reference for v in ex.slave_variables(idx)}
         rows = []
         for _ in range(100):
             assert ex.step()
-            rows.append(obs.last_real_values(ship, [refs[n] for n in ("q[1]", "q[2]", "q[3]", "Current.vcN")]))
-        traj[kind] = np.array(rows)
+            rows.append(obs.last_real_values(idx, [refs[n] for n in ("q[1]", "q[2]", "q[3]", "Current.vcN")]))
         del obs, ex
+        return np.array(rows)
+
+    traj = {"osp": ship(CosimExecution.from_osp_config_file, folder / "OspSystemStructure.xml"),
+            "ssp": ship(CosimExecution.from_ssp_file, folder / "system.ssp")}
     assert np.all(traj["osp"][:, 3] == -0.5)
     assert np.abs(traj["osp"][:, :3] - traj["ssp"][:, :3]).max() <= 1e-12
 
@@ -356,17 +359,7 @@ def test_export_of_a_dp_ship_system_writes_its_parameters_and_an_ssp_that_libcos
     st = load_structure(folder / "Grouped.xml")
     assert st.driven[("ThMPC", "refMz")] == ("controller", "tau_N") and st.driven[("controller", "psi")] == (
         "NLPobserver", "y_hat[3]")
-    ex = CosimExecution.from_osp_config_file(str(folder / "Grouped.xml"))
-    obs = CosimObserver.create_last_value()
-    ex.add_observer(obs)
-    ship = ex.slave_index_from_instance_name("OSOM")
-    refs = {v.name.decode(): v.reference for v in ex.slave_variables(ship)}
-    rows = []
-    for _ in range(100):
-        assert ex.step()
-        rows.append(obs.last_real_values(ship, [refs[n] for n in ("q[1]", "q[2]", "q[3]")]))
-    del obs, ex
-    assert np.abs(np.array(rows) - traj["osp"][:, :3]).max() <= 1e-12
+    assert np.abs(ship(CosimExecution.from_osp_config_file, folder / "Grouped.xml") - traj["osp"]).max() <= 1e-12
     assert np.abs(traj["osp"][-1, :2]).max() > 1e-6  # it moved (the current, the controller)
 
 
