@@ -16,7 +16,7 @@ import pytest
 import yaml
 
 from conftest import ROOT, dp_ship_folder, need_module
-from test_system import STRUCTURE, _cli
+from test_system import STRUCTURE, _cli, _dp_scenario
 
 need_module("libcosimpy", "pip install libcosimpy (usvx's system plant runs on libcosim)")
 need_module("fmpy", "pip install fmpy")
@@ -43,11 +43,10 @@ def _libcosim(structure: Path, instance: str, names: list[str], steps: int) -> n
 
 
 def _runs(path: Path, tmp: Path) -> dict[str, pd.DataFrame]:
-    """`usvx run` of the scenario at path with plant.command_delay none and one_step (--set)."""
+    """`usvx run` of the scenario at path with plant.command_delay none (--set) and one_step (--command-delay)."""
     out = {}
-    for delay in ("none", "one_step"):
-        r = _cli(["run", path, "-q", "--set", f"plant.command_delay={delay}", "--set",
-                  f"output.dir={tmp / delay}"], tmp / f"tmp_{delay}")
+    for delay, flag in (("none", ["--set", "plant.command_delay=none"]), ("one_step", ["--command-delay", "one_step"])):
+        r = _cli(["run", path, "-q", *flag, "--set", f"output.dir={tmp / delay}"], tmp / f"tmp_{delay}")
         assert r.returncode == 0, r.stderr
         out[delay] = pd.read_parquet(tmp / delay / "timeseries.parquet")
     return out
@@ -111,9 +110,14 @@ def test_dp_ship_with_the_delay_equals_libcosims_run_of_its_exported_system(tmp_
     assert undelayed > 1e-5
 
 
-def test_a_bad_command_delay_exits_2(tmp_path):
-    path = ROOT / "scenarios" / "paper.yaml"
-    r = _cli(["run", path, "-q", "--set", "plant.command_delay=one_step"], tmp_path / "tmp")
+@pytest.mark.parametrize("system, value, words", [(False, "one_step", "unknown field"),
+                                                   (True, "two", "'none' or 'one_step'")])
+def test_a_bad_command_delay_exits_2(tmp_path, system, value, words):
+    """On a built-in plant (no such field), or a value that is not one: one line, exit 2, nothing written."""
+    path = _dp_scenario(tmp_path / "s.yaml", **{"plant.fmu_dir": str(tmp_path)}) if system else \
+        ROOT / "scenarios" / "paper.yaml"
+    r = _cli(["run", path, "-q", "--command-delay", value, "--out", tmp_path / "out"], tmp_path / "tmp")
     assert r.returncode == 2, r.stderr
     line = r.stderr.strip().splitlines()[-1]
-    assert "plant.command_delay" in line and "Traceback" not in r.stderr, r.stderr
+    assert "plant.command_delay" in line and words in line and "Traceback" not in r.stderr, r.stderr
+    assert not (tmp_path / "out").exists()

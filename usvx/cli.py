@@ -348,6 +348,9 @@ def run(
     wait: bool = typer.Option(False, "--wait", help="If another usvx run is writing to the output folder, wait for "
                               "it to end (default: exit 2 naming its PID)."),
     sets: Optional[list[str]] = typer.Option(None, "--set", metavar="FIELD=VALUE", help=_SET_HELP),
+    command_delay: Optional[str] = typer.Option(
+        None, "--command-delay", metavar="none|one_step", help="Override plant.command_delay (plant.kind: system): "
+        "one_step applies each command one communication step late, as a Jacobi master (libcosim, ecos) does."),
 ):
     """Run one experiment and write timeseries, metrics, the resolved scenario and plots.
 
@@ -360,6 +363,8 @@ def run(
 
     if solver is not None and solver not in CHOICES:
         _fail(f"--solver: {solver!r} is not one of {', '.join(CHOICES)}")
+    if command_delay is not None:  # the same as --set plant.command_delay=...
+        sets = [*(sets or []), f"plant.command_delay={command_delay}"]
     stop_on_signals()
     _progress(quiet)
     exp = _build(file, solver, sets=sets)
