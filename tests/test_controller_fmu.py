@@ -569,7 +569,7 @@ def test_dp_ship_drop_in_runs_in_libcosim_and_holds_like_usvx(tmp_path):
 
     proc = usvx("export-system", ROOT / "scenarios" / "dp_ship_hold.yaml", "--out", tmp_path)
     assert proc.returncode == 0, proc.stderr
-    assert not (tmp_path / "system.ssp").exists() and not (tmp_path / "plant.fmu").exists()
+    assert (tmp_path / "system.ssp").exists() and not (tmp_path / "plant.fmu").exists()  # the SSP references the FMUs
     sc, _ = load_scenario(ROOT / "scenarios" / "dp_ship_hold.yaml")
     sc.simulation.duration = 60.0
     sc.plant.isolation = "none"
