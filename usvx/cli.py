@@ -348,6 +348,9 @@ def run(
     wait: bool = typer.Option(False, "--wait", help="If another usvx run is writing to the output folder, wait for "
                               "it to end (default: exit 2 naming its PID)."),
     sets: Optional[list[str]] = typer.Option(None, "--set", metavar="FIELD=VALUE", help=_SET_HELP),
+    command_delay: Optional[str] = typer.Option(
+        None, "--command-delay", metavar="none|one_step", help="Override plant.command_delay (plant.kind: system): "
+        "one_step applies each command one communication step late, as a Jacobi master (libcosim, ecos) does."),
 ):
     """Run one experiment and write timeseries, metrics, the resolved scenario and plots.
 
@@ -360,6 +363,8 @@ def run(
 
     if solver is not None and solver not in CHOICES:
         _fail(f"--solver: {solver!r} is not one of {', '.join(CHOICES)}")
+    if command_delay is not None:  # the same as --set plant.command_delay=...
+        sets = [*(sets or []), f"plant.command_delay={command_delay}"]
     stop_on_signals()
     _progress(quiet)
     exp = _build(file, solver, sets=sets)
@@ -994,7 +999,7 @@ def export_controller_cmd(
 
 @command("export-system")
 def export_system_cmd(
-    file: Path = typer.Argument(..., help="Scenario YAML file (plant.kind builtin or fmu)."),
+    file: Path = typer.Argument(..., help="Scenario YAML file (plant.kind builtin, fmu or system)."),
     out: Path = typer.Option(..., "--out", help="Folder to write the FMUs, OspSystemStructure.xml and system.ssp into."),
 ):
     """Export the closed loop (controller FMU, plant FMU, OspSystemStructure.xml, system.ssp) for other masters."""
@@ -1007,11 +1012,11 @@ def export_system_cmd(
         paths = export_system(exp, out)
     finally:
         exp.close()
-    for key in ("controller", "plant", "structure", "ssp"):
+    for key in ("controller", "model_description", "plant", "structure", "ssp"):
         if paths[key] is not None:
             typer.echo(f"{paths[key]}")
     step = exp.scenario.mpc.dt / exp.scenario.simulation.substeps
-    if paths["ssp"] is not None:
+    if paths["ssp"] is not None and paths["plant"] is not None:  # a system's SSP: run by libcosim (tested), not ecos
         typer.echo(f"run it with ecos (the program in the ecospy wheel, copied out and made executable: README "
                    f"\"The controller as an FMU\"): ecos simulate --path {paths['ssp']} --stepSize {step:g} --stopTime "
                    f"{exp.scenario.simulation.duration:g} -l warn")
