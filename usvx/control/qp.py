@@ -19,6 +19,10 @@ CHOICES = ("auto",) + SOLVERS  # what mpc.qp_solver and the CLI's --solver accep
 # section 5.1): DAQP's dual active-set iteration over the bounds, the dynamics through a Riccati
 # recursion, in usvx's C; DAQP's plugin (make) is its fallback. Other users of the factory get the plugin.
 STRUCTURED = ("daqp",)
+# DAQP's plugin measures a bound's violation scaled by H's Cholesky factor (sqrt(dt Q_ii) = 0.32 on paper.yaml's
+# e_bar_0): at its default 1e-6 it returned a plan 1.45e-6 outside e_bar_0's bound, which plan_status refuses
+# (VIOLATION_TOL 1e-6, unscaled), in the controller FMU under libcosim at 1 ms (docs/method.md section 7.2).
+DAQP_PRIMAL_TOL = 1e-9
 
 
 def structured(name: str) -> bool:
@@ -50,7 +54,7 @@ def make(name: str, H: ca.Sparsity, A: ca.Sparsity, horizon: int, nx: int = 3, n
     elif name == "qpoases":
         opts.update(printLevel="none", sparse=True)
     elif name == "daqp":
-        opts.update(daqp={"iter_limit": 2000})
+        opts.update(daqp={"iter_limit": 2000, "primal_tol": DAQP_PRIMAL_TOL})
     elif name == "proxqp":
         opts.update(proxqp={"eps_abs": 1e-9, "max_iter": 20000})
     return ca.conic("tube_mpc_qp", name, {"h": H, "a": A}, opts)
