@@ -125,12 +125,18 @@ class Numbers:
     @staticmethod
     def values(pb: MpcProblem) -> np.ndarray:
         """The parameter vector p of a problem (SIZE numbers, in the order `of` reads them)."""
+        return Numbers.stack(pb, np.concatenate, np.minimum).astype(float)
+
+    @staticmethod
+    def stack(pb: MpcProblem, cat, fmin):
+        """p of pb with the given concatenation and element-wise minimum: numpy's for numbers, or CasADi's
+        (lambda parts: ca.vertcat(*parts), ca.fmin) for a problem whose numbers are symbols (the controller
+        FMU's tunable parameters, usvx.export.controller)."""
         tube = pb.tube
         z = np.zeros(3)
-        return np.concatenate([[pb.dt], pb.Lambda, pb.state_bound, tube.initial_box if tube else z,
-                               tube.halfwidth if tube else z, pb.velocity_min, pb.velocity_max,
-                               z if pb.compensation is None else pb.compensation,
-                               np.minimum(pb.state_bound, pb.terminal_box)]).astype(float)
+        return cat([[pb.dt], pb.Lambda, pb.state_bound, tube.initial_box if tube else z,
+                    tube.halfwidth if tube else z, pb.velocity_min, pb.velocity_max,
+                    z if pb.compensation is None else pb.compensation, fmin(pb.state_bound, pb.terminal_box)])
 
     @classmethod
     def of(cls, pb: MpcProblem, p=None) -> "Numbers":

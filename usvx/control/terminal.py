@@ -28,11 +28,29 @@ class Check:
     detail: str
 
 
+TERMINAL_FIT_TOL = 1e-12  # how far E_f's extent may pass the tightened state set (rounding), per axis
+
+
 def terminal_box(P: np.ndarray, level: float) -> np.ndarray:
     """Half-widths of the box, scaled along P's diagonal, inscribed in {e'Pe <= level}."""
-    d = 1.0 / np.sqrt(np.diag(P))
-    worst = max(float((np.array(s) * d) @ P @ (np.array(s) * d)) for s in itertools.product((-1, 1), repeat=3))
-    return d * np.sqrt(level / worst)
+    return np.asarray(ca.evalf(terminal_box_sym(ca.DM(np.asarray(P, float)), level)), float).ravel()
+
+
+def terminal_box_sym(P, level):
+    """terminal_box for a CasADi 3x3 P (numbers or symbols: the controller FMU's tunable P); a 3x1 expression."""
+    d = 1.0 / ca.sqrt(ca.diag(P))
+    corners = [ca.DM(s) * d for s in itertools.product((-1, 1), repeat=3)]
+    worst = corners[0].T @ P @ corners[0]
+    for c in corners[1:]:
+        worst = ca.fmax(worst, c.T @ P @ c)
+    return d * ca.sqrt(level / worst)
+
+
+def terminal_extent(P, level):
+    """Extent of E_f = {e'Pe <= level} along each axis, sqrt(level diag(P^-1)): numpy P, or a CasADi 3x3."""
+    if isinstance(P, (ca.SX, ca.MX, ca.DM)):
+        return ca.sqrt(level * ca.diag(ca.inv(P)))
+    return np.sqrt(level * np.diag(np.linalg.inv(P)))
 
 
 def discrete_terminal_gain(Lambda, ref: np.ndarray, dt: float, method: str) -> np.ndarray:

@@ -24,6 +24,7 @@ import numpy as np
 from ..control.linearization import K_matrix
 from ..control.mpc import TubeMpc
 from ..control.nmpc import Nmpc
+from ..control.terminal import TERMINAL_FIT_TOL, terminal_extent
 from ..errors import FieldError, Problems
 from ..model.vessel import UNITS
 
@@ -131,8 +132,8 @@ def input_set(tube, ref, Lambda, vmin, vmax, bounds_on: str, idx: np.ndarray, dt
 
 
 def terminal_set_fits(P: np.ndarray, level: float, state_bound: np.ndarray) -> None:
-    ext = np.sqrt(level * np.diag(np.linalg.inv(P)))
-    if np.any(ext > state_bound + 1e-12):
+    ext = terminal_extent(P, level)
+    if np.any(ext > state_bound + TERMINAL_FIT_TOL):
         raise FieldError("gains.terminal_level", f"the terminal set E_f (extent {np.round(ext, 4).tolist()}) is not "
                          f"inside the tightened state set E (-) Omega (limits {np.round(state_bound, 4).tolist()}): "
                          "lower gains.terminal_level or the tube")

@@ -20,6 +20,7 @@ both take their numbers from usvx_config.h (write_config), generated from the ex
 """
 from __future__ import annotations
 
+import dataclasses
 import shutil
 import tempfile
 from pathlib import Path
@@ -31,10 +32,11 @@ import numpy as np
 from ..control.kinds import KINDS, named
 from ..control.law import ancillary as ancillary_law, compensate, nominal_rate
 from ..control.linearization import A_sym, K_sym
-from ..control.mpc import EMPTY_TOL, NX, VIOLATION_TOL, TubeMpc, window_width
+from ..control.mpc import EMPTY_TOL, NX, SIZE, VIOLATION_TOL, Numbers, TubeMpc, hessian, input_bounds_sym, window_width
 from ..control.nmpc import COLD_ROUNDS, DEFECT_TOL, Nmpc
 from ..control.observer import SampledObserver, held_rates, observer_update
 from ..control.reference import hermite
+from ..control.terminal import TERMINAL_FIT_TOL, terminal_box_sym, terminal_extent
 from ..control.velocity_loop import loop_function
 from ..errors import FieldError
 from ..experiment.build import velocity_loop_design
@@ -55,10 +57,10 @@ def velocity_inputs(loop) -> tuple[str, ...]:
     return ("x_dot", "y_dot", "psi_dot") if loop.velocity_frame == "earth" else ("u_meas", "v_meas", "r_meas")
 
 
-def variables(pose0, dt: float, loop=None, observer: bool = False) -> list[Var]:
+def variables(pose0, dt: float, loop=None, observer: bool = False, params: list[Var] = ()) -> list[Var]:
     """All variables, in value-reference order (usvx_config.h gets the same numbering); loop: the
     VelocityLoopDesign of a force-driven plant, or None; observer: the kind has a disturbance observer
-    (outputs d_hat_x, d_hat_y, d_hat_psi)."""
+    (outputs d_hat_x, d_hat_y, d_hat_psi); params: the tunable and fixed parameters (parameters()), after dt."""
     ax_units = [UNITS[a] for a in AXES]
     nu_units = [UNITS[n] for n in ("u", "v", "r")]
     frame = loop.force_frame if loop else ""
@@ -87,10 +89,79 @@ def variables(pose0, dt: float, loop=None, observer: bool = False) -> list[Var]:
               "offset-free law's, updated at each sample and held over the interval")
           for a, un in zip(AXES, ax_units) if observer),
         Var("dt", "parameter", "fixed", "s", "Sample time of the MPC (fixed at export)", float(dt)),
+        *params,
     ]
 
 
-def functions(mpc: TubeMpc | Nmpc, substeps: int, loop=None, observer: SampledObserver | None = None) -> list[ca.Function]:
+# The controller's parameters (docs/method.md section 7.2, "Tunable parameters"), in the order of the C's par[]
+# array: (group, the names' suffixes, unit, what it is). The weights are the diagonals of Q, R, P.
+PARAMETERS = (("Q", ("x", "y", "psi"), "", "Weight Q (diagonal) of e_bar in the stage cost"),
+              ("R", ("u", "v", "r"), "", "Weight R (diagonal) of omega_bar in the stage cost"),
+              ("P", ("x", "y", "psi"), "", "Terminal weight P (diagonal); E_f = {e'Pe <= terminal_level}"),
+              ("error_max", AXES, None, "State limit |e| <= error_max (the tube's reach)"),
+              ("velocity_min", ("u", "v", "r"), None, "Lower velocity limit"),
+              ("velocity_max", ("u", "v", "r"), None, "Upper velocity limit"),
+              ("tube_halfwidth", AXES, None, "Half-width of the tube Omega"))
+PAR = {g: 3 * i for i, (g, *_) in enumerate(PARAMETERS)}  # offsets into par[]
+N_PAR = 3 * len(PARAMETERS)
+
+
+def parameter_values(pb) -> np.ndarray:
+    """par[] of a problem: the diagonals of Q, R, P, error_max, the velocity limits, the tube's half-widths."""
+    hw = pb.tube.halfwidth if pb.tube is not None else np.zeros(3)
+    return np.concatenate([np.diag(pb.Q), np.diag(pb.R), np.diag(pb.P), pb.error_max, pb.velocity_min,
+                           pb.velocity_max, hw]).astype(float)
+
+
+def weight_map(mpc) -> tuple[list[int], list[float]] | None:
+    """H's nonzeros as h_i = scale_i par[src_i] (the Hessian is linear in Q, R, P: its columns found from
+    usvx.control.mpc.hessian itself), or None when the weights cannot be tuned: a weight that is not
+    diagonal, or a zero on a diagonal (H's sparsity would change)."""
+    pb = mpc.problem
+    if not weight_map_possible(pb):
+        return None
+    unit = lambda w: dataclasses.replace(pb, Q=np.diag(w[0:3]), R=np.diag(w[3:6]), P=np.diag(w[6:9]))  # noqa: E731
+    base = hessian(unit(np.ones(9)))
+    if base.sparsity() != mpc.H.sparsity():
+        return None
+    h0 = np.asarray(base.nonzeros(), float)
+    cols = np.column_stack([np.asarray(hessian(unit(np.eye(9)[j] + 1)).nonzeros(), float) - h0 for j in range(9)])
+    if np.any(np.count_nonzero(cols, axis=1) != 1):
+        return None
+    src = np.argmax(cols != 0, axis=1)
+    scale = cols[np.arange(len(src)), src]
+    w = parameter_values(pb)[:9]
+    if not np.array_equal(scale * w[src], mpc._h):  # the map must give the exported H bit for bit
+        return None
+    return src.tolist(), scale.tolist()
+
+
+def parameters(pb, weights: bool) -> list[tuple[int, Var]]:
+    """The FMI parameters of a tube-MPC problem, each with its index in par[]: the weights (with `weights`),
+    error_max and the velocity limits (tunable: the QP takes them at each sample), and the tube's
+    half-widths (fixed: Omega is the invariant set the run starts in; a ball's three are its one radius,
+    tube_radius)."""
+    values, out = parameter_values(pb), []
+    for group, names, unit, what in PARAMETERS:
+        if (group in ("Q", "R", "P") and not weights) or (group == "tube_halfwidth" and pb.tube is None):
+            continue
+        if group == "tube_halfwidth" and pb.tube.shape == "ball":
+            out.append((PAR[group], Var("tube_radius", "parameter", "fixed", "m", "Radius of the ball tube Omega "
+                                        "(its half-width on every axis, fixed: set it before initialization ends)",
+                                        float(values[PAR[group]]))))
+            continue
+        for i, n in enumerate(names):
+            un = unit if unit is not None else UNITS[n]
+            variability = "fixed" if group == "tube_halfwidth" else "tunable"
+            out.append((PAR[group] + i, Var(f"{group}_{n}", "parameter", variability, un, f"{what}, {n} "
+                                            f"({'fixed: before initialization ends' if variability == 'fixed' else 'tunable'}"
+                                            "; checked on every change, refused and logged if it breaks the tube's "
+                                            "conditions)", float(values[PAR[group] + i]))))
+    return out
+
+
+def functions(mpc: TubeMpc | Nmpc, substeps: int, loop=None, observer: SampledObserver | None = None,
+              level: float = 0.0) -> list[ca.Function]:
     """usvx_ctrl_step(e, ref) -> (x, cost, viol, empty): the QP's data and its solve (for the NMPC
     usvx_ctrl_sqp(e, ref, x0) -> (x, cost, viol, empty, defect): its SQP iterations); usvx_ctrl_zero(e, ref):
     1 when x = 0 is feasible, hence the QP's solution (TubeMpc.zero_feasible); usvx_ctrl_nominal
@@ -100,16 +171,18 @@ def functions(mpc: TubeMpc | Nmpc, substeps: int, loop=None, observer: SampledOb
     (loop_function); with an observer (docs/method.md section 5.6) usvx_ctrl_held(psi_a, psi_b, nu, h) -> the
     step's kinematic increment h held_rates and usvx_ctrl_observe(eta_hat, d_hat, Q, eta, T) -> (eta_hat, d_hat)
     (observer_update with the design's g1, g2 over an interval of T s: dt on usvx's grid); the reference and
-    e_bar*(t) between nodes (between_functions)."""
+    e_bar*(t) between nodes (between_functions); for the tube MPC the parameters' checks (check_functions, level:
+    gains.terminal_level)."""
     e, ref = ca.MX.sym("e", NX), ca.MX.sym("ref", 4, window_width(mpc.problem.horizon))
     if isinstance(mpc, Nmpc):
         x0 = ca.MX.sym("x0", mpc.nv)
         step = ca.Function("usvx_ctrl_sqp", [e, ref, x0], list(mpc.sqp(e, ref, x0)), ["e", "ref", "x0"],
                            ["x", "cost", "viol", "empty", "defect"])
-    else:
-        step = ca.Function("usvx_ctrl_step", [e, ref], list(mpc.step(e, ref)), ["e", "ref"],
-                           ["x", "cost", "viol", "empty"])
-        zero = ca.Function("usvx_ctrl_zero", [e, ref], [mpc.zero_feasible(e, ref)], ["e", "ref"], ["zero"])
+    else:  # the problem's numbers p and H's nonzeros h as inputs: the FMU's tunable parameters
+        p, h = ca.MX.sym("p", SIZE), ca.MX.sym("h", len(mpc._h))
+        step = ca.Function("usvx_ctrl_step", [e, ref, p, h], list(mpc.functions.step(e, ref, p, h)),
+                           ["e", "ref", "p", "h"], ["x", "cost", "viol", "empty"])
+        zero = ca.Function("usvx_ctrl_zero", [e, ref, p], [mpc.functions.zero(e, ref, p)], ["e", "ref", "p"], ["zero"])
     nom = nominal_function(mpc.problem.dt, substeps)
     args = [ca.MX.sym(n, nom.size1_in(i), nom.size2_in(i)) for i, n in enumerate(nom.name_in())]
     nominal = ca.Function("usvx_ctrl_nominal", args, [nom(*args)], nom.name_in(), ["e_bar"])
@@ -119,9 +192,39 @@ def functions(mpc: TubeMpc | Nmpc, substeps: int, loop=None, observer: SampledOb
                        rotation_sym(psi_c), d_hat)
     law = ca.Function("usvx_ctrl_law", [wbar, ev, ebar, on, ref3, d_hat, psi_c], [omega],
                       ["omega_bar", "e", "e_bar", "on", "ref3", "d_hat", "psi_c"], ["omega"])
-    return ([step, nominal, law] + ([] if isinstance(mpc, Nmpc) else [zero])
+    return ([step, nominal, law] + ([] if isinstance(mpc, Nmpc) else [zero, *check_functions(mpc.problem, level)])
             + ([loop_function(loop, "usvx_ctrl_loop")] if loop is not None else [])
             + (observer_functions(observer) if observer is not None else []) + between_functions(mpc.problem.dt, substeps))
+
+
+def check_functions(pb, level: float) -> list[ca.Function]:
+    """What a change of the tunable parameters needs (docs/method.md section 7.2): usvx_ctrl_numbers(error_max,
+    velocity_min, velocity_max, P_diag, halfwidth) -> (p, state_bound, extent): the QP's numbers
+    (Numbers.stack), the tightened state set E (-) Omega and E_f's extent (terminal_extent), the terminal box
+    from terminal_box_sym; usvx_ctrl_inputs(ref, p) -> lo - hi of the QP's bounds on omega_bar over one
+    interval (input_bounds_sym; ref: its 3 nodes, rows psi_bar, u_bar, v_bar, r_bar): > 0 where V (-) K Omega is
+    empty. A ball's initial box keeps its ratio to the half-widths (usvx.control.tube.design)."""
+    em, vmin, vmax, Pd, hw = (ca.SX.sym(n, 3) for n in ("error_max", "velocity_min", "velocity_max", "P_diag", "halfwidth"))
+    P = ca.diag(Pd) if weight_map_possible(pb) else ca.DM(pb.P)
+    tube = None
+    if pb.tube is not None:
+        ratio = np.where(pb.tube.halfwidth > 0, pb.tube.initial_box / np.where(pb.tube.halfwidth > 0, pb.tube.halfwidth, 1), 1)
+        tube = dataclasses.replace(pb.tube, halfwidth=hw, initial_box=ca.DM(ratio) * hw)
+    sym = dataclasses.replace(pb, error_max=em, velocity_min=vmin, velocity_max=vmax, tube=tube,
+                              terminal_box=terminal_box_sym(P, level))
+    p = Numbers.stack(sym, lambda parts: ca.vertcat(*parts), ca.fmin)
+    numbers = ca.Function("usvx_ctrl_numbers", [em, vmin, vmax, Pd, hw], [p, sym.state_bound, terminal_extent(P, level)],
+                          ["error_max", "velocity_min", "velocity_max", "P_diag", "halfwidth"],
+                          ["p", "state_bound", "extent"])
+    ref, ps = ca.SX.sym("ref", 4, 3), ca.SX.sym("p", SIZE)
+    lo, hi = input_bounds_sym(Numbers.of(pb, ps), ref, 0)
+    inputs = ca.Function("usvx_ctrl_inputs", [ref, ps], [lo - hi], ["ref", "p"], ["crossed"])
+    return [numbers, inputs]
+
+
+def weight_map_possible(pb) -> bool:
+    """Q, R, P diagonal with a positive diagonal: the weights can be FMI parameters (weight_map)."""
+    return not any(np.count_nonzero(W - np.diag(np.diag(W))) or np.any(np.diag(W) <= 0) for W in (pb.Q, pb.R, pb.P))
 
 
 def between_functions(dt: float, substeps: int) -> list[ca.Function]:
@@ -219,7 +322,7 @@ def generate_c(exp, mpc: TubeMpc | Nmpc, loop, fmi_version: int, dest: Path) -> 
     """Write the C sources into dest: the FMI wrapper, the controller, the generated functions and the
     reference table (the identity and value references follow in usvx_config.h: write_config)."""
     cg = ca.CodeGenerator("usvx_ctrl.c", {"with_header": True})
-    for f in functions(mpc, exp.scenario.simulation.substeps, loop, exp.observer):
+    for f in functions(mpc, exp.scenario.simulation.substeps, loop, exp.observer, exp.scenario.gains.terminal_level):
         cg.add(f)
     cg.generate(str(dest) + "/")
     table = np.column_stack([exp.ref.eta_bar, exp.ref.nu_bar, exp.ref.eta_bar_dot])
@@ -257,8 +360,10 @@ def write_config(exp, mpc: TubeMpc | Nmpc, loop, vars_: list[Var], identifier: s
         f"#define UC_N_SAMPLES {exp.n_steps}L", f"#define UC_N_NODES {len(exp.ref.eta_bar)}",
         f"#define UC_DT {float(pb.dt).hex()}",
         f"#define UC_POSE0 {vec(sc.vessel.initial_pose)}",
-        f"#define UC_VMIN {vec(pb.velocity_min)}", f"#define UC_VMAX {vec(pb.velocity_max)}",
-        f"#define UC_BOUNDS_ABSOLUTE {int(pb.bounds_on == 'absolute')}", f"#define UC_ERROR_MAX {vec(pb.error_max)}",
+        f"#define UC_BOUNDS_ABSOLUTE {int(pb.bounds_on == 'absolute')}",
+        f"#define UC_N_PAR {N_PAR}", f"#define UC_PAR0 {vec(parameter_values(pb))}",
+        *(f"#define UC_PAR_{g.upper()} {i}" for g, i in PAR.items()),
+        *tunable_config(mpc, vars_, vr),
         f"#define UC_VR_TIME {vr['time']}", f"#define UC_VR_POSE {vr['x']}", f"#define UC_VR_OUT {vr['u']}",
         f"#define UC_N_OUT {n_out}", f"#define UC_VR_DT {vr['dt']}", f"#define UC_LOOP {int(loop is not None)}",
         *([f"#define UC_VR_VEL {vr[velocity_inputs(loop)[0]]}", f"#define UC_OUT_TAU {vr['tau_X'] - vr['u']}"]
@@ -270,6 +375,29 @@ def write_config(exp, mpc: TubeMpc | Nmpc, loop, vars_: list[Var], identifier: s
            ("COST", "cost"))),
         "#endif", ""]
     (dest / "usvx_config.h").write_text("\n".join(config))
+
+
+def tunable_config(mpc, vars_: list[Var], vr: dict) -> list[str]:
+    """usvx_config.h's lines for the parameters: the QP's numbers p and H's nonzeros at export (UC_P0, UC_H0),
+    H's map from the weights (UC_H_SRC, UC_H_SCALE: weight_map), the parameters' value references, indices into
+    par[], names and variability; UC_TUNABLE 0 for the NMPC (its numbers stay compiled in)."""
+    if isinstance(mpc, Nmpc):
+        return ["#define UC_TUNABLE 0", "#define UC_N_PVARS 0"]
+    pb = mpc.problem
+    wm = weight_map(mpc)
+    pvars = parameters(pb, wm is not None)
+    src, scale = wm if wm is not None else ([0] * len(mpc._h), [0.0] * len(mpc._h))
+    assert [v.name for v in vars_[vr["dt"] + 1:vr["dt"] + 1 + len(pvars)]] == [v.name for _, v in pvars]
+    ints = lambda xs: "{" + ", ".join(str(int(x)) for x in xs) + "}"  # noqa: E731
+    return ["#define UC_TUNABLE 1", f"#define UC_WEIGHTS {int(wm is not None)}", f"#define UC_P_SIZE {SIZE}",
+            f"#define UC_P0 {vec(Numbers.values(pb))}", f"#define UC_H_NNZ {len(mpc._h)}", f"#define UC_H0 {vec(mpc._h)}",
+            f"#define UC_H_SRC {ints(src)}", f"#define UC_H_SCALE {vec(scale)}",
+            f"#define UC_TUBE_BALL {int(pb.tube is not None and pb.tube.shape == 'ball')}",
+            f"#define UC_CHECK_TERMINAL {int(pb.tube is not None)}", f"#define UC_TERMINAL_TOL {TERMINAL_FIT_TOL!r}",
+            f"#define UC_N_PVARS {len(pvars)}", f"#define UC_VR_PAR {vr['dt'] + 1}",
+            f"#define UC_PVAR_INDEX {ints(i for i, _ in pvars)}",
+            f"#define UC_PVAR_FIXED {ints(v.variability == 'fixed' for _, v in pvars)}",
+            "#define UC_PVAR_NAMES {" + ", ".join(f'"{v.name}"' for _, v in pvars) + "}"]
 
 
 def kind_header(kind: str) -> str:
@@ -318,7 +446,9 @@ def export_controller(exp, out: Path, fmi_version: int = 2, model_name: str | No
     mpc = KINDS[sc.controller.kind].make_mpc(exp.problem, "daqp", sc.mpc.nmpc_iterations)
     vl = getattr(sc.plant, "velocity_loop", None)  # the built-in plant has none
     loop = velocity_loop_design(vl) if vl is not None else None
-    vars_ = variables(sc.vessel.initial_pose, exp.problem.dt, loop, exp.observer is not None)
+    wm = None if isinstance(mpc, Nmpc) else weight_map(mpc)
+    params = [] if isinstance(mpc, Nmpc) else [v for _, v in parameters(exp.problem, wm is not None)]
+    vars_ = variables(sc.vessel.initial_pose, exp.problem.dt, loop, exp.observer is not None, params)
     step = exp.problem.dt / sc.simulation.substeps
     description = (f"usvx {sc.controller.kind} MPC of scenario '{sc.name}' (N = {exp.problem.horizon}, "
                    f"dt = {exp.problem.dt:g} s, DAQP): pose in, "

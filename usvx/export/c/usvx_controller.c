@@ -12,8 +12,10 @@
 extern const double usvx_reference[UC_N_NODES][9]; /* eta_bar (x, y, psi), nu_bar (u, v, r), eta_bar_dot per node */
 
 static const double POSE0[3] = UC_POSE0;
-static const double VMIN[3] = UC_VMIN, VMAX[3] = UC_VMAX;  /* the scenario's velocity limits */
-static const double ERROR_MAX[3] = UC_ERROR_MAX;           /* its state limits on e: the tube's reach */
+static const double PAR0[UC_N_PAR] = UC_PAR0;  /* the parameters at export */
+#define VMIN(m) ((m)->par + UC_PAR_VELOCITY_MIN)  /* the velocity limits */
+#define VMAX(m) ((m)->par + UC_PAR_VELOCITY_MAX)
+#define ERROR_MAX(m) ((m)->par + UC_PAR_ERROR_MAX)  /* the state limits on e: the tube's reach */
 static const char *const AXES[3] = {"x", "y", "psi"};
 #define HSUB (UC_DT / UC_S)           /* the substep, s */
 #define HNODE (UC_DT / (2.0 * UC_S))  /* the reference table's spacing, s */
@@ -72,6 +74,14 @@ int usvx_take_log(UsvxModel *m, const char **text) {
 void usvx_reset(UsvxModel *m) {
     memset(m, 0, sizeof(*m));
     memcpy(m->pose, POSE0, sizeof(m->pose));
+    memcpy(m->par, PAR0, sizeof(m->par));
+#if UC_TUNABLE
+    {
+        static const double P0[UC_P_SIZE] = UC_P0, H0[UC_H_NNZ] = UC_H0;
+        memcpy(m->p, P0, sizeof(m->p));
+        memcpy(m->hnz, H0, sizeof(m->hnz));
+    }
+#endif
     m->h = HSUB;
     m->evaluated_at = NAN;
     m->dirty = 1;
@@ -81,23 +91,23 @@ void usvx_reset(UsvxModel *m) {
 static int finite3(const double v[3]) { return isfinite(v[0]) && isfinite(v[1]) && isfinite(v[2]); }
 
 /* The first axis on which |e| exceeds error_max, or -1 (also for a NaN e: that is a bad input, not an excursion). */
-static int outside(const double e[3]) {
+static int outside(const UsvxModel *m, const double e[3]) {
     int c;
     for (c = 0; c < 3; c++)
-        if (fabs(e[c]) > ERROR_MAX[c]) return c;
+        if (fabs(e[c]) > ERROR_MAX(m)[c]) return c;
     return -1;
 }
 
 /* The command nu = nu_bar + omega saturated at the scenario's limits: with 'absolute' bounds nu itself in
  * [VMIN, VMAX], with 'deviation' bounds omega = nu - nu_bar in [VMIN, VMAX] (usvx.control.mpc's constraint on
  * the same quantity). Within the limits it is nu_bar + omega, bit for bit. */
-static void saturate(const double nu_bar[3], const double omega[3], double nu[3]) {
+static void saturate(const UsvxModel *m, const double nu_bar[3], const double omega[3], double nu[3]) {
     int c;
     for (c = 0; c < 3; c++)
 #if UC_BOUNDS_ABSOLUTE
-        nu[c] = fmin(fmax(nu_bar[c] + omega[c], VMIN[c]), VMAX[c]);
+        nu[c] = fmin(fmax(nu_bar[c] + omega[c], VMIN(m)[c]), VMAX(m)[c]);
 #else
-        nu[c] = nu_bar[c] + fmin(fmax(omega[c], VMIN[c]), VMAX[c]);
+        nu[c] = nu_bar[c] + fmin(fmax(omega[c], VMIN(m)[c]), VMAX(m)[c]);
 #endif
 }
 
@@ -266,15 +276,15 @@ static int decide(UsvxModel *m, long k) {
         }
 #else
         {   /* x = 0 when the bounds admit it (it is then the solution), else the QP */
-            const double *in[2] = {e, window};
+            const double *in[4] = {e, window, m->p, m->hnz};  /* the numbers and weights: the parameters' */
             double *out[4] = {x, &cost, &viol, &empty}, admits_zero = 0.0, *zout[1] = {&admits_zero};
             clock_gettime(CLOCK_MONOTONIC, &t0);
-            flag = CALL(usvx_ctrl_zero, 2, 1, in, zout);
+            flag = CALL(usvx_ctrl_zero, 3, 1, in, zout);
             if (flag == 0 && admits_zero == 1.0) {
                 memset(x, 0, sizeof(x));
                 cost = viol = empty = 0.0;
             } else if (flag == 0) {
-                flag = CALL(usvx_ctrl_step, 2, 4, in, out);
+                flag = CALL(usvx_ctrl_step, 4, 4, in, out);
             }
             clock_gettime(CLOCK_MONOTONIC, &t1);
         }
@@ -298,7 +308,7 @@ static int decide(UsvxModel *m, long k) {
         d->shift = 0;
         m->out[UC_OUT_STATUS] = 0.0;
         m->out[UC_OUT_COST] = cost;
-        if (outside(e) < 0) m->excursion = m->overflow_logged = 0;  /* the tube MPC holds e again */
+        if (outside(m, e) < 0) m->excursion = m->overflow_logged = 0;  /* the tube MPC holds e again */
     } else if (d->has_plan && p->valid) {  /* the shifted previous plan from the carried nominal state */
         const double *carried = p->traj + 3 * UC_S;
         d->shift += 1;
@@ -365,11 +375,11 @@ static int evaluate(UsvxModel *m, const char **msg) {
                                 m->time, "NaN or inf");
         m->nan_logged = 1;
     }
-    if (finite && !m->excursion && (axis = outside(e)) >= 0) {  /* once per excursion, not at every step */
+    if (finite && !m->excursion && (axis = outside(m, e)) >= 0) {  /* once per excursion, not at every step */
         m->excursion = 1;
         say(m, "t = %g s: the tracking error e = (%g m, %g m, %g rad) is outside constraints.error_max = (%g, %g, %g) "
             "on %s: the tube's guarantee no longer holds; the command is kept within the velocity limits (logged once "
-            "per excursion)", m->time, e[0], e[1], e[2], ERROR_MAX[0], ERROR_MAX[1], ERROR_MAX[2], AXES[axis]);
+            "per excursion)", m->time, e[0], e[1], e[2], ERROR_MAX(m)[0], ERROR_MAX(m)[1], ERROR_MAX(m)[2], AXES[axis]);
     }
 #if UC_OBSERVER
     if (law(m->cur.omega_bar, finite ? e : zero, e_bar, finite ? UC_ANCILLARY : 0.0, ref3, m->cur.d_hat, eta_mid[2],
@@ -387,7 +397,7 @@ static int evaluate(UsvxModel *m, const char **msg) {
                                      "holding omega_bar without feedback (logged once per excursion)", m->time);
         m->overflow_logged = 1;
     }
-    saturate(nu_mid, omega, nu);
+    saturate(m, nu_mid, omega, nu);
 #if UC_LOOP
     {   /* the force that the velocity loop holds over the coming step: usvx.fmi.session.run_interval's rule, the
          * next feedforward at the next point's midpoint, or at the next point itself when that is a sample */
@@ -476,6 +486,104 @@ int usvx_do_step(UsvxModel *m, double t0, double h, const char **msg) {
     return 0;
 }
 
+#if UC_TUNABLE
+static const int PVAR_INDEX[UC_N_PVARS] = UC_PVAR_INDEX, PVAR_FIXED[UC_N_PVARS] = UC_PVAR_FIXED;
+static const char *const PVAR_NAMES[UC_N_PVARS] = UC_PVAR_NAMES;
+
+/* Check the parameters par: 0 and the QP's numbers p and H's nonzeros h from them, else -1 and why in m->why.
+ * The conditions are usvx's build's (usvx.experiment.checks): weights > 0, the tube inside error_max, E_f
+ * inside the tightened state set E (-) Omega, the input set V (-) K Omega not empty over any interval of the
+ * table (the QP's bounds on omega_bar, crossed by more than UC_EMPTY_TOL: infeasible). */
+static int check_parameters(UsvxModel *m, const double par[UC_N_PAR], double p[UC_P_SIZE], double h[UC_H_NNZ]) {
+    static const double H_SCALE[UC_H_NNZ] = UC_H_SCALE;
+    static const int H_SRC[UC_H_NNZ] = UC_H_SRC;
+    double sb[3], ext[3], crossed[3], window[12];
+    const double *in[5] = {par + UC_PAR_ERROR_MAX, par + UC_PAR_VELOCITY_MIN, par + UC_PAR_VELOCITY_MAX,
+                           par + UC_PAR_P, par + UC_PAR_TUBE_HALFWIDTH};
+    double *out[3] = {p, sb, ext};
+    long k, i;
+    int c, j;
+    for (c = 0; c < UC_N_PAR; c++)
+        if (!isfinite(par[c])) { snprintf(m->why, sizeof(m->why), "the value is not finite"); return -1; }
+#if UC_WEIGHTS
+    for (c = 0; c < 9; c++)
+        if (!(par[UC_PAR_Q + c] > 0.0)) {
+            snprintf(m->why, sizeof(m->why), "the weights Q, R, P must be > 0 (the QP's Hessian positive definite)");
+            return -1;
+        }
+#endif
+    for (c = 0; c < 3; c++)
+        if (par[UC_PAR_TUBE_HALFWIDTH + c] < 0.0) {
+            snprintf(m->why, sizeof(m->why), "the tube's half-widths must be >= 0");
+            return -1;
+        }
+    if (CALL(usvx_ctrl_numbers, 5, 3, in, out)) { snprintf(m->why, sizeof(m->why), "a generated function failed"); return -1; }
+    for (c = 0; c < 3; c++)
+        if (!(sb[c] > 0.0)) {
+            snprintf(m->why, sizeof(m->why), "the tube (half-widths %g, %g, %g) does not fit inside error_max (%g, %g, %g) "
+                     "on %s", par[UC_PAR_TUBE_HALFWIDTH], par[UC_PAR_TUBE_HALFWIDTH + 1], par[UC_PAR_TUBE_HALFWIDTH + 2],
+                     par[UC_PAR_ERROR_MAX], par[UC_PAR_ERROR_MAX + 1], par[UC_PAR_ERROR_MAX + 2], AXES[c]);
+            return -1;
+        }
+#if UC_CHECK_TERMINAL
+    for (c = 0; c < 3; c++)
+        if (!(ext[c] <= sb[c] + UC_TERMINAL_TOL)) {
+            snprintf(m->why, sizeof(m->why), "the terminal set E_f (extent %g, %g, %g) leaves the tightened state set "
+                     "E (-) Omega (limits %g, %g, %g) on %s", ext[0], ext[1], ext[2], sb[0], sb[1], sb[2], AXES[c]);
+            return -1;
+        }
+#endif
+    for (k = 0; k < UC_N_SAMPLES + UC_N; k++) {  /* every interval the QPs of the run can see */
+        const double *iin[2] = {window, p};
+        double *iout[1] = {crossed};
+        for (i = 0; i < 3; i++)
+            for (j = 0; j < 4; j++) window[4 * i + j] = usvx_reference[2 * k * UC_S + i * UC_S][2 + j];
+        if (CALL(usvx_ctrl_inputs, 2, 1, iin, iout)) { snprintf(m->why, sizeof(m->why), "a generated function failed"); return -1; }
+        for (c = 0; c < 3; c++)
+            if (crossed[c] > UC_EMPTY_TOL) {
+                snprintf(m->why, sizeof(m->why), "the tightened input set V (-) K Omega is empty for %c over t = %g-%g s "
+                         "(the QP would be infeasible): the velocity limits leave no room for the tube and the reference",
+                         "uvr"[c], (double)k * UC_DT, (double)(k + 1) * UC_DT);
+                return -1;
+            }
+    }
+    for (i = 0; i < UC_H_NNZ; i++) h[i] = UC_WEIGHTS ? H_SCALE[i] * par[H_SRC[i]] : m->hnz[i];
+    return 0;
+}
+
+/* Set parameter number i (of the FMI parameters after dt) to value, if the parameters then pass
+ * check_parameters; else keep the previous values and return -1 with the reason. */
+static int set_parameter(UsvxModel *m, int i, double value, const char **msg) {
+    double par[UC_N_PAR], p[UC_P_SIZE], h[UC_H_NNZ];
+    int c, k = PVAR_INDEX[i];
+    if (PVAR_FIXED[i] && m->initialized) {
+        snprintf(m->why, sizeof(m->why), "%s is a fixed parameter: set it before initialization ends (it is %g)",
+                 PVAR_NAMES[i], m->par[k]);
+        *msg = m->why;
+        return -1;
+    }
+    memcpy(par, m->par, sizeof(par));
+    par[k] = value;
+#if UC_TUBE_BALL
+    if (k == UC_PAR_TUBE_HALFWIDTH) par[k + 1] = par[k + 2] = value;  /* tube_radius: every axis */
+#endif
+    if (check_parameters(m, par, p, h)) {
+        char why[sizeof(m->why)];
+        memcpy(why, m->why, sizeof(why));
+        snprintf(m->why, sizeof(m->why), "%s = %g refused, %s; keeping %s = %g", PVAR_NAMES[i], value, why,
+                 PVAR_NAMES[i], m->par[k]);
+        *msg = m->why;
+        return -1;
+    }
+    memcpy(m->par, par, sizeof(par));
+    memcpy(m->p, p, sizeof(p));
+    memcpy(m->hnz, h, sizeof(h));
+    m->dirty = 1;  /* at a decision's point the decision is made again with the new values */
+    (void)c;
+    return 0;
+}
+#endif
+
 int usvx_get(UsvxModel *m, unsigned int vr, double *value, const char **msg) {
     if (vr == UC_VR_TIME) *value = m->time;
     else if (vr >= UC_VR_POSE && vr < UC_VR_POSE + 3) *value = m->pose[vr - UC_VR_POSE];
@@ -486,6 +594,9 @@ int usvx_get(UsvxModel *m, unsigned int vr, double *value, const char **msg) {
         *value = m->out[vr - UC_VR_OUT];
     }
     else if (vr == UC_VR_DT) *value = UC_DT;
+#if UC_TUNABLE
+    else if (vr >= UC_VR_PAR && vr < UC_VR_PAR + UC_N_PVARS) *value = m->par[PVAR_INDEX[vr - UC_VR_PAR]];
+#endif
 #if UC_LOOP
     else if (vr >= UC_VR_VEL && vr < UC_VR_VEL + 3) *value = m->vel[vr - UC_VR_VEL];
 #endif
@@ -508,6 +619,9 @@ int usvx_set(UsvxModel *m, unsigned int vr, double value, const char **msg) {
         if (value != UC_DT) { *msg = "dt is fixed at export (the QP, the tube and the reference table are built for it): "
                                      "re-export with the scenario's mpc.dt"; return -1; }
     }
+#if UC_TUNABLE
+    else if (vr >= UC_VR_PAR && vr < UC_VR_PAR + UC_N_PVARS) return set_parameter(m, (int)(vr - UC_VR_PAR), value, msg);
+#endif
     else if (vr == UC_VR_TIME || (vr >= UC_VR_OUT && vr < UC_VR_OUT + UC_N_OUT)) {
         *msg = "time and the outputs cannot be set"; return -1;
     }

@@ -8,9 +8,14 @@
  * loop of docs/method.md section 6.4 runs here too (usvx_ctrl_loop): inputs the measured velocity, outputs
  * the force demand tau_X, tau_Y, tau_N, its state committed at each doStep.
  *
- * The command is saturated at the scenario's velocity limits (UC_VMIN, UC_VMAX of usvx_config.h: on
- * omega = nu - nu_bar, or with UC_BOUNDS_ABSOLUTE on nu itself) and is never NaN or infinite; a tracking error
- * outside error_max (UC_ERROR_MAX) is logged once per excursion, with status Warning.
+ * The command is saturated at the velocity limits (on omega = nu - nu_bar, or with UC_BOUNDS_ABSOLUTE on nu
+ * itself) and is never NaN or infinite; a tracking error outside error_max is logged once per excursion, with
+ * status Warning. With UC_TUNABLE (the tube MPC kinds) the weights (diagonals of Q, R, P), error_max, the
+ * velocity limits (tunable) and the tube's half-widths (fixed) are parameters, in par[] (initially UC_PAR0):
+ * each new value is checked as usvx's build checks the scenario (the tube inside error_max, the input set
+ * V (-) K Omega not empty at any node of the table, E_f inside E (-) Omega) with the generated usvx_ctrl_numbers
+ * and usvx_ctrl_inputs, and refused with a message (the previous values kept) when it fails; the QP takes the
+ * numbers p and H's nonzeros as inputs.
  *
  * With UC_OBSERVER (controller.kind offset_free, docs/method.md section 5.6) the sampled disturbance observer runs
  * here: each doStep adds the held step's kinematic increment (usvx_ctrl_held, from the headings at its ends and
@@ -72,6 +77,13 @@ typedef struct {
     int obs_pending;                /* the last doStep's step, whose end is the current pose */
     double pend_psi, pend_nu[3], pend_h;  /* ... its start heading, the command held over it, its length */
 #endif
+    double par[UC_N_PAR];           /* the parameters (usvx.export.controller.PARAMETERS): diag Q, R, P, error_max,
+                                     * velocity_min, velocity_max, the tube's half-widths */
+#if UC_TUNABLE
+    double p[UC_P_SIZE];            /* the QP's numbers from par (usvx.control.mpc.Numbers) */
+    double hnz[UC_H_NNZ];           /* the nonzeros of its Hessian from the weights */
+#endif
+    char why[400];                  /* why the last parameter value was refused */
     double out[UC_N_OUT];           /* outputs, in value-reference order */
     double h;                       /* the communication step the hold assumes: the last doStep's, first dt/S */
     double evaluated_at;            /* time of the outputs in out[], NAN before any */
