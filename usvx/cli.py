@@ -974,20 +974,26 @@ def export_controller_cmd(
     file: Path = typer.Argument(..., help="Scenario YAML file (its controller, reference and constraints are exported)."),
     out: Path = typer.Option(..., "--out", help="FMU file to write, e.g. build/paper_controller.fmu."),
     fmi: int = typer.Option(2, "--fmi", help="FMI version: 2 or 3."),
+    reference: str = typer.Option("table", "--reference", help="table: the scenario's reference, tabulated up to "
+                                  "simulation.duration; inputs: the command (x_com, y_com, psi_com) is an FMU input "
+                                  "that the FMU filters itself, for any duration."),
 ):
     """Export the scenario's tube MPC as a native Co-Simulation FMU: pose in, velocity command out."""
     _check_fmi(fmi)
+    if reference not in ("table", "inputs"):
+        _fail(f"--reference: '{reference}' is not allowed (allowed: table, inputs)")
     from .export.controller import export_controller  # lazy: casadi, fmpy, lxml
 
     exp, _ = _export_build(file)
     try:
         _check_out_file(out, file, exp.scenario, fmu=True)
-        path = export_controller(exp, out, fmi_version=fmi)
+        path = export_controller(exp, out, fmi_version=fmi, reference=reference)
     finally:
         exp.close()
     typer.echo(f"{path}: FMI {fmi}.0 Co-Simulation FMU of {exp.scenario.name}'s {exp.scenario.controller.kind} "
-               f"controller (N = {exp.problem.horizon}, dt = {exp.problem.dt:g} s, reference to "
-               f"t = {exp.scenario.simulation.duration:g} s)")
+               f"controller (N = {exp.problem.horizon}, dt = {exp.problem.dt:g} s, "
+               + ("the command as inputs x_com, y_com, psi_com, any duration)" if reference == "inputs" else
+                  f"reference to t = {exp.scenario.simulation.duration:g} s)"))
 
 
 @command("export-system")

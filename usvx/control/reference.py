@@ -48,15 +48,8 @@ def _lsim(A: np.ndarray, B: np.ndarray, U: np.ndarray, dt: float, x0: np.ndarray
     (scipy.signal.lsim's discretization with interp=True, without importing scipy.signal). The
     recursion x_i = x_{i-1} Ad + u_{i-1} Bd0 + u_i Bd1 runs as a doubling scan: log2(len(U)) array
     products instead of one Python step per point. Row-vector states, as there: returns (len(U), n)."""
-    from scipy.linalg import expm
-
-    n, m = A.shape[0], B.shape[1]
-    M = np.vstack([np.hstack([A * dt, B * dt, np.zeros((n, m))]),
-                   np.hstack([np.zeros((m, n + m)), np.identity(m)]),
-                   np.zeros((m, n + 2 * m))])
-    E = expm(M.T)
-    Ad, Bd1 = E[:n, :n], E[n + m:, :n]
-    Bd0 = E[n:n + m, :n] - Bd1
+    n = A.shape[0]
+    Ad, Bd0, Bd1 = discretize(A, B, dt)
     x = np.empty((len(U), n))
     x[0] = x0
     powers = [Ad]  # Ad^(2^r)
@@ -80,6 +73,20 @@ def _lsim(A: np.ndarray, B: np.ndarray, U: np.ndarray, dt: float, x0: np.ndarray
 CHUNK = 1 << 15  # rows per chunk of the scan
 
 
+def discretize(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(Ad, Bd0, Bd1) of x_i = x_{i-1} Ad + u_{i-1} Bd0 + u_i Bd1 (row vectors) for x_dot = A x + B u over a
+    step dt with u linear between its ends (_lsim's recursion; the controller FMU's own filter too)."""
+    from scipy.linalg import expm
+
+    n, m = A.shape[0], B.shape[1]
+    M = np.vstack([np.hstack([A * dt, B * dt, np.zeros((n, m))]),
+                   np.hstack([np.zeros((m, n + m)), np.identity(m)]),
+                   np.zeros((m, n + 2 * m))])
+    E = expm(M.T)
+    Ad, Bd1 = E[:n, :n], E[n + m:, :n]
+    return Ad, E[n:n + m, :n] - Bd1, Bd1
+
+
 def filter_coefficients(zeta: float, wn: float, order: int = 2) -> np.ndarray:
     """[a_0, ..., a_{n-1}] of the filter's characteristic polynomial s^n + a_{n-1} s^{n-1} + ... + a_0
     (a_0 = wn^n: unit gain): (s^2 + 2 zeta wn s + wn^2) (s + wn)^(n - 2), n = 2, 3 or 4."""
@@ -91,17 +98,23 @@ def filter_coefficients(zeta: float, wn: float, order: int = 2) -> np.ndarray:
     return poly[:0:-1].copy()
 
 
-def filter_command(t: np.ndarray, eta_com: np.ndarray, zeta: float, wn: float, eta0: np.ndarray,
-                   order: int = 2) -> Reference:
-    """Filter eta_com(t) from eta_bar(0) = eta0 with every derivative 0 at t = 0 (t uniform)."""
+def filter_system(zeta: float, wn: float, order: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of the three channels' filter, x_dot = A x + B eta_com, state x = (eta_bar, its derivatives up to
+    order - 1) per axis, axis after axis."""
     a_coef = filter_coefficients(zeta, wn, order)
     a = np.zeros((order, order))
     a[:-1, 1:] = np.eye(order - 1)
     a[-1] = -a_coef
     b = np.zeros((order, 1))
     b[-1, 0] = a_coef[0]
-    A = np.kron(np.eye(3), a)
-    B = np.kron(np.eye(3), b)
+    return np.kron(np.eye(3), a), np.kron(np.eye(3), b)
+
+
+def filter_command(t: np.ndarray, eta_com: np.ndarray, zeta: float, wn: float, eta0: np.ndarray,
+                   order: int = 2) -> Reference:
+    """Filter eta_com(t) from eta_bar(0) = eta0 with every derivative 0 at t = 0 (t uniform)."""
+    a_coef = filter_coefficients(zeta, wn, order)
+    A, B = filter_system(zeta, wn, order)
     x0 = np.zeros(3 * order)
     x0[0::order] = eta0
     t = np.asarray(t, float)

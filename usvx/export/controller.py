@@ -35,7 +35,7 @@ from ..control.linearization import A_sym, K_sym
 from ..control.mpc import EMPTY_TOL, NX, SIZE, VIOLATION_TOL, Numbers, TubeMpc, hessian, input_bounds_sym, window_width
 from ..control.nmpc import COLD_ROUNDS, DEFECT_TOL, Nmpc
 from ..control.observer import SampledObserver, held_rates, observer_update
-from ..control.reference import hermite
+from ..control.reference import discretize, filter_system, hermite
 from ..control.terminal import TERMINAL_FIT_TOL, terminal_box_sym, terminal_extent
 from ..control.velocity_loop import loop_function
 from ..errors import FieldError
@@ -57,10 +57,11 @@ def velocity_inputs(loop) -> tuple[str, ...]:
     return ("x_dot", "y_dot", "psi_dot") if loop.velocity_frame == "earth" else ("u_meas", "v_meas", "r_meas")
 
 
-def variables(pose0, dt: float, loop=None, observer: bool = False, params: list[Var] = ()) -> list[Var]:
+def variables(pose0, dt: float, loop=None, observer: bool = False, params: list[Var] = (), com0=None) -> list[Var]:
     """All variables, in value-reference order (usvx_config.h gets the same numbering); loop: the
     VelocityLoopDesign of a force-driven plant, or None; observer: the kind has a disturbance observer
-    (outputs d_hat_x, d_hat_y, d_hat_psi); params: the tunable and fixed parameters (parameters()), after dt."""
+    (outputs d_hat_x, d_hat_y, d_hat_psi); params: the tunable and fixed parameters (parameters()), after dt;
+    com0: with the command as inputs (--reference inputs), its start value: inputs x_com, y_com, psi_com last."""
     ax_units = [UNITS[a] for a in AXES]
     nu_units = [UNITS[n] for n in ("u", "v", "r")]
     frame = loop.force_frame if loop else ""
@@ -90,6 +91,9 @@ def variables(pose0, dt: float, loop=None, observer: bool = False, params: list[
           for a, un in zip(AXES, ax_units) if observer),
         Var("dt", "parameter", "fixed", "s", "Sample time of the MPC (fixed at export)", float(dt)),
         *params,
+        *(Var(f"{a}_com", "input", "continuous", un, f"Command eta_com on {a}, earth frame: filtered by the FMU (the "
+              "scenario's command filter), taken at each sample and held over the horizon", float(c))
+          for a, un, c in zip(AXES, ax_units, com0 if com0 is not None else ()) ),
     ]
 
 
@@ -297,13 +301,14 @@ def model_description(vars_: list[Var], fmi_version: int, model_name: str, ident
             ET.SubElement(mv, "Float64", {**attrs, **typed})
     ms = ET.SubElement(root, "ModelStructure")
     inputs = [i for i, v in enumerate(vars_) if v.causality == "input"]
-    pose = [i for i in inputs if vars_[i].name in AXES]
+    com = [i for i in inputs if vars_[i].name.endswith("_com")]
+    pose = [i for i in inputs if vars_[i].name in AXES] + com
     outputs = [i for i, v in enumerate(vars_) if v.causality == "output"]
     for group, tag in (("Outputs", "Output"), ("InitialUnknowns", "InitialUnknown")):
         parent = ET.SubElement(ms, group) if fmi2 else ms
         for i in outputs:  # the force demand also depends on the measured velocity; the reference on time only
             name = vars_[i].name
-            deps = [] if name.startswith("ref_") else inputs if name.startswith("tau_") else pose
+            deps = com if name.startswith("ref_") else inputs if name.startswith("tau_") else pose
             ET.SubElement(parent, "Unknown" if fmi2 else tag,
                           {"index" if fmi2 else "valueReference": ref(i), "dependencies": " ".join(ref(j) for j in deps)})
     ET.indent(root)
@@ -312,29 +317,65 @@ def model_description(vars_: list[Var], fmi_version: int, model_name: str, ident
 
 # -------------------------------------------------------------------------------- C
 SOURCES = ("usvx_controller.c", "usvx_ctrl.c", "usvx_reference.c")
+REFERENCES = ("table", "inputs")  # --reference: the scenario's, tabulated at export; or the command as inputs
+
+
+def sources(reference: str) -> tuple[str, ...]:
+    """The C files compiled: no table with the command as inputs."""
+    return SOURCES if reference == "table" else SOURCES[:2]
 
 
 def _casadi_dir() -> Path:
     return Path(ca.__file__).parent
 
 
-def generate_c(exp, mpc: TubeMpc | Nmpc, loop, fmi_version: int, dest: Path) -> None:
+def generate_c(exp, mpc: TubeMpc | Nmpc, loop, fmi_version: int, dest: Path, reference: str = "table") -> None:
     """Write the C sources into dest: the FMI wrapper, the controller, the generated functions and the
-    reference table (the identity and value references follow in usvx_config.h: write_config)."""
+    reference table, or with reference 'inputs' the command filter's prediction (predict_function) (the identity
+    and value references follow in usvx_config.h: write_config)."""
     cg = ca.CodeGenerator("usvx_ctrl.c", {"with_header": True})
-    for f in functions(mpc, exp.scenario.simulation.substeps, loop, exp.observer, exp.scenario.gains.terminal_level):
+    extra = [predict_function(exp.scenario, mpc.problem.horizon)] if reference == "inputs" else []
+    for f in functions(mpc, exp.scenario.simulation.substeps, loop, exp.observer, exp.scenario.gains.terminal_level) + extra:
         cg.add(f)
     cg.generate(str(dest) + "/")
+    for f in (f"fmi{fmi_version}.c", "usvx_controller.c", "usvx_controller.h"):
+        shutil.copy(TEMPLATES / f, dest / f)
+    (dest / "usvx_kind.h").write_text(kind_header(exp.scenario.controller.kind))
+    copy_fmi_headers(fmi_version, dest)
+    if reference == "inputs":
+        return
     table = np.column_stack([exp.ref.eta_bar, exp.ref.nu_bar, exp.ref.eta_bar_dot])
     rows = ",\n".join(vec(row) for row in table)
     (dest / "usvx_reference.c").write_text(
         "/* The scenario's reference on usvx's grid of dt / (2 substeps): eta_bar (x, y, psi), nu_bar (u, v, r), "
         "eta_bar_dot. */\n"
         f'#include "usvx_config.h"\nconst double usvx_reference[UC_N_NODES][9] = {{\n{rows}\n}};\n')
-    for f in (f"fmi{fmi_version}.c", "usvx_controller.c", "usvx_controller.h"):
-        shutil.copy(TEMPLATES / f, dest / f)
-    (dest / "usvx_kind.h").write_text(kind_header(exp.scenario.controller.kind))
-    copy_fmi_headers(fmi_version, dest)
+
+
+def n_rows(horizon: int, substeps: int) -> int:
+    """Nodes of the reference the FMU predicts at each sample with the command as inputs: the QP's window and
+    one interval more (the hold's midpoints past the last sample of the horizon)."""
+    return 2 * (horizon + 1) * substeps + 1
+
+
+def predict_function(sc, horizon: int) -> ca.Function:
+    """usvx_ctrl_predict(x, com) -> (rows, x_next): the command filter (usvx.control.reference.filter_system,
+    discretized as usvx's filter_command does on its grid of dt / (2 S): discretize) from its state x at a sample
+    under the command com held, its rows eta_bar, nu_bar = R(psi_bar)^T eta_bar_dot, eta_bar_dot at the
+    n_rows nodes from there, and the state one interval on (docs/method.md section 7.2)."""
+    S, order = sc.simulation.substeps, sc.filter.order
+    A, B = filter_system(sc.filter.zeta, sc.filter.wn, order)
+    Ad, Bd0, Bd1 = (ca.DM(M) for M in discretize(A, B, sc.mpc.dt / (2 * S)))
+    x0, com = ca.SX.sym("x", 3 * order), ca.SX.sym("com", 3)
+    x, rows, x_next = x0.T, [], None
+    for i in range(n_rows(horizon, S)):
+        if i:
+            x = x @ Ad + com.T @ Bd0 + com.T @ Bd1  # the command the same at both ends of the step
+        eta, eta_dot = x[0::order].T, x[1::order].T
+        rows.append(ca.vertcat(eta, rotation_sym(eta[2]).T @ eta_dot, eta_dot))
+        if i == 2 * S:
+            x_next = x.T
+    return ca.Function("usvx_ctrl_predict", [x0, com], [ca.horzcat(*rows), x_next], ["x", "com"], ["rows", "x_next"])
 
 
 def vec(values) -> str:
@@ -342,7 +383,8 @@ def vec(values) -> str:
     return "{" + ", ".join(float(x).hex() for x in values) + "}"
 
 
-def write_config(exp, mpc: TubeMpc | Nmpc, loop, vars_: list[Var], identifier: str, token: str, dest: Path) -> None:
+def write_config(exp, mpc: TubeMpc | Nmpc, loop, vars_: list[Var], identifier: str, token: str, dest: Path,
+                 reference: str = "table") -> None:
     """dest/usvx_config.h: the FMU's identity, sizes, value references and constants, among them the
     scenario's limits as usvx.control.mpc.MpcProblem holds them: the velocity limits and what they bound
     (UC_VMIN, UC_VMAX, UC_BOUNDS_ABSOLUTE: the command's saturation) and error_max (UC_ERROR_MAX: the tube's
@@ -364,6 +406,10 @@ def write_config(exp, mpc: TubeMpc | Nmpc, loop, vars_: list[Var], identifier: s
         f"#define UC_N_PAR {N_PAR}", f"#define UC_PAR0 {vec(parameter_values(pb))}",
         *(f"#define UC_PAR_{g.upper()} {i}" for g, i in PAR.items()),
         *tunable_config(mpc, vars_, vr),
+        f"#define UC_REF_INPUTS {int(reference == 'inputs')}",
+        *([f"#define UC_VR_COM {vr['x_com']}", f"#define UC_COM0 {vec(exp.ref.eta_com[0])}",
+           f"#define UC_FILTER_ORDER {sc.filter.order}", f"#define UC_N_ROWS {n_rows(pb.horizon, S)}",
+           f"#define UC_FILTER_START_VESSEL {int(sc.filter.start == 'vessel')}"] if reference == "inputs" else []),
         f"#define UC_VR_TIME {vr['time']}", f"#define UC_VR_POSE {vr['x']}", f"#define UC_VR_OUT {vr['u']}",
         f"#define UC_N_OUT {n_out}", f"#define UC_VR_DT {vr['dt']}", f"#define UC_LOOP {int(loop is not None)}",
         *([f"#define UC_VR_VEL {vr[velocity_inputs(loop)[0]]}", f"#define UC_OUT_TAU {vr['tau_X'] - vr['u']}"]
@@ -430,12 +476,16 @@ def check_exportable(sc) -> None:
                          f"{', '.join(named(exportable=True))}): {why}")
 
 
-def export_controller(exp, out: Path, fmi_version: int = 2, model_name: str | None = None) -> Path:
+def export_controller(exp, out: Path, fmi_version: int = 2, model_name: str | None = None,
+                      reference: str = "table") -> Path:
     """Export the controller of a built experiment as an FMU at `out` (a .fmu path, or an existing folder to
-    write <modelIdentifier>.fmu into); return the path of the FMU."""
+    write <modelIdentifier>.fmu into); return the path of the FMU. reference: 'table' (the scenario's reference,
+    up to simulation.duration) or 'inputs' (the command is an input the FMU filters: any duration)."""
     sc = exp.scenario
     if fmi_version not in PLATFORM:
         raise ExportError(f"FMI version {fmi_version} is not supported: use 2 or 3")
+    if reference not in REFERENCES:
+        raise ExportError(f"reference '{reference}' is not known: use {' or '.join(REFERENCES)}")
     check_exportable(sc)
     model_name = model_name or f"usvx_{sc.name}_controller"
     identifier = identifier_of(model_name)
@@ -448,11 +498,13 @@ def export_controller(exp, out: Path, fmi_version: int = 2, model_name: str | No
     loop = velocity_loop_design(vl) if vl is not None else None
     wm = None if isinstance(mpc, Nmpc) else weight_map(mpc)
     params = [] if isinstance(mpc, Nmpc) else [v for _, v in parameters(exp.problem, wm is not None)]
-    vars_ = variables(sc.vessel.initial_pose, exp.problem.dt, loop, exp.observer is not None, params)
+    vars_ = variables(sc.vessel.initial_pose, exp.problem.dt, loop, exp.observer is not None, params,
+                      exp.ref.eta_com[0] if reference == "inputs" else None)
     step = exp.problem.dt / sc.simulation.substeps
     description = (f"usvx {sc.controller.kind} MPC of scenario '{sc.name}' (N = {exp.problem.horizon}, "
                    f"dt = {exp.problem.dt:g} s, DAQP): pose in, "
-                   + ("velocity in, force demand out" if loop else "velocity command out"))
+                   + ("velocity in, force demand out" if loop else "velocity command out")
+                   + (", command in (filtered in the FMU)" if reference == "inputs" else ""))
     lib = _casadi_dir() / "libdaqpstat.a"
     if not lib.exists():
         raise ExportError(f"the DAQP library {lib} is missing from the casadi package: reinstall casadi")
@@ -462,16 +514,16 @@ def export_controller(exp, out: Path, fmi_version: int = 2, model_name: str | No
         src.mkdir()
         draft = ET.tostring(model_description(vars_, fmi_version, model_name, identifier, "", description,
                                               sc.simulation.duration, step))
-        generate_c(exp, mpc, loop, fmi_version, src)
-        code = b"".join((src / f).read_bytes() for f in SOURCES)
+        generate_c(exp, mpc, loop, fmi_version, src, reference)
+        code = b"".join((src / f).read_bytes() for f in sources(reference))
         token = token_of(draft, code, (TEMPLATES / f"fmi{fmi_version}.c").read_bytes())
-        write_config(exp, mpc, loop, vars_, identifier, token, src)
+        write_config(exp, mpc, loop, vars_, identifier, token, src, reference)
         md = model_description(vars_, fmi_version, model_name, identifier, token, description,
                                sc.simulation.duration, step)
         ET.ElementTree(md).write(root / "modelDescription.xml", encoding="UTF-8", xml_declaration=True)
         flags = ("-I", str(_casadi_dir() / "include"), "-DCASADI_MAX_NUM_THREADS=64", "-Wl,--exclude-libs,ALL")
         try:
-            compile_c(src, [f"fmi{fmi_version}.c", *SOURCES], root / "binaries" / PLATFORM[fmi_version] / f"{identifier}.so",
+            compile_c(src, [f"fmi{fmi_version}.c", *sources(reference)], root / "binaries" / PLATFORM[fmi_version] / f"{identifier}.so",
                       flags, (str(lib),))
         except RuntimeError as err:
             raise ExportError(str(err)) from None

@@ -9,7 +9,9 @@
 #include "usvx_controller.h"
 #include "usvx_ctrl.h"
 
+#if !UC_REF_INPUTS
 extern const double usvx_reference[UC_N_NODES][9]; /* eta_bar (x, y, psi), nu_bar (u, v, r), eta_bar_dot per node */
+#endif
 
 static const double POSE0[3] = UC_POSE0;
 static const double PAR0[UC_N_PAR] = UC_PAR0;  /* the parameters at export */
@@ -17,6 +19,9 @@ static const double PAR0[UC_N_PAR] = UC_PAR0;  /* the parameters at export */
 #define VMAX(m) ((m)->par + UC_PAR_VELOCITY_MAX)
 #define ERROR_MAX(m) ((m)->par + UC_PAR_ERROR_MAX)  /* the state limits on e: the tube's reach */
 static const char *const AXES[3] = {"x", "y", "psi"};
+#if UC_REF_INPUTS
+static int predict(UsvxModel *m, long k);
+#endif
 #define HSUB (UC_DT / UC_S)           /* the substep, s */
 #define HNODE (UC_DT / (2.0 * UC_S))  /* the reference table's spacing, s */
 
@@ -83,6 +88,15 @@ void usvx_reset(UsvxModel *m) {
     }
 #endif
     m->h = HSUB;
+#if UC_REF_INPUTS
+    {
+        static const double COM0[3] = UC_COM0;
+        memcpy(m->com, COM0, sizeof(m->com));
+        m->kf = -1;
+        predict(m, 0);  /* the rows the parameters' checks see before the first decision */
+        m->kf = -1;
+    }
+#endif
     m->evaluated_at = NAN;
     m->dirty = 1;
     m->k = -1;
@@ -126,31 +140,88 @@ static long sample_due(double t) {
     return (long)floor(x + 1e-9 * (1.0 + fabs(x)));
 }
 
-/* The reference eta_bar, nu_bar at time t, clamped to the table: on a node its row (bit for bit), between two
+/* The reference's row at usvx's node j (eta_bar, nu_bar, eta_bar_dot), clamped to what is known: the table, or
+ * with UC_REF_INPUTS the prediction of the last sample (from its node m->row0 on). */
+static const double *node(const UsvxModel *m, long j) {
+#if UC_REF_INPUTS
+    j -= m->row0;
+    if (j < 0) j = 0;
+    if (j > UC_N_ROWS - 1) j = UC_N_ROWS - 1;
+    return m->rows[j];
+#else
+    (void)m;
+    if (j < 0) j = 0;
+    if (j > UC_N_NODES - 1) j = UC_N_NODES - 1;
+    return usvx_reference[j];
+#endif
+}
+
+/* The last node whose row is known. */
+static long last_node(const UsvxModel *m) {
+#if UC_REF_INPUTS
+    return m->row0 + UC_N_ROWS - 1;
+#else
+    (void)m;
+    return UC_N_NODES - 1;
+#endif
+}
+
+#if UC_REF_INPUTS
+/* The reference from the command input (docs/method.md section 7.2, "A reference from the master"): the
+ * command filter's state at sample k (m->xk) and its prediction over the horizon with the command held at its
+ * value now (usvx_ctrl_predict), into m->rows from node 2 k S on. The filter starts at the vessel's initial
+ * pose (filter.start: vessel) or at the first command; between samples it follows the prediction. */
+static int predict(UsvxModel *m, long k) {
+    const double *in[2] = {m->xk, m->com};
+    double *out[2] = {&m->rows[0][0], m->xnext};
+    long n;
+    if (m->kf < 0 || k < m->kf) {  /* the first decision (or an FMU state from before it): start the filter */
+        int c;
+        memset(m->xk, 0, sizeof(m->xk));
+        for (c = 0; c < 3; c++) m->xk[c * UC_FILTER_ORDER] = UC_FILTER_START_VESSEL ? POSE0[c] : m->com[c];
+        for (n = 0; n < k; n++) {  /* started late: the filter from t = 0 under the command held */
+            if (CALL(usvx_ctrl_predict, 2, 2, in, out)) return -1;
+            memcpy(m->xk, m->xnext, sizeof(m->xk));
+        }
+    } else if (k > m->kf) {  /* the state at sample k: the last prediction's one interval on, then held commands */
+        const double *held[2] = {m->xk, m->com_held};
+        memcpy(m->xk, m->xnext, sizeof(m->xk));
+        for (n = m->kf + 1; n < k; n++) {
+            if (CALL(usvx_ctrl_predict, 2, 2, held, out)) return -1;
+            memcpy(m->xk, m->xnext, sizeof(m->xk));
+        }
+    }
+    if (CALL(usvx_ctrl_predict, 2, 2, in, out)) return -1;
+    memcpy(m->com_held, m->com, sizeof(m->com_held));
+    m->kf = k;
+    m->row0 = 2 * k * UC_S;
+    return 0;
+}
+#endif
+
+/* The reference eta_bar, nu_bar at time t, clamped to what is known: on a node its row (bit for bit), between two
  * nodes usvx_ctrl_refat (cubic Hermite of eta_bar on eta_bar_dot, nu_bar = R(psi_bar)^T eta_bar_dot). */
-static int reference_at(double t, double eta_bar[3], double nu_bar[3]) {
+static int reference_at(const UsvxModel *m, double t, double eta_bar[3], double nu_bar[3]) {
     long j = on_grid(t, HNODE);
     double s, x;
     if (j < 0 && t > 0.0) {
         s = t / HNODE;
         j = (long)floor(s);
-        if (j < UC_N_NODES - 1) {
-            const double *in[3] = {usvx_reference[j], usvx_reference[j + 1], &x};
+        if (j < last_node(m)) {
+            const double *in[3] = {node(m, j), node(m, j + 1), &x};
             double *out[2] = {eta_bar, nu_bar};
             x = s - (double)j;
             return CALL(usvx_ctrl_refat, 3, 2, in, out);
         }
     }
-    if (j < 0) j = 0;
-    if (j > UC_N_NODES - 1) j = UC_N_NODES - 1;
-    memcpy(eta_bar, usvx_reference[j], 3 * sizeof(double));
-    memcpy(nu_bar, usvx_reference[j] + 3, 3 * sizeof(double));
+    memcpy(eta_bar, node(m, j < 0 ? 0 : j), 3 * sizeof(double));
+    memcpy(nu_bar, node(m, j < 0 ? 0 : j) + 3, 3 * sizeof(double));
     return 0;
 }
 
 /* e_bar*(t) of the decision d for sample k, t in [t_k, t_k+1]: on a substep its point of d->traj (bit for bit),
  * between two substeps usvx_ctrl_ebar (cubic Hermite on the nominal rate A e_bar + B omega_bar at both ends). */
-static int ebar_at(const UcDecision *d, long k, double t, double e_bar[3]) {
+static int ebar_at(const UsvxModel *m, const UcDecision *d, long k, double t, double e_bar[3]) {
     double tau = t - (double)k * UC_DT, s, x;
     long i = on_grid(tau, HSUB), j;
     if (i < 0 && tau > 0.0) {
@@ -163,8 +234,8 @@ static int ebar_at(const UcDecision *d, long k, double t, double e_bar[3]) {
             int c;
             j = 2 * (k * UC_S + i);
             for (c = 0; c < 3; c++) {
-                r0[c] = usvx_reference[j][2 + c];
-                r1[c] = usvx_reference[j + 2][2 + c];
+                r0[c] = node(m, j)[2 + c];
+                r1[c] = node(m, j + 2)[2 + c];
             }
             x = s - (double)i;
             return CALL(usvx_ctrl_ebar, 6, 1, in, out);
@@ -243,9 +314,12 @@ static int decide(UsvxModel *m, long k) {
     int finite = finite3(m->pose), ok = 0, flag;
     struct timespec t0, t1;
 
+#if UC_REF_INPUTS
+    if (predict(m, k)) return -1;
+#endif
     {   /* e at the decision's point (the first communication point at or after t_k), on the reference there */
         double eta_bar[3], nu_bar[3];
-        if (reference_at(m->time, eta_bar, nu_bar)) return -1;
+        if (reference_at(m, m->time, eta_bar, nu_bar)) return -1;
         for (c = 0; c < 3; c++) e[c] = m->pose[c] - eta_bar[c];
     }
 #if UC_OBSERVER
@@ -257,7 +331,7 @@ static int decide(UsvxModel *m, long k) {
     m->out[UC_OUT_SOLVE] = 0.0;
     if (finite) {
         for (c = 0; c <= 2 * UC_N; c++)
-            for (j = 0; j < 4; j++) window[4 * c + j] = usvx_reference[j0 + c * UC_S][2 + j];
+            for (j = 0; j < 4; j++) window[4 * c + j] = node(m, j0 + c * UC_S)[2 + j];
 #if UC_NMPC
         {   /* usvx.control.nmpc.Nmpc.solve: SQP from the shifted last plan (UC_COLD_ROUNDS from a cold start) */
             double x0[UC_NV], defect = NAN;
@@ -314,7 +388,7 @@ static int decide(UsvxModel *m, long k) {
         d->shift += 1;
         memcpy(d->e_bar0, (UC_TUBE || !finite) ? carried : e, 3 * sizeof(double));
         if (d->shift < UC_N) memcpy(d->omega_bar, d->plan + 3 * d->shift, 3 * sizeof(double));
-        else if (law(zero, d->e_bar0, zero, 1.0, usvx_reference[j0] + 2, NULL, 0.0, d->omega_bar)) return -1;  /* K(t) e_bar beyond the horizon */
+        else if (law(zero, d->e_bar0, zero, 1.0, node(m, j0) + 2, NULL, 0.0, d->omega_bar)) return -1;  /* K(t) e_bar beyond the horizon */
         m->out[UC_OUT_STATUS] = finite ? 1.0 : 2.0;
         m->out[UC_OUT_COST] = NAN;
         if (!finite) say(m, "t = %g s: the pose input is not finite (%s); applying the shifted previous plan", m->time,
@@ -328,7 +402,7 @@ static int decide(UsvxModel *m, long k) {
             finite ? (empty > UC_EMPTY_TOL ? "the QP is infeasible" : "the QP failed") : "the pose input is not finite");
     }
     for (c = 0; c <= 2 * UC_S; c++) {
-        for (j = 0; j < 6; j++) nodes[9 * c + j] = usvx_reference[j0 + c][j];
+        for (j = 0; j < 6; j++) nodes[9 * c + j] = node(m, j0 + c)[j];
         nodes[9 * c + 6] = nodes[9 * c + 7] = nodes[9 * c + 8] = 0.0;  /* d: unused by the nominal model */
     }
     {
@@ -353,7 +427,9 @@ static int evaluate(UsvxModel *m, const char **msg) {
     long k = sample_due(t), c;
     int finite = finite3(m->pose), axis, at_decision;
     const char *failed = "a generated function failed (out of memory?)";
+#if !UC_REF_INPUTS
     if (k > UC_N_SAMPLES) { *msg = "the time is past the end of the exported reference (simulation.duration)"; return -1; }
+#endif
     if (k != m->k) {  /* the first point at or after sample k: decide */
         m->prev = m->cur;
         if (m->k >= 0 && k != m->k + 1) m->prev.valid = 0;  /* a jump in time: no carried state */
@@ -365,8 +441,8 @@ static int evaluate(UsvxModel *m, const char **msg) {
     }
     at_decision = m->cur.t_dec == t;
     /* the reference at t (e, K) and at the held step's midpoint t + h/2 (the feedforward); e_bar*(t) */
-    if (reference_at(t, eta_bar, nu_bar) || reference_at(t + 0.5 * m->h, eta_mid, nu_mid)
-        || ebar_at(&m->cur, k, t, e_bar)) { *msg = failed; return -1; }
+    if (reference_at(m, t, eta_bar, nu_bar) || reference_at(m, t + 0.5 * m->h, eta_mid, nu_mid)
+        || ebar_at(m, &m->cur, k, t, e_bar)) { *msg = failed; return -1; }
     for (c = 0; c < 3; c++) e[c] = m->pose[c] - eta_bar[c];
     ref3[0] = eta_bar[2]; ref3[1] = nu_bar[0]; ref3[2] = nu_bar[1];
     if (!finite && !at_decision) {
@@ -402,7 +478,7 @@ static int evaluate(UsvxModel *m, const char **msg) {
     {   /* the force that the velocity loop holds over the coming step: usvx.fmi.session.run_interval's rule, the
          * next feedforward at the next point's midpoint, or at the next point itself when that is a sample */
         double nu_c_dot[3], first = m->loop_started ? 0.0 : 1.0, hh = m->h, t_next = t + hh, eta_n[3], nu_n[3];
-        if (reference_at(on_grid(t_next, UC_DT) >= 0 ? t_next : t_next + 0.5 * hh, eta_n, nu_n)) {
+        if (reference_at(m, on_grid(t_next, UC_DT) >= 0 ? t_next : t_next + 0.5 * hh, eta_n, nu_n)) {
             *msg = failed;
             return -1;
         }
@@ -454,10 +530,13 @@ int usvx_do_step(UsvxModel *m, double t0, double h, const char **msg) {
         return -1;
     }
     if (n1 >= 0) t1 = (double)n1 * HSUB;  /* on usvx's grid: exactly its point */
+#if !UC_REF_INPUTS
     if (n1 >= 0 ? n1 > UC_N_SAMPLES * UC_S : t1 > (double)UC_N_SAMPLES * UC_DT) {
-        *msg = "the step ends past the end of the exported reference (simulation.duration): re-export with a longer duration";
+        *msg = "the step ends past the end of the exported reference (simulation.duration): re-export with a longer "
+               "duration, or export with --reference inputs";
         return -1;
     }
+#endif
     if (m->dirty || !(m->evaluated_at == m->time)) {  /* not yet evaluated here (t0 is the master's m->time) */
         m->h = h;
         if (evaluate(m, msg)) return -1;
@@ -533,11 +612,15 @@ static int check_parameters(UsvxModel *m, const double par[UC_N_PAR], double p[U
             return -1;
         }
 #endif
+#if UC_REF_INPUTS
+    for (k = m->row0 / (2 * UC_S); k < m->row0 / (2 * UC_S) + UC_N; k++) {  /* the horizon predicted last */
+#else
     for (k = 0; k < UC_N_SAMPLES + UC_N; k++) {  /* every interval the QPs of the run can see */
+#endif
         const double *iin[2] = {window, p};
         double *iout[1] = {crossed};
         for (i = 0; i < 3; i++)
-            for (j = 0; j < 4; j++) window[4 * i + j] = usvx_reference[2 * k * UC_S + i * UC_S][2 + j];
+            for (j = 0; j < 4; j++) window[4 * i + j] = node(m, 2 * k * UC_S + i * UC_S)[2 + j];
         if (CALL(usvx_ctrl_inputs, 2, 1, iin, iout)) { snprintf(m->why, sizeof(m->why), "a generated function failed"); return -1; }
         for (c = 0; c < 3; c++)
             if (crossed[c] > UC_EMPTY_TOL) {
@@ -600,6 +683,9 @@ int usvx_get(UsvxModel *m, unsigned int vr, double *value, const char **msg) {
 #if UC_LOOP
     else if (vr >= UC_VR_VEL && vr < UC_VR_VEL + 3) *value = m->vel[vr - UC_VR_VEL];
 #endif
+#if UC_REF_INPUTS
+    else if (vr >= UC_VR_COM && vr < UC_VR_COM + 3) *value = m->com[vr - UC_VR_COM];
+#endif
     else { *msg = "unknown value reference of a Real variable"; return -1; }
     return 0;
 }
@@ -612,6 +698,13 @@ int usvx_set(UsvxModel *m, unsigned int vr, double value, const char **msg) {
 #if UC_LOOP
     else if (vr >= UC_VR_VEL && vr < UC_VR_VEL + 3) {
         m->vel[vr - UC_VR_VEL] = value;
+        m->dirty = 1;
+    }
+#endif
+#if UC_REF_INPUTS
+    else if (vr >= UC_VR_COM && vr < UC_VR_COM + 3) {  /* taken at the next decision (and again at its point) */
+        if (!isfinite(value)) { *msg = "the command input must be finite"; return -1; }
+        m->com[vr - UC_VR_COM] = value;
         m->dirty = 1;
     }
 #endif

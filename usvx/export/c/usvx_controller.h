@@ -84,6 +84,15 @@ typedef struct {
     double hnz[UC_H_NNZ];           /* the nonzeros of its Hessian from the weights */
 #endif
     char why[400];                  /* why the last parameter value was refused */
+#if UC_REF_INPUTS
+    double com[3];                  /* the command input eta_com (x m, y m, psi rad, earth frame) */
+    double com_held[3];             /* ... as held by the last prediction */
+    double xk[3 * UC_FILTER_ORDER]; /* the command filter's state at sample kf */
+    double xnext[3 * UC_FILTER_ORDER];  /* ... one interval on along the prediction */
+    long kf;                        /* the sample of the last prediction, -1 before the first */
+    long row0;                      /* the node of rows[0]: 2 kf S */
+    double rows[UC_N_ROWS][9];      /* the predicted reference from t_kf: eta_bar, nu_bar, eta_bar_dot per node */
+#endif
     double out[UC_N_OUT];           /* outputs, in value-reference order */
     double h;                       /* the communication step the hold assumes: the last doStep's, first dt/S */
     double evaluated_at;            /* time of the outputs in out[], NAN before any */
