@@ -29,7 +29,7 @@ fmpy = need_module("fmpy", "pip install -e '.[test]'")
 
 from usvx import experiment  # noqa: E402
 from usvx.experiment.run import run  # noqa: E402
-from usvx.export.controller import export_controller, variables, write_config  # noqa: E402
+from usvx.export.controller import controller_variables, export_controller, write_config  # noqa: E402
 from usvx.export.plant import TEMPLATES  # noqa: E402
 from usvx.export.system import export_system  # noqa: E402
 from usvx.spec.scenario import Scenario  # noqa: E402
@@ -276,16 +276,16 @@ def _vector(text: str) -> list[float]:
 def test_the_limits_reach_the_c_through_the_generated_header_only(fixture, request, tmp_path):
     exp = request.getfixturevalue(fixture).exp
     c = exp.scenario.constraints
-    write_config(exp, exp.controller.mpc, None, variables(exp.scenario.vessel.initial_pose, exp.problem.dt), "id",
-                 "{token}", tmp_path)
+    write_config(exp, exp.controller.mpc, None, controller_variables(exp, exp.controller.mpc), "id", "{token}", tmp_path)
     defines = _defines((tmp_path / "usvx_config.h").read_text())
-    assert _vector(defines["UC_VMIN"]) == list(c.velocity_min)
-    assert _vector(defines["UC_VMAX"]) == list(c.velocity_max)
-    assert _vector(defines["UC_ERROR_MAX"]) == list(c.error_max)
+    par0 = _vector(defines["UC_PAR0"])  # the parameters at export (tunable: the C reads them from par[])
+    for name, value in (("VELOCITY_MIN", c.velocity_min), ("VELOCITY_MAX", c.velocity_max), ("ERROR_MAX", c.error_max)):
+        i = int(defines[f"UC_PAR_{name}"])
+        assert par0[i:i + 3] == list(value)
     assert int(defines["UC_BOUNDS_ABSOLUTE"]) == (c.velocity_bounds_on == "absolute")
     source = "\n".join((TEMPLATES / f).read_text() for f in ("usvx_controller.c", "usvx_controller.h"))
     source = re.sub(r"/\*.*?\*/|//[^\n]*", "", source, flags=re.S)  # the code, without its comments
-    for macro in ("UC_VMIN", "UC_VMAX", "UC_BOUNDS_ABSOLUTE", "UC_ERROR_MAX"):
+    for macro in ("UC_PAR0", "UC_PAR_VELOCITY_MIN", "UC_PAR_VELOCITY_MAX", "UC_BOUNDS_ABSOLUTE", "UC_PAR_ERROR_MAX"):
         assert re.search(rf"\b{macro}\b", source), f"the C does not use {macro}"
         assert not re.search(rf"#define {macro}\b", source), f"the C defines {macro} itself"
 

@@ -45,7 +45,7 @@ from ..plant.builtin import nominal_function
 from .plant import (PLATFORM, TEMPLATES, ExportError, Var, compile_c, copy_fmi_headers, identifier_of, token_of,
                     unit_definitions, zip_fmu)
 
-__all__ = ["check_exportable", "export_controller", "kind_header", "variables"]
+__all__ = ["check_exportable", "controller_variables", "export_controller", "kind_header", "variables"]
 
 AXES = ("x", "y", "psi")
 
@@ -476,6 +476,15 @@ def check_exportable(sc) -> None:
                          f"{', '.join(named(exportable=True))}): {why}")
 
 
+def controller_variables(exp, mpc: TubeMpc | Nmpc, loop=None, reference: str = "table") -> list[Var]:
+    """The FMU's variables for a built experiment (variables() with its parameters and, with the command as
+    inputs, the command's start value)."""
+    wm = None if isinstance(mpc, Nmpc) else weight_map(mpc)
+    params = [] if isinstance(mpc, Nmpc) else [v for _, v in parameters(exp.problem, wm is not None)]
+    return variables(exp.scenario.vessel.initial_pose, exp.problem.dt, loop, exp.observer is not None, params,
+                     exp.ref.eta_com[0] if reference == "inputs" else None)
+
+
 def export_controller(exp, out: Path, fmi_version: int = 2, model_name: str | None = None,
                       reference: str = "table") -> Path:
     """Export the controller of a built experiment as an FMU at `out` (a .fmu path, or an existing folder to
@@ -496,10 +505,7 @@ def export_controller(exp, out: Path, fmi_version: int = 2, model_name: str | No
     mpc = KINDS[sc.controller.kind].make_mpc(exp.problem, "daqp", sc.mpc.nmpc_iterations)
     vl = getattr(sc.plant, "velocity_loop", None)  # the built-in plant has none
     loop = velocity_loop_design(vl) if vl is not None else None
-    wm = None if isinstance(mpc, Nmpc) else weight_map(mpc)
-    params = [] if isinstance(mpc, Nmpc) else [v for _, v in parameters(exp.problem, wm is not None)]
-    vars_ = variables(sc.vessel.initial_pose, exp.problem.dt, loop, exp.observer is not None, params,
-                      exp.ref.eta_com[0] if reference == "inputs" else None)
+    vars_ = controller_variables(exp, mpc, loop, reference)
     step = exp.problem.dt / sc.simulation.substeps
     description = (f"usvx {sc.controller.kind} MPC of scenario '{sc.name}' (N = {exp.problem.horizon}, "
                    f"dt = {exp.problem.dt:g} s, DAQP): pose in, "
