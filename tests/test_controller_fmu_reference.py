@@ -15,6 +15,7 @@ import pytest
 import yaml
 from fmpy.fmi1 import FMICallException
 
+from conftest import ROOT
 from test_controller_fmu import POSE, Slave, scenario_data, structure, usvx
 
 from usvx.experiment.build import build  # noqa: E402
@@ -127,3 +128,11 @@ def test_a_new_command_moves_the_reference(exported):
     refs = np.array(refs)
     assert refs[0].tolist() == [0.0, 0.0, 0.0]  # the vessel's initial pose (filter.start: vessel)
     assert abs(refs[-1, 0] + 3.0) < 0.1 and abs(refs[-1, 1] - 1.0) < 0.05  # 3 s: about settled (4 / (zeta wn) = 2 s)
+
+
+def test_an_unknown_reference_is_refused_in_one_line(tmp_path):
+    out = tmp_path / "c.fmu"
+    proc = usvx("export-controller", ROOT / "scenarios" / "paper.yaml", "--out", out, "--reference", "stream")
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == "error: --reference: 'stream' is not allowed (allowed: table, inputs)"
+    assert not out.exists()

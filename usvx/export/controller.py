@@ -17,6 +17,10 @@ generated from usvx.control.observer, and its estimate is the outputs d_hat_x, d
 The command is saturated at the scenario's velocity limits (on nu - nu_bar, or on nu itself with
 velocity_bounds_on: absolute), and a tracking error outside constraints.error_max is logged once per excursion;
 both take their numbers from usvx_config.h (write_config), generated from the experiment's MpcProblem.
+For the tube MPC kinds the weights (diagonals), error_max, the velocity limits (tunable) and the tube's
+half-widths (fixed) are FMI parameters after dt (parameters()), checked in the FMU on every change
+(check_functions). With reference 'inputs' the command is three inputs x_com, y_com, psi_com (last), filtered
+in the FMU (predict_function) instead of the table (docs/method.md section 7.2).
 """
 from __future__ import annotations
 
