@@ -127,6 +127,22 @@ def test_bad_values_are_refused_logged_and_the_previous_kept(exported, fmi):
         assert any(f"{name} = {v:g} refused" in m and why in m and f"keeping {name} =" in m for m in log), (name, log)
 
 
+def test_the_tube_radius_set_before_initialization_equals_a_fresh_export(exported, tmp_path):
+    """tube_radius 0.29 m (fixed: set in initialization mode) against a fresh export with tube.w_max = 0.145,
+    whose ball has that radius (w / sqrt(eps (2 lambda - eps)) = 0.145 / 0.5): the tightening of the input set
+    and the QP's initial box follow it."""
+    folder, _, _ = exported
+    data = data_with()
+    data["tube"]["w_max"] = 0.145
+    exp = build(Scenario.model_validate(data))
+    assert exp.problem.tube.halfwidth.tolist() == [0.29] * 3
+    fresh = export_controller(exp, tmp_path / "radius.fmu")
+    ours, theirs = loop(folder, folder / "controller.fmu", values={"tube_radius": 0.29}), loop(folder, fresh)
+    for a, b in zip(ours, theirs):
+        assert np.abs(a - b).max() <= 1e-12
+    assert np.abs(ours[1] - loop(folder, folder / "controller.fmu")[1]).max() > 0  # the radius acts on the command
+
+
 @pytest.mark.parametrize("fmi", [2, 3])
 def test_the_tube_radius_is_fixed(exported, fmi):
     folder, fmi3, _ = exported
