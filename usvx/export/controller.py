@@ -390,9 +390,10 @@ def vec(values) -> str:
 def write_config(exp, mpc: TubeMpc | Nmpc, loop, vars_: list[Var], identifier: str, token: str, dest: Path,
                  reference: str = "table") -> None:
     """dest/usvx_config.h: the FMU's identity, sizes, value references and constants, among them the
-    scenario's limits as usvx.control.mpc.MpcProblem holds them: the velocity limits and what they bound
-    (UC_VMIN, UC_VMAX, UC_BOUNDS_ABSOLUTE: the command's saturation) and error_max (UC_ERROR_MAX: the tube's
-    reach, whose excursions are logged)."""
+    scenario's limits as usvx.control.mpc.MpcProblem holds them, in the parameters' start values UC_PAR0 (the
+    velocity limits: the command's saturation, with UC_BOUNDS_ABSOLUTE saying what they bound; error_max: the
+    tube's reach, whose excursions are logged), the tunable parameters' layout (tunable_config) and, with
+    reference 'inputs', the command filter's sizes."""
     sc, pb = exp.scenario, exp.problem
     S = sc.simulation.substeps
     vr = {v.name: i for i, v in enumerate(vars_)}
