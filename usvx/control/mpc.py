@@ -337,7 +337,8 @@ class Functions:
         self._pb, self._solver, self._H = pb, solver, H_sparsity
         self.run_data = by_structure(("tube_mpc_data",) + key, lambda: self.data)
         self.run_zero = by_structure(("tube_mpc_zero_feasible",) + key, lambda: self.zero)
-        self.qp = qp_factory.make(solver, H_sparsity, self.run_data.sparsity_out(0), pb.horizon, NX, NU)
+        self.qp = qp_factory.make(solver, H_sparsity, self.run_data.sparsity_out(0), pb.horizon, NX, NU,
+                                  qp_factory.DAQP_PRIMAL_TOL)
         self.run_step = None if solver == "hpipm" else _step(self.run_data, self.qp, pb.horizon, H_sparsity)
         structured = qp_factory.structured(solver)
         self.run_bounds = by_structure(("tube_mpc_zero_bounds",) + key, lambda: self.bounds) if structured else None

@@ -22,6 +22,7 @@ STRUCTURED = ("daqp",)
 # DAQP's plugin measures a bound's violation scaled by H's Cholesky factor (sqrt(dt Q_ii) = 0.32 on paper.yaml's
 # e_bar_0): at its default 1e-6 it returned a plan 1.45e-6 outside e_bar_0's bound, which plan_status refuses
 # (VIOLATION_TOL 1e-6, unscaled), in the controller FMU under libcosim at 1 ms (docs/method.md section 7.2).
+# The tube MPC's plugin (the one the controller FMU compiles) uses this; the NMPC's and the ship's keep DAQP's.
 DAQP_PRIMAL_TOL = 1e-9
 
 
@@ -40,8 +41,10 @@ def resolve(name: str, horizon: int, tube: bool = False) -> str:
     return "daqp" if tube or horizon <= AUTO_DAQP_MAX_HORIZON else "proxqp"
 
 
-def make(name: str, H: ca.Sparsity, A: ca.Sparsity, horizon: int, nx: int = 3, nu: int = 3) -> ca.Function:
-    """A conic Function for the given sparsity patterns."""
+def make(name: str, H: ca.Sparsity, A: ca.Sparsity, horizon: int, nx: int = 3, nu: int = 3,
+         primal_tol: float | None = None) -> ca.Function:
+    """A conic Function for the given sparsity patterns; primal_tol: DAQP's, if not its default (the tube MPC
+    passes DAQP_PRIMAL_TOL)."""
     if name not in SOLVERS:
         raise ValueError(f"unknown QP solver {name!r} (allowed: {', '.join(SOLVERS)})")
     opts: dict = {"error_on_fail": False}
@@ -54,7 +57,7 @@ def make(name: str, H: ca.Sparsity, A: ca.Sparsity, horizon: int, nx: int = 3, n
     elif name == "qpoases":
         opts.update(printLevel="none", sparse=True)
     elif name == "daqp":
-        opts.update(daqp={"iter_limit": 2000, "primal_tol": DAQP_PRIMAL_TOL})
+        opts.update(daqp={"iter_limit": 2000, **({} if primal_tol is None else {"primal_tol": primal_tol})})
     elif name == "proxqp":
         opts.update(proxqp={"eps_abs": 1e-9, "max_iter": 20000})
     return ca.conic("tube_mpc_qp", name, {"h": H, "a": A}, opts)
