@@ -125,12 +125,18 @@ class Numbers:
     @staticmethod
     def values(pb: MpcProblem) -> np.ndarray:
         """The parameter vector p of a problem (SIZE numbers, in the order `of` reads them)."""
+        return Numbers.stack(pb, np.concatenate, np.minimum).astype(float)
+
+    @staticmethod
+    def stack(pb: MpcProblem, cat, fmin):
+        """p of pb with the given concatenation and element-wise minimum: numpy's for numbers, or CasADi's
+        (lambda parts: ca.vertcat(*parts), ca.fmin) for a problem whose numbers are symbols (the controller
+        FMU's tunable parameters, usvx.export.controller)."""
         tube = pb.tube
         z = np.zeros(3)
-        return np.concatenate([[pb.dt], pb.Lambda, pb.state_bound, tube.initial_box if tube else z,
-                               tube.halfwidth if tube else z, pb.velocity_min, pb.velocity_max,
-                               z if pb.compensation is None else pb.compensation,
-                               np.minimum(pb.state_bound, pb.terminal_box)]).astype(float)
+        return cat([[pb.dt], pb.Lambda, pb.state_bound, tube.initial_box if tube else z,
+                    tube.halfwidth if tube else z, pb.velocity_min, pb.velocity_max,
+                    z if pb.compensation is None else pb.compensation, fmin(pb.state_bound, pb.terminal_box)])
 
     @classmethod
     def of(cls, pb: MpcProblem, p=None) -> "Numbers":
@@ -331,7 +337,8 @@ class Functions:
         self._pb, self._solver, self._H = pb, solver, H_sparsity
         self.run_data = by_structure(("tube_mpc_data",) + key, lambda: self.data)
         self.run_zero = by_structure(("tube_mpc_zero_feasible",) + key, lambda: self.zero)
-        self.qp = qp_factory.make(solver, H_sparsity, self.run_data.sparsity_out(0), pb.horizon, NX, NU)
+        self.qp = qp_factory.make(solver, H_sparsity, self.run_data.sparsity_out(0), pb.horizon, NX, NU,
+                                  qp_factory.DAQP_PRIMAL_TOL)
         self.run_step = None if solver == "hpipm" else _step(self.run_data, self.qp, pb.horizon, H_sparsity)
         structured = qp_factory.structured(solver)
         self.run_bounds = by_structure(("tube_mpc_zero_bounds",) + key, lambda: self.bounds) if structured else None
