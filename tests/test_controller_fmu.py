@@ -47,6 +47,19 @@ def scenario_data(name: str) -> dict:
     return yaml.safe_load((ROOT / "scenarios" / f"{name}.yaml").read_text())
 
 
+def export_cut(folder: Path, name: str, duration: float) -> tuple[Path, dict]:
+    """`usvx export-system` of scenario `name` cut to `duration` s, into folder/system: (the cut scenario's file
+    folder/<name>.yaml, its data)."""
+    data = scenario_data(name)
+    data["simulation"]["duration"] = duration
+    data.pop("output", None)
+    path = folder / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(data))
+    proc = usvx("export-system", path, "--out", folder / "system")
+    assert proc.returncode == 0, proc.stderr
+    return path, data
+
+
 @pytest.fixture(scope="module")
 def systems(tmp_path_factory) -> dict[str, Path]:
     """`usvx export-system` of each scenario: {name: folder}."""

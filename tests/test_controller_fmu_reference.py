@@ -12,11 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import yaml
 from fmpy.fmi1 import FMICallException
 
 from conftest import ROOT
-from test_controller_fmu import POSE, Slave, scenario_data, structure, usvx
+from test_controller_fmu import POSE, Slave, export_cut, structure, usvx
 
 from usvx.experiment.build import build  # noqa: E402
 from usvx.experiment.run import run  # noqa: E402
@@ -31,13 +30,7 @@ def exported(tmp_path_factory):
     """export-system of paper.yaml cut to DURATION (plant, tabulated controller) and the controller with
     --reference inputs in FMI 2.0 and 3.0: (folder, {2: path, 3: path}, scenario data)."""
     root = tmp_path_factory.mktemp("reference")
-    data = scenario_data("paper")
-    data["simulation"]["duration"] = DURATION
-    data.pop("output", None)
-    path = root / "paper.yaml"
-    path.write_text(yaml.safe_dump(data))
-    proc = usvx("export-system", path, "--out", root / "system")
-    assert proc.returncode == 0, proc.stderr
+    path, data = export_cut(root, "paper", DURATION)
     inputs = {}
     for fmi in (2, 3):
         inputs[fmi] = root / f"inputs{fmi}.fmu"

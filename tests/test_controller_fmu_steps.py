@@ -19,7 +19,7 @@ import yaml
 from scipy.interpolate import CubicHermiteSpline
 
 from conftest import ROOT
-from test_controller_fmu import POSE, Slave, fmpy_master, libcosim_run, scenario_data, structure, usvx
+from test_controller_fmu import POSE, Slave, export_cut, fmpy_master, libcosim_run, scenario_data, structure, usvx
 
 from usvx.control.linearization import A_matrix, K_matrix  # noqa: E402
 from usvx.control.velocity_loop import VelocityLoop  # noqa: E402
@@ -36,13 +36,7 @@ DURATION = 2.0  # s of paper.yaml: its fast start (the reference reaches 6 m/s),
 def paper(tmp_path_factory):
     """`usvx export-system` of paper.yaml cut to DURATION: (folder, scenario data with the exported plant)."""
     folder = tmp_path_factory.mktemp("steps")
-    data = scenario_data("paper")
-    data["simulation"]["duration"] = DURATION
-    data.pop("output", None)
-    path = folder / "paper.yaml"
-    path.write_text(yaml.safe_dump(data))
-    proc = usvx("export-system", path, "--out", folder / "system")
-    assert proc.returncode == 0, proc.stderr
+    _, data = export_cut(folder, "paper", DURATION)
     data["plant"] = {"kind": "fmu", "fmu": str(folder / "system" / "plant.fmu"), "interface": "cs", "isolation": "none"}
     return folder / "system", data
 
