@@ -19,20 +19,25 @@ bytes are exactly what their header announces.
 """
 from __future__ import annotations
 
+import ctypes
 import inspect
 import math
 import operator
 import struct
 from dataclasses import dataclass, fields
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
+from fmpy.fmi1 import FMICallException
 
+from ..control.compiled import c_library
 from ..control.law import ancillary as ancillary_law
 from ..control.linearization import lumped_w
 from ..control.velocity_loop import VelocityLoop, VelocityLoopDesign
 from ..errors import Failure
 
+FMU_INTERVAL_C = Path(__file__).parent / "c" / "fmu_interval.c"  # the compiled loop of CompiledInterval
 _REQUEST = struct.Struct("<IIII")  # len(in_refs), len(out_refs), len(extra_refs), S
 _REPLY = struct.Struct("<III")  # S, len(extra), 1 with a velocity loop (tau0, nu_meas), else 0
 
@@ -274,6 +279,7 @@ class IntervalRunner:
     `advance`, `get_real` and `t`."""
 
     loop = None  # a usvx.control.velocity_loop.VelocityLoop after set_loop(design)
+    compiled = None  # a CompiledInterval: run_interval's loop in C (no velocity loop), or None
     vel_refs: tuple = ()  # the velocity outputs the loop reads at every communication point
     vel0 = np.zeros(0)  # their values at the next interval's start
 
@@ -302,9 +308,12 @@ def run_interval(session, request: IntervalRequest, progress=None) -> IntervalRe
     reads it after a crash).
     """
     r = request
+    loop = session.loop
+    compiled = getattr(session, "compiled", None) if loop is None else None
+    if compiled is not None:
+        return compiled.run(session, r, progress)
     S, h, eta = r.S, r.h, r.eta
     out = np.zeros((4, 3, S + 1))  # eta, nu, omega, w
-    loop = session.loop
     vel_refs = session.vel_refs if loop is not None else []
     step_refs = list(r.out_refs) + list(vel_refs)
     last_refs = step_refs + list(r.extra_refs)
@@ -344,3 +353,81 @@ def run_interval(session, request: IntervalRequest, progress=None) -> IntervalRe
         session.vel0 = vel
         nu_meas = loop.body_velocity(vel, eta[2])
     return IntervalReply(session.t, out[0], out[1], out[2], out[3], extra, tau0, nu_meas)
+
+
+def lumped_w_columns(e: np.ndarray, omega: np.ndarray, h: float, A_mid: np.ndarray, B_mid: np.ndarray) -> np.ndarray:
+    """w (3, S+1) of lumped_w at every step at once, from the errors e and omega (3, S+1) at the points
+    (earth frame, m/s, m/s, rad/s); the last column repeats the one before, as run_interval's does."""
+    E, W = e.T[:, :, None], omega.T[:, :, None]
+    w = np.empty_like(e)
+    w[:, :-1] = lumped_w(E[:-1], E[1:], h, A_mid, B_mid, W[:-1])[:, :, 0].T
+    w[:, -1] = w[:, -2]
+    return w
+
+
+_P = ctypes.c_void_p
+_CALLS = ("set", "step", "get")
+
+
+class CompiledInterval:
+    """run_interval without a velocity loop for a Co-Simulation FMU held in this process, its S
+    communication steps in one call of usvx/fmi/c/fmu_interval.c (the same law, the same FMI calls in the
+    same order; the FMU's functions called through the pointers fmpy loaded). w is lumped_w over all the
+    steps at once. The output buffers are kept between intervals (one set per S)."""
+
+    def __init__(self, lib, version: int, component: int, functions: tuple, names: tuple):
+        """functions: the addresses of the FMU's set-real, do-step and get-real functions; names: theirs."""
+        self.lib, self.version, self.component = lib, version, component
+        self.functions, self.names = functions, names
+        self._buffers: dict = {}
+        self._t, self._fail = np.zeros(1), np.zeros(3, np.intc)
+        self._scratch = np.zeros(1)  # the progress of an interval run without a progress array
+        self._at = (self._t.ctypes.data, self._scratch.ctypes.data, self._fail.ctypes.data)
+
+    @classmethod
+    def of(cls, fmu, version: int, identifier: str) -> "CompiledInterval | None":
+        """The compiled loop for fmpy's Co-Simulation instance `fmu` of FMI `version` (1, 2 or 3; FMI 1.0's
+        functions carry the model identifier), or None where fmu_interval.c cannot be compiled here."""
+        lib = c_library(FMU_INTERVAL_C)
+        if lib is None:
+            return None
+        lib.usvx_fmu_interval.argtypes = [ctypes.c_int, _P, _P, _P, _P, ctypes.c_int, ctypes.c_double, ctypes.c_double,
+                                          _P, _P, _P, ctypes.c_int, _P, _P, _P, _P]
+        lib.usvx_fmu_interval.restype = ctypes.c_int
+        names = {1: ("fmi1SetReal", "fmi1DoStep", "fmi1GetReal"), 2: ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal"),
+                 3: ("fmi3SetFloat64", "fmi3DoStep", "fmi3GetFloat64")}[version]  # as fmpy names them
+        symbols = [f"{identifier}_{n.replace('fmi1', 'fmi')}" if version == 1 else n for n in names]
+        functions = tuple(ctypes.cast(getattr(fmu.dll, n), _P).value for n in symbols)
+        return cls(lib, version, fmu.component, functions, names)
+
+    def _buffer(self, S: int, n_refs: int) -> tuple:
+        """The arrays of an interval of S steps reading n_refs outputs after the last: the request's numbers,
+        the references, out and y (fmu_interval.c), with their addresses."""
+        key = (S, n_refs)
+        if key not in self._buffers:
+            arrays = (np.zeros(6 + 21 * (S + 1)), np.zeros(3 + n_refs, np.uint32), np.zeros((3, 3, S + 1)),
+                      np.zeros(n_refs))
+            self._buffers[key] = arrays, tuple(a.ctypes.data for a in arrays)
+        return self._buffers[key]
+
+    def run(self, session, r: IntervalRequest, progress=None) -> IntervalReply:
+        """The interval on `session` (its `t` advanced by the steps that succeeded)."""
+        S = r.S
+        n_last = len(r.out_refs) + len(r.extra_refs)
+        (req, refs, out, y), at = self._buffer(S, n_last)
+        np.concatenate((r.eta, r.omega_bar, r.eta_bar.ravel(), r.nu_mid.ravel(), r.K.ravel(), r.e_bar.ravel(),
+                        r.comp.ravel()), out=req)
+        refs[:] = r.in_refs + r.out_refs + r.extra_refs
+        self._t[0] = session.t
+        f = self.functions
+        code = self.lib.usvx_fmu_interval(
+            self.version, self.component, f[0], f[1], f[2], S, r.h, r.on, self._at[0],
+            self._at[1] if progress is None else progress.ctypes.data, at[1], n_last, at[0], at[2], at[3], self._at[2])
+        session.t = float(self._t[0])
+        if code == 1:
+            raise FMICallException(self.names[self._fail[1]], int(self._fail[2]))
+        if code == 2:
+            raise FloatingPointError(f"returned a non-finite pose {y[:3].tolist()} at t = {session.t:.6g} s")
+        eta, nu, omega = out
+        w = lumped_w_columns(eta - r.eta_bar, omega, r.h, r.A_mid, r.B_mid)
+        return IntervalReply(session.t, eta, nu, omega, w, y[3:].copy())

@@ -36,7 +36,7 @@ import numpy as np
 
 from ..errors import FieldError, InputError, env_limit
 from ..model.integrate import rk4_step
-from .interval import IntervalRunner
+from .interval import CompiledInterval, IntervalRunner
 
 MAX_FMU_BYTES = 1 << 30  # uncompressed size limit of an FMU archive; USVX_MAX_FMU_BYTES overrides it
 MAX_ENTRIES = 100_000  # entries in an FMU archive
@@ -278,6 +278,9 @@ class FmuSession(IntervalRunner):
                 else:
                     self.fmu.newDiscreteStates()
                 self.fmu.enterContinuousTimeMode()
+        if self.interface == "cs":  # run_interval's loop in C where it compiles (usvx.fmi.interval)
+            version = 3 if self.fmi3 else 1 if self.fmi1 else 2
+            self.compiled = CompiledInterval.of(self.fmu, version, self.md.coSimulation.modelIdentifier)
         if self.interface == "me":
             if self.me_solver == "cvode":
                 from fmpy.sundials import CVodeSolver

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..control.compiled import by_structure
+from ..control.evaluate import Evaluator
 from ..control.law import cancellation
 from ..control.linearization import A_matrix, K_matrix
 from ..control.velocity_loop import VelocityLoopDesign
@@ -43,6 +45,12 @@ def _rows(log: list, n: int, width: int) -> np.ndarray:
     if m:
         out[:m] = np.asarray(log[:m])
     return out
+
+
+def _nominal(dt: float, substeps: int) -> Evaluator:
+    """usvx.plant.builtin.nominal_function for numeric calls: compiled where it can be (the same numbers,
+    usvx.control.compiled), through its buffers."""
+    return Evaluator(by_structure(("usv_nominal", dt, substeps), lambda: nominal_function(dt, substeps)))
 
 
 def _init_failed(path: Path, err: Exception) -> str:
@@ -165,7 +173,7 @@ class FmuPlant:
                 self._nu = self._nu0.copy()  # the body velocity at the next sample (forces_interval)
             self._eta = np.asarray(eta0, float)  # the pose at the next sample, read with the last step
             self._extra = self.session.get_real(extra_refs) if self.extra else None
-            self._nominal = nominal_function(float(dt), int(substeps))
+            self._nominal = _nominal(float(dt), int(substeps))
         except BaseException as err:
             self.session.close()
             if isinstance(err, FieldError) or not isinstance(err, Exception):
@@ -188,7 +196,7 @@ class FmuPlant:
         K = np.asarray(K_matrix(self.Lambda, eta_bar[2, even], nu_bar[0, even], nu_bar[1, even]), float)
         A_mid = np.asarray(A_matrix(eta_bar[2, odd], nu_bar[0, odd], nu_bar[1, odd]), float)
         B_mid = np.asarray(rotation(eta_bar[2, odd]), float)
-        ebar = np.asarray(self._nominal(e_bar0, wbar, nodes), float)  # e_bar*(t) at the substeps
+        (ebar,) = self._nominal(np.asarray(e_bar0, float), wbar, nodes)  # e_bar*(t) at the substeps
         # the held command: the feedforward nu_bar at each step's midpoint (second-order accurate hold
         # of the fast-varying reference) plus the feedback from t_i; at the interval's end, nu_bar there
         held = [min(2 * i + 1, 2 * S) for i in range(S + 1)]
