@@ -509,7 +509,7 @@ def test_uninterrupted_run(s12_reference):
     rec = json.loads((out / "points" / f"{df.id[5]}.json").read_text())
     assert rec["index"] == 5 and rec["values"] == {"gains.Lambda": [-1.0, -1.0, -1.0], "tube.shape": "box"}
     assert rec["status"] == "ok" and rec["metrics"]["iae"] == df.iae[5] and isinstance(rec["worker_pid"], int)
-    assert all((out / "runs" / pid / "metrics.json").is_file() for pid in df.id)
+    assert not (out / "runs").exists()  # each point written once: its record holds its metrics
     manifest = json.loads((out / "sweep.json").read_text())
     assert manifest["name"] == "s12" and manifest["axes"] == list(S12_AXES) and manifest["sort_by"] == "iae"
     assert manifest["points"] == [{"index": i, "id": pid} for i, pid in enumerate(df.id)]
@@ -608,7 +608,7 @@ def test_local_and_dask_give_identical_summaries(tmp_path, dask_scheduler):
     pids = {json.loads(p.read_text())["worker_pid"] for p in (dask_out / "points").glob("*.json")}
     assert pids and pids <= worker_pids, (pids, worker_pids)
     assert sorted(point_files(dask_out)) == sorted(point_files(local_out))
-    assert all((dask_out / "runs" / pid / "metrics.json").is_file() for pid in b.id)
+    assert not (dask_out / "runs").exists() and not (local_out / "runs").exists()  # the records alone
 
 
 def test_two_dask_sweeps_of_one_grid_at_once_each_keep_their_own_runs(tmp_path, dask_scheduler):
@@ -793,7 +793,7 @@ def test_failing_point_is_reported_and_the_others_complete(tmp_path):
     recs = {json.loads(c)["index"]: json.loads(c) for c, _ in point_files(out).values()}
     assert sorted(recs) == [0, 1, 2, 3]
     assert recs[2]["status"] == "failed" and recs[2]["metrics"] is None
-    assert not (out / "runs" / df.id[2]).exists() and (out / "runs" / df.id[0] / "metrics.json").is_file()
+    assert not (out / "runs").exists() and recs[0]["metrics"]["completed"] is True
 
     # a rerun keeps the failures (exit 1 again, nothing runs); --retry-failed runs only them again
     files = point_files(out)

@@ -82,7 +82,7 @@ class _Message:
     def _freeze(self, shapes: dict) -> None:
         """Replace the array fields named in shapes by read-only float64 copies (ValueError on a wrong shape)."""
         for name, shape in shapes.items():
-            a = np.array(getattr(self, name), dtype=float)  # a copy: the caller's array stays its own
+            a = np.array(getattr(self, name), dtype=float, order="C")  # a copy: the caller's array stays its own
             if a.shape != shape:
                 raise ValueError(f"{type(self).__name__}.{name} has shape {a.shape}, expected {shape}")
             a.setflags(write=False)

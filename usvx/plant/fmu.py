@@ -21,19 +21,20 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 
 from ..control.compiled import by_structure
 from ..control.evaluate import Evaluator
 from ..control.law import cancellation
-from ..control.linearization import A_matrix, K_matrix
+from ..control.linearization import A_sym, K_sym
 from ..control.velocity_loop import VelocityLoopDesign
 from ..errors import FieldError
 from ..fmi.interval import IntervalRequest
 from ..fmi.isolated import FmuError, IsolatedSession
 from ..fmi.session import FmuSession, read
 from ..fmi.variables import check_mapping
-from ..model.vessel import POSE_MAX, rotation
+from ..model.vessel import POSE_MAX, rotation, rotation_sym
 from . import Interval
 from .builtin import nominal_function
 
@@ -47,10 +48,40 @@ def _rows(log: list, n: int, width: int) -> np.ndarray:
     return out
 
 
-def _nominal(dt: float, substeps: int) -> Evaluator:
-    """usvx.plant.builtin.nominal_function for numeric calls: compiled where it can be (the same numbers,
-    usvx.control.compiled), through its buffers."""
-    return Evaluator(by_structure(("usv_nominal", dt, substeps), lambda: nominal_function(dt, substeps)))
+def _reference(Lambda: tuple, dt: float, substeps: int) -> Evaluator:
+    """reference_function for numeric calls: compiled where it can be (usvx.control.compiled), through
+    its buffers."""
+    return Evaluator(by_structure(("usv_fmu_reference", Lambda, dt, substeps),
+                                  lambda: reference_function(Lambda, dt, substeps)))
+
+
+def reference_function(Lambda: tuple, dt: float, substeps: int) -> ca.Function:
+    """What an FMU interval's request takes from the reference alone (docs/method.md sections 3 and 6.2),
+    as one CasADi Function of (e_bar0 (3), omega_bar (3), nodes (9 x 2S+1, as for
+    usvx.plant.builtin.interval_function), d_hat (3, earth frame)), at the S+1 points t_i = i h and the S
+    midpoints t_i + h/2 (the odd nodes):
+    eta_bar (3 x S+1) at the points; nu_mid (3 x S+1): nu_bar at each step's midpoint, at the end the
+    end's; K (9 x S+1): K(t_i) row by row; e_bar (3 x S+1): usvx.plant.builtin.nominal_function; A_mid,
+    B_mid (9 x S): A and R(psi_bar) at the midpoints, row by row; comp (3 x S+1): R(psi_bar)^T d_hat
+    (control.law.cancellation) where nu_mid is taken."""
+    S = substeps
+    ebar0, wbar, d_hat = ca.SX.sym("e_bar0", 3), ca.SX.sym("omega_bar", 3), ca.SX.sym("d_hat", 3)
+    nodes = ca.SX.sym("nodes", 9, 2 * S + 1)
+    held = [min(2 * i + 1, 2 * S) for i in range(S + 1)]
+    psi, u, v = (nodes[k, :] for k in (2, 3, 4))
+
+    def rows(M):  # a 3 x 3 matrix as a column of its rows
+        return ca.vec(M.T)
+
+    K = ca.horzcat(*[rows(K_sym(Lambda, psi[j], u[j], v[j])) for j in range(0, 2 * S + 1, 2)])
+    A_mid = ca.horzcat(*[rows(A_sym(psi[j], u[j], v[j])) for j in range(1, 2 * S, 2)])
+    B_mid = ca.horzcat(*[rows(rotation_sym(psi[j])) for j in range(1, 2 * S, 2)])
+    comp = ca.horzcat(*[cancellation(rotation_sym(psi[j]), d_hat) for j in held])
+    ebar = nominal_function(dt, S)(ebar0, wbar, nodes)
+    outs = [nodes[0:3, 0:2 * S + 1:2], nodes[3:6, held], K, ebar, A_mid, B_mid, comp]
+    return ca.Function("usv_fmu_reference", [ebar0, wbar, nodes, d_hat], outs,
+                       ["e_bar0", "omega_bar", "nodes", "d_hat"],
+                       ["eta_bar", "nu_mid", "K", "e_bar", "A_mid", "B_mid", "comp"])
 
 
 def _init_failed(path: Path, err: Exception) -> str:
@@ -173,7 +204,7 @@ class FmuPlant:
                 self._nu = self._nu0.copy()  # the body velocity at the next sample (forces_interval)
             self._eta = np.asarray(eta0, float)  # the pose at the next sample, read with the last step
             self._extra = self.session.get_real(extra_refs) if self.extra else None
-            self._nominal = _nominal(float(dt), int(substeps))
+            self._reference = _reference(tuple(float(x) for x in self.Lambda), float(dt), int(substeps))
         except BaseException as err:
             self.session.close()
             if isinstance(err, FieldError) or not isinstance(err, Exception):
@@ -189,25 +220,15 @@ class FmuPlant:
         offset-free law's estimate, cancelled as R(psi_bar)^T d_hat with psi_bar where the feedforward is
         taken (each step's midpoint, held like it), or None."""
         S, h = self.S, self.h
-        eta_bar, nu_bar = nodes[0:3], nodes[3:6]
         wbar = np.asarray(omega_bar, float)
-        # everything that depends only on the reference, for the whole interval at once
-        even, odd = slice(0, 2 * S + 1, 2), slice(1, 2 * S, 2)
-        K = np.asarray(K_matrix(self.Lambda, eta_bar[2, even], nu_bar[0, even], nu_bar[1, even]), float)
-        A_mid = np.asarray(A_matrix(eta_bar[2, odd], nu_bar[0, odd], nu_bar[1, odd]), float)
-        B_mid = np.asarray(rotation(eta_bar[2, odd]), float)
-        (ebar,) = self._nominal(np.asarray(e_bar0, float), wbar, nodes)  # e_bar*(t) at the substeps
-        # the held command: the feedforward nu_bar at each step's midpoint (second-order accurate hold
-        # of the fast-varying reference) plus the feedback from t_i; at the interval's end, nu_bar there
-        held = [min(2 * i + 1, 2 * S) for i in range(S + 1)]
-        nu_mid = nu_bar[:, held]
-        comp = None
-        if d_hat is not None:  # R(psi_bar)^T d_hat at the feedforward's nodes
-            d = np.asarray(d_hat, float)
-            comp = np.array([cancellation(B, d) for B in rotation(eta_bar[2, held])]).T
+        # everything that depends only on the reference, for the whole interval at once (one compiled call)
+        d = np.zeros(3) if d_hat is None else np.asarray(d_hat, float)
+        eta_even, nu_mid, K, ebar, A_mid, B_mid, comp = self._reference(np.asarray(e_bar0, float), wbar, nodes, d)
+        K, A_mid, B_mid = K.T.reshape(S + 1, 3, 3), A_mid.T.reshape(S, 3, 3), B_mid.T.reshape(S, 3, 3)
         request = IntervalRequest(self.input_refs, self.output_refs, self.extra_refs, eta=self._eta,
-                                  eta_bar=eta_bar[:, even], nu_mid=nu_mid, K=K, e_bar=ebar, omega_bar=wbar,
-                                  on=float(ancillary), A_mid=A_mid, B_mid=B_mid, h=h, comp=comp)
+                                  eta_bar=eta_even, nu_mid=nu_mid, K=K, e_bar=ebar, omega_bar=wbar,
+                                  on=float(ancillary), A_mid=A_mid, B_mid=B_mid, h=h,
+                                  comp=None if d_hat is None else comp)
         if self.extra:
             self.extra_log.append(self._extra)
         try:

@@ -1,7 +1,7 @@
 """A sweep's results on disk (the metrics: docs/method.md sections 5-6): OUT/points/<id>.json per
-finished point (written atomically),
-OUT/runs/<id>/metrics.json, and the manifest OUT/sweep.json. A rerun skips the points whose
-resolved scenario (its hash, the id) is already stored.
+finished point (written atomically, once: its metrics are in it), with --keep-runs also the point's
+run folder OUT/runs/<id>/ (timeseries, metrics.json, ...), and the manifest OUT/sweep.json. A rerun
+skips the points whose resolved scenario (its hash, the id) is already stored.
 
 A stored record is only taken as done if it is one that a finished point writes (`check_record`);
 any other file (unreadable, not JSON, {}, [], wrong types, `status: ok` without metrics) is listed
@@ -24,7 +24,7 @@ import numpy as np
 from ..errors import InputError
 from ..io.atomic import LockedError as AtomicLocked, atomic_write_text, folder_lock
 from ..io import provenance
-from ..io.outputs import RunFolder, write_metrics
+from ..io.outputs import RunFolder
 from .grid import Point
 
 MAX_RECORD_BYTES = 16 * 2**20  # a point's record is a few kB; a bigger file is not one usvx wrote
@@ -95,7 +95,7 @@ def read_record(path: Path) -> tuple[dict | None, str | None]:
 
 
 class Store:
-    """OUT/points/<id>.json per finished point, OUT/runs/<id>/metrics.json, OUT/sweep.json."""
+    """OUT/points/<id>.json per finished point, OUT/runs/<id>/ for kept runs, OUT/sweep.json."""
 
     def __init__(self, out: Path):
         self.out = Path(out)
@@ -127,8 +127,8 @@ class Store:
                 f"(recomputed if in the grid): " + ", ".join(items) + (f" and {more} more" if more > 0 else ""))
 
     def save(self, point: Point, result: dict) -> None:
-        """Store a finished point: its run folder OUT/runs/<id> (the files in result['files'], kept
-        runs, else metrics.json alone), then its record, which marks it done."""
+        """Store a finished point: with kept runs its run folder OUT/runs/<id> (the files in
+        result['files']) first, then its record (its metrics inside), which marks it done."""
         result = dict(result)
         files = result.pop("files", None)
         if files:
@@ -139,8 +139,6 @@ class Store:
             except BaseException:
                 run.keep()
                 raise
-        elif result.get("metrics") is not None:
-            write_metrics(self.out / "runs" / point.id, result["metrics"])
         self.points_dir.mkdir(parents=True, exist_ok=True)
         record = {"index": point.index, "id": point.id, "values": point.values, "repeat": point.repeat, "seed": point.seed,
                   **result}
