@@ -5,10 +5,12 @@ Every point runs the same code path as `usvx run` (experiment.build, first_step,
 The driver hands each finished point to its callback (the CLI saves it in usvx.sweep.store at
 once), so an interrupted sweep loses no finished point.
 
-Local workers take their points in batches (`batch_size`: as many as take about BATCH_S s, from the
-points finished so far; one at first), so that small points do not each cost a task's round trip;
-each point's result still comes back as soon as it is finished, through a queue the worker writes
-to before it starts its next point (a stop then loses only the points that were running).
+Points go to the workers in batches (`batch_size`: as many as take about BATCH_S s, from the points
+finished so far; one at first), a few batches per worker in flight, so that small points do not each
+cost a task's round trip. A local worker still sends each point's result back as soon as it is
+finished, through a queue it writes to before it starts its next point (a stop then loses only the
+points that were running); a Dask task returns its batch's results together (a stop loses the
+points of the batches running, about BATCH_S s of work each).
 
 Local workers die with the driver: on Linux each worker asks the kernel for SIGKILL when its parent
 ends (prctl PR_SET_PDEATHSIG), so a kill -9 of the driver leaves no orphaned worker computing on.
@@ -85,8 +87,8 @@ def tasks_for(points: Iterable[Point], keep_runs: bool) -> list[tuple[Point, dic
 
 
 IN_FLIGHT_PER_WORKER = 4
-BATCH_S = 0.5  # a local task holds about this many seconds of points (batch_size)
-MAX_BATCH = 64  # points in one local task at most
+BATCH_S = 0.5  # a task (local or Dask) holds about this many seconds of points (batch_size)
+MAX_BATCH = 64  # points in one task at most
 _RESULTS = [None]  # in a local worker: the queue its finished points go to (_start_worker)
 
 
@@ -103,6 +105,11 @@ def _start_worker(driver_pid: int, start_method: str, results) -> None:
     """Local worker initializer: die_with_parent, and keep the queue of finished points."""
     die_with_parent(driver_pid, start_method)
     _RESULTS[0] = results
+
+
+def run_points(tasks: list[dict]) -> list[dict]:
+    """Run the points of one Dask task in turn (run_point); their results, in order."""
+    return [run_point(task) for task in tasks]
 
 
 def run_batch(tasks: list[dict]) -> int:
@@ -186,23 +193,39 @@ def run_dask(tasks: list[tuple[Point, dict]], address: str, on_result: Callable[
     except (OSError, TimeoutError) as err:
         raise InputError(f"--scheduler: no Dask scheduler answers at {address} ({err})") from None
     with client:
-        futures = {client.submit(run_point, task, key=f"usvx-{run}-{point.id}", pure=False): point
-                   for point, task in tasks}
-        pending, alone_since = set(futures), None
+        queued, walls = iter(tasks), []
+        by_id = {task["id"]: point for point, task in tasks}
+        futures: dict = {}  # in flight: future -> its batch's point ids
+
+        def submit() -> None:  # a few batches per worker in flight, sized by the points finished so far
+            room = IN_FLIGHT_PER_WORKER * max(len(client.scheduler_info().get("workers") or ()), 1)
+            while len(futures) < room:
+                batch = [task for _, task in itertools.islice(queued, batch_size(walls))]
+                if not batch:
+                    return
+                fut = client.submit(run_points, batch, key=f"usvx-{run}-{batch[0]['id']}", pure=False)
+                futures[fut] = [task["id"] for task in batch]
+
+        alone_since = None
         try:
-            while pending:
+            submit()
+            while futures:
                 try:
-                    finished, pending = dask_wait(pending, timeout=POLL_S, return_when="FIRST_COMPLETED")
+                    finished, _ = dask_wait(list(futures), timeout=POLL_S, return_when="FIRST_COMPLETED")
                 except TimeoutError:  # nothing finished within POLL_S (distributed raises rather than returns)
                     finished = set()
                 for fut in finished:
-                    on_result(futures[fut], fut.result())
+                    futures.pop(fut)
+                    for result in fut.result():
+                        walls.append(result["wall_time_s"])
+                        on_result(by_id[result["id"]], result)
                 if not finished:  # nothing came back: are there workers at all?
                     if client.scheduler_info().get("workers"):
                         alone_since = None
                     elif (alone_since := alone_since or time.monotonic()) + limit < time.monotonic():
                         raise Failure(f"the Dask scheduler at {address} has had no workers for {limit:g} s "
                                       "(USVX_DASK_NO_WORKERS_S)")
+                submit()
         except BaseException:
             with contextlib.suppress(Exception):
                 client.cancel(list(futures), force=True)
