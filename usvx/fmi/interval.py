@@ -97,9 +97,9 @@ class _Message:
 
 
 def _refs(cls: str, name: str, refs) -> tuple[int, ...]:
-    out = tuple(operator.index(r) for r in refs)
-    bad = [r for r in out if not 0 <= r < 1 << 32]
-    if bad:
+    out = tuple(map(operator.index, refs))
+    if out and (min(out) < 0 or max(out) >= 1 << 32):
+        bad = [r for r in out if not 0 <= r < 1 << 32]
         raise ValueError(f"{cls}.{name}: {bad} are not value references (0 <= ref < 2**32)")
     return out
 
