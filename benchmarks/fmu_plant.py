@@ -7,13 +7,17 @@ again) so that a change of the machine's load falls on all three.
     python benchmarks/fmu_plant.py [rounds]    (default 15 rounds)
 
 Prints, per plant, the run time (build excluded) per sample: the minimum and the median over the
-rounds, and each FMU plant's ratio to the built-in plant (of the minima and of the medians). A
-benchmark, not a test: figures depend on the machine and its load (the minimum is the least loaded).
+rounds, and each FMU plant's ratio to the built-in plant (of the minima and of the medians); then
+the same for the CPU time of this process during the run, which a loaded machine changes less than
+the wall time (for the plants in this process only: an isolated child's CPU time is only known with
+its start-up, about 0.3 s). A benchmark,
+not a test: figures depend on the machine and its load (the minimum is the least loaded).
 """
 from __future__ import annotations
 
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -43,20 +47,26 @@ def main(rounds: int = 15) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         runs = scenarios(Path(tmp))
         per_sample = {name: [] for name in runs}
+        cpu = {name: [] for name in runs if name != "fmu process"}
         for name, sc in runs.items():  # warm: compiled Functions and libraries cached, imports done
             run(build(sc))
         for _ in range(rounds):
             for name, sc in runs.items():
                 exp = build(sc)
+                c0 = time.process_time()
                 res = run(exp)
+                c1 = time.process_time()
                 if res.error:
                     raise SystemExit(f"{name}: the run stopped early: {res.error}")
                 per_sample[name].append(1e6 * res.wall_time_s / exp.n_steps)
-    base = per_sample["builtin"]
-    print(f"{'plant':<12} {'min us/sample':>14} {'median us/sample':>17} {'ratio of min':>13} {'ratio of median':>16}")
-    for name, t in per_sample.items():
-        print(f"{name:<12} {min(t):>14.1f} {np.median(t):>17.1f} {min(t) / min(base):>13.2f} "
-              f"{np.median(t) / np.median(base):>16.2f}")
+                if name != "fmu process":
+                    cpu[name].append(1e6 * (c1 - c0) / exp.n_steps)
+    for what, figures in (("wall", per_sample), ("cpu", cpu)):
+        base = figures["builtin"]
+        print(f"{what + ' us/sample':<18} {'min':>8} {'median':>8} {'ratio of min':>13} {'ratio of median':>16}")
+        for name, t in figures.items():
+            print(f"{name:<18} {min(t):>8.1f} {np.median(t):>8.1f} {min(t) / min(base):>13.2f} "
+                  f"{np.median(t) / np.median(base):>16.2f}")
     print(f"{rounds} interleaved rounds of scenarios/paper.yaml, {exp.n_steps} samples each")
 
 
