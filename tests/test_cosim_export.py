@@ -65,14 +65,20 @@ def test_fmi_version_the_fmu_lacks(builtin, tmp_path):
     assert err.value.field == "plant.fmi_version" and "FMI 2.0" in str(err.value)
 
 
-def test_fmu_failing_mid_run_keeps_the_partial_timeseries(builtin, tmp_path, monkeypatch):
-    """The FMU raises at its 55th doStep: exit 1, the samples before it are saved."""
+@pytest.mark.parametrize("loop", ["python", "compiled"])
+def test_fmu_failing_mid_run_keeps_the_partial_timeseries(builtin, tmp_path, monkeypatch, loop):
+    """The FMU fails at its 55th doStep: exit 1, the samples before it are saved. python: run_interval's
+    loop, FmuSession.step raising; compiled: usvx/fmi/c/fmu_interval.c, given a doStep that returns
+    fmi2Error (3) at that call and calls the FMU's own otherwise."""
+    import ctypes
+
     import pandas as pd
     import yaml
     from fmpy.fmi1 import FMICallException
     from typer.testing import CliRunner
 
     from usvx.cli import app
+    from usvx.fmi import interval
     from usvx.fmi.session import FmuSession
 
     sc, _, _ = builtin
@@ -91,7 +97,28 @@ def test_fmu_failing_mid_run_keeps_the_partial_timeseries(builtin, tmp_path, mon
             raise FMICallException(function="fmi2DoStep", status=3)
         return real_step(self, h)
 
-    monkeypatch.setattr(FmuSession, "step", failing)
+    step_type = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+    real_of, kept = interval.CompiledInterval.of.__func__, []
+
+    def of(cls, fmu, version, identifier):
+        c = real_of(cls, fmu, version, identifier)
+        if c is None:
+            pytest.skip("fmu_interval.c cannot be compiled here")
+        real = step_type(c.functions[1])
+
+        def do_step(component, t, h, flag):
+            calls["n"] += 1
+            return 3 if calls["n"] == 55 else real(component, t, h, flag)
+
+        kept.append(step_type(do_step))
+        c.functions = (c.functions[0], ctypes.cast(kept[-1], ctypes.c_void_p).value, c.functions[2])
+        return c
+
+    if loop == "python":
+        monkeypatch.setattr(interval.CompiledInterval, "of", classmethod(lambda cls, *args: None))
+        monkeypatch.setattr(FmuSession, "step", failing)
+    else:
+        monkeypatch.setattr(interval.CompiledInterval, "of", classmethod(of))
     out = tmp_path / "out"
     res = CliRunner().invoke(app, ["run", str(path), "--out", str(out), "--quiet", "--no-plots"])
     assert res.exit_code == 1
@@ -99,3 +126,4 @@ def test_fmu_failing_mid_run_keeps_the_partial_timeseries(builtin, tmp_path, mon
     # 10 communication steps per sample: samples 0..4 finished, the 6th interval failed
     assert len(ts) == 6 and list(ts.qp_status) == ["ok"] * 5 + ["end"]
     assert (out / "metrics.json").is_file()
+    assert "fmi2DoStep failed with status 3 (error)" in res.output and "from t = 0.54 s" in res.output, res.output
