@@ -387,7 +387,8 @@ class CompiledInterval:
     @classmethod
     def of(cls, fmu, version: int, identifier: str) -> "CompiledInterval | None":
         """The compiled loop for fmpy's Co-Simulation instance `fmu` of FMI `version` (1, 2 or 3; FMI 1.0's
-        functions carry the model identifier), or None where fmu_interval.c cannot be compiled here."""
+        functions carry the model identifier), or None where fmu_interval.c cannot be compiled here or the
+        FMU's library does not export the functions under their standard names."""
         lib = c_library(FMU_INTERVAL_C)
         if lib is None:
             return None
@@ -397,7 +398,10 @@ class CompiledInterval:
         names = {1: ("fmi1SetReal", "fmi1DoStep", "fmi1GetReal"), 2: ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal"),
                  3: ("fmi3SetFloat64", "fmi3DoStep", "fmi3GetFloat64")}[version]  # as fmpy names them
         symbols = [f"{identifier}_{n.replace('fmi1', 'fmi')}" if version == 1 else n for n in names]
-        functions = tuple(ctypes.cast(getattr(fmu.dll, n), _P).value for n in symbols)
+        try:
+            functions = tuple(ctypes.cast(getattr(fmu.dll, n), _P).value for n in symbols)
+        except AttributeError:  # fmpy found them under other names: its calls, run_interval's loop
+            return None
         return cls(lib, version, fmu.component, functions, names)
 
     def _buffer(self, S: int, n_refs: int) -> tuple:
