@@ -614,7 +614,7 @@ def test_an_out_that_cannot_take_a_point_exits_2_without_the_advice_to_rerun(tmp
     assert "Traceback" not in res.stderr
 
 
-# -------------------------------------------------------------- 11. points in batches (usvx.sweep.execute)
+# -------------------------------------------------------------- 11. Dask points in batches (usvx.sweep.execute)
 
 
 def test_batch_size_is_about_batch_s_of_points():
@@ -625,48 +625,27 @@ def test_batch_size_is_about_batch_s_of_points():
 
 
 def _fake_point(task: dict) -> dict:
-    """run_point's stand-in in the workers (fork): instant, except points named 'slow...' (60 s, then
-    writing the task's marker file)."""
-    if task["id"].startswith("slow"):
-        time.sleep(60)
-        Path(task["marker"]).write_text("the slow point finished")
+    """run_point's stand-in: instant."""
     return {"id": task["id"], "status": "ok", "error": None, "metrics": {"completed": True, "n": task["n"]},
             "wall_time_s": 0.002, "worker_pid": os.getpid(), "files": None}
 
 
-def _tasks(ids, marker: str = "") -> list:
-    return [(grid.Point(index=i, id=pid, values={}, scenario={}, repeat=0, seed=None),
-             {"id": pid, "n": i, "marker": marker}) for i, pid in enumerate(ids)]
+def _tasks(ids) -> list:
+    return [(grid.Point(index=i, id=pid, values={}, scenario={}, repeat=0, seed=None), {"id": pid, "n": i})
+            for i, pid in enumerate(ids)]
 
 
-def test_local_points_run_in_batches_and_each_comes_back_once(monkeypatch):
+def test_dask_points_run_in_batches_and_each_comes_back_once(monkeypatch):
+    """run_dask on an in-process cluster (threads: the stand-in run_point is seen): every point's result
+    reaches the callback once, with its point, and the batches grew once points had finished."""
+    distributed = pytest.importorskip("distributed")
     monkeypatch.setattr(execute, "run_point", _fake_point)
     sizes, got = [], []
     size = execute.batch_size
     monkeypatch.setattr(execute, "batch_size", lambda walls: sizes.append(size(walls)) or sizes[-1])
-    tasks = _tasks([f"p{i}" for i in range(400)])
-    execute.run_local(tasks, 2, lambda point, result: got.append((point, result)))
+    tasks = _tasks([f"p{i}" for i in range(300)])
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
+        execute.run_dask(tasks, cluster.scheduler_address, lambda point, result: got.append((point, result)))
     assert sorted(r["id"] for _, r in got) == sorted(t["id"] for _, t in tasks)  # each point once
     assert all(p.id == r["id"] and r["metrics"]["n"] == p.index for p, r in got)
-    assert max(sizes) > 1 and sum(s for s in sizes if s) >= 400  # batched once points had finished
-
-
-def test_a_batch_sends_each_point_back_as_it_finishes_and_a_stop_keeps_them(monkeypatch, tmp_path):
-    """A batch of three whose last point never ends: the first two arrive while its task runs; a stop
-    then (KeyboardInterrupt from the callback) ends the worker at once."""
-    monkeypatch.setattr(execute, "run_point", _fake_point)
-    monkeypatch.setattr(execute, "batch_size", lambda walls: 3)
-    got, pids = [], set()
-
-    def on_result(point, result):
-        got.append(result["id"])
-        pids.add(result["worker_pid"])
-        if len(got) == 2:
-            raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        execute.run_local(_tasks(["a", "b", "slow"], str(tmp_path / "marker")), 1, on_result)
-    assert got == ["a", "b"] and len(pids) == 1
-    assert not (tmp_path / "marker").exists()  # they came back while the batch's last point still ran
-    with pytest.raises(ProcessLookupError):  # the worker in its 60 s point was killed and reaped
-        os.kill(pids.pop(), 0)
+    assert max(sizes) > 1 and sum(sizes) >= 300  # batched once points had finished

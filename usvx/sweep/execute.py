@@ -5,12 +5,11 @@ Every point runs the same code path as `usvx run` (experiment.build, first_step,
 The driver hands each finished point to its callback (the CLI saves it in usvx.sweep.store at
 once), so an interrupted sweep loses no finished point.
 
-Points go to the workers in batches (`batch_size`: as many as take about BATCH_S s, from the points
-finished so far; one at first), a few batches per worker in flight, so that small points do not each
-cost a task's round trip. A local worker still sends each point's result back as soon as it is
-finished, through a queue it writes to before it starts its next point (a stop then loses only the
-points that were running); a Dask task returns its batch's results together (a stop loses the
-points of the batches running, about BATCH_S s of work each).
+On Dask, points go to the workers in batches (`batch_size`: as many as take about BATCH_S s, from
+the points finished so far; one at first), a few batches per worker in flight, so that small points
+do not each cost a task's round trip; a task returns its batch's results together (a stop loses the
+points of the batches running, about BATCH_S s of work each). Local workers take one point a task,
+each result handed over as it finishes.
 
 Local workers die with the driver: on Linux each worker asks the kernel for SIGKILL when its parent
 ends (prctl PR_SET_PDEATHSIG), so a kill -9 of the driver leaves no orphaned worker computing on.
@@ -87,13 +86,12 @@ def tasks_for(points: Iterable[Point], keep_runs: bool) -> list[tuple[Point, dic
 
 
 IN_FLIGHT_PER_WORKER = 4
-BATCH_S = 0.5  # a task (local or Dask) holds about this many seconds of points (batch_size)
+BATCH_S = 0.5  # a Dask task holds about this many seconds of points (batch_size)
 MAX_BATCH = 64  # points in one task at most
-_RESULTS = [None]  # in a local worker: the queue its finished points go to (_start_worker)
 
 
 def batch_size(wall_times: list[float]) -> int:
-    """Points per local task: about BATCH_S s of points by the mean wall time of those finished so far
+    """Points per Dask task: about BATCH_S s of points by the mean wall time of those finished so far
     (s), between 1 and MAX_BATCH; 1 before any has finished."""
     if not wall_times:
         return 1
@@ -101,73 +99,44 @@ def batch_size(wall_times: list[float]) -> int:
     return max(1, min(MAX_BATCH, int(BATCH_S / mean) if mean > 0 else MAX_BATCH))
 
 
-def _start_worker(driver_pid: int, start_method: str, results) -> None:
-    """Local worker initializer: die_with_parent, and keep the queue of finished points."""
-    die_with_parent(driver_pid, start_method)
-    _RESULTS[0] = results
-
-
 def run_points(tasks: list[dict]) -> list[dict]:
     """Run the points of one Dask task in turn (run_point); their results, in order."""
     return [run_point(task) for task in tasks]
 
 
-def run_batch(tasks: list[dict]) -> int:
-    """Run the points of one local task in turn (run_point), each result put on the worker's queue as
-    soon as it is finished; returns how many ran."""
-    for task in tasks:
-        _RESULTS[0].put(run_point(task))
-    return len(tasks)
 NO_WORKERS_S = 120.0  # a Dask sweep stops when its scheduler has had no workers this long (USVX_DASK_NO_WORKERS_S)
 POLL_S = 2.0  # how often a Dask sweep with nothing finished looks for workers
-POLL_LOCAL_S = 0.05  # how often a local sweep takes the points finished in a running task
 
 
 def run_local(tasks: list[tuple[Point, dict]], workers: int, on_result: Callable[[Point, dict], None]) -> None:
-    """Run in `workers` processes, the points in batches (batch_size); on_result is called in this
-    process as each point finishes."""
+    """Run in `workers` processes; on_result is called in this process as each point finishes."""
     if not tasks:
         return
     compiled.available()  # a missing compiler is said here, once: forked workers inherit that it was said
 
     ctx = multiprocessing.get_context()
-    results = ctx.SimpleQueue()  # put() writes the whole result into the pipe before the next point starts
     queued = iter(tasks)
-    by_id = {task["id"]: point for point, task in tasks}
-    walls: list[float] = []
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_start_worker,
-                             initargs=(os.getpid(), ctx.get_start_method(), results)) as pool:
-        pending: set = set()
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=die_with_parent,
+                             initargs=(os.getpid(), ctx.get_start_method())) as pool:
+        pending: dict = {}
 
-        def submit() -> None:  # a few tasks per worker in flight: each wait() below then costs O(workers),
-            while len(pending) < IN_FLIGHT_PER_WORKER * workers:  # not O(points)
-                batch = [task for _, task in itertools.islice(queued, batch_size(walls))]
-                if not batch:
+        def submit() -> None:  # a few points per worker in flight: each wait() below then costs O(workers),
+            for point, task in queued:  # not O(points) (10 000 pending futures made the driver a third core)
+                pending[pool.submit(run_point, task)] = point
+                if len(pending) >= IN_FLIGHT_PER_WORKER * workers:
                     return
-                pending.add(pool.submit(run_batch, batch))
-
-        def drain() -> None:
-            while not results.empty():
-                result = results.get()
-                walls.append(result["wall_time_s"])
-                on_result(by_id[result["id"]], result)
 
         try:
             submit()
             while pending:
-                finished, _ = wait(pending, timeout=POLL_LOCAL_S, return_when=FIRST_COMPLETED)
-                drain()  # a finished task's results are all in the queue before its future is done
+                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in finished:
-                    pending.discard(fut)
-                    fut.result()  # a broken pool raises here
+                    point = pending.pop(fut)
+                    on_result(point, fut.result())
                 submit()
-            drain()
-        except BaseException as err:  # stopped: no more points; the workers are killed and reaped now
+        except BaseException:  # stopped: no more points; the workers are killed and reaped now
             for fut in pending:
                 fut.cancel()
-            if isinstance(err, KeyboardInterrupt):  # the points finished before the stop are saved first
-                with contextlib.suppress(Exception):
-                    drain()
             workers_now = list((getattr(pool, "_processes", None) or {}).values())
             pool.shutdown(wait=False, cancel_futures=True)
             for worker in workers_now:
