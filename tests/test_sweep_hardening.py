@@ -24,7 +24,7 @@ from hypothesis import given, strategies as st
 
 from usvx.errors import InputError
 from usvx.spec.sweep import SweepFile
-from usvx.sweep import grid, report
+from usvx.sweep import execute, grid, report
 from usvx.sweep.store import Store, check_record
 from test_sweep import _explain, _usvx, comparable, summary, usvx, write_base, write_sweep
 
@@ -612,3 +612,40 @@ def test_an_out_that_cannot_take_a_point_exits_2_without_the_advice_to_rerun(tmp
     assert res.returncode == 2, _explain(res)
     assert "cannot write the results into" in res.stderr and "run the same command" not in res.stderr, res.stderr
     assert "Traceback" not in res.stderr
+
+
+# -------------------------------------------------------------- 11. Dask points in batches (usvx.sweep.execute)
+
+
+def test_batch_size_is_about_batch_s_of_points():
+    assert execute.batch_size([]) == 1  # nothing finished yet: one point a task
+    assert execute.batch_size([0.01] * 5) == round(execute.BATCH_S / 0.01)
+    assert execute.batch_size([1e-4]) == execute.MAX_BATCH
+    assert execute.batch_size([0.2, 5.0, 0.3]) == 1
+
+
+def _fake_point(task: dict) -> dict:
+    """run_point's stand-in: instant."""
+    return {"id": task["id"], "status": "ok", "error": None, "metrics": {"completed": True, "n": task["n"]},
+            "wall_time_s": 0.002, "worker_pid": os.getpid(), "files": None}
+
+
+def _tasks(ids) -> list:
+    return [(grid.Point(index=i, id=pid, values={}, scenario={}, repeat=0, seed=None), {"id": pid, "n": i})
+            for i, pid in enumerate(ids)]
+
+
+def test_dask_points_run_in_batches_and_each_comes_back_once(monkeypatch):
+    """run_dask on an in-process cluster (threads: the stand-in run_point is seen): every point's result
+    reaches the callback once, with its point, and the batches grew once points had finished."""
+    distributed = pytest.importorskip("distributed")
+    monkeypatch.setattr(execute, "run_point", _fake_point)
+    sizes, got = [], []
+    size = execute.batch_size
+    monkeypatch.setattr(execute, "batch_size", lambda walls: sizes.append(size(walls)) or sizes[-1])
+    tasks = _tasks([f"p{i}" for i in range(300)])
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
+        execute.run_dask(tasks, cluster.scheduler_address, lambda point, result: got.append((point, result)))
+    assert sorted(r["id"] for _, r in got) == sorted(t["id"] for _, t in tasks)  # each point once
+    assert all(p.id == r["id"] and r["metrics"]["n"] == p.index for p, r in got)
+    assert max(sizes) > 1 and sum(sizes) >= 300  # batched once points had finished
