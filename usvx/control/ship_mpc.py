@@ -117,7 +117,6 @@ class ShipMpc:
                                    N, NX, NU)
         # DAQP's path first tries the previous sample's active set, accepted by its KKT conditions (exact)
         self._guess = qp_factory.ActiveSet() if qp_factory.structured(self.solver) else None
-        self.guessed = 0  # QPs solved on the guessed active set, without the plugin
 
     def gain(self, psi) -> np.ndarray:
         """K(t) at the reference heading(s) psi: (..., 3, 9)."""
@@ -203,14 +202,12 @@ class ShipMpc:
         d, r = self._d, self._r
         Hs = (H * d).T * d + REGULARIZATION * np.eye(self.nv)
         Gs = (G * d) / r[:, None]
-        scaled = (lbv / d, ubv / d, lba / r, uba / r)
+        lbs, ubs, lbas, ubas = scaled = (lbv / d, ubv / d, lba / r, uba / r)
         vs = None if self._guess is None else self._guess.solve(Hs, Gs, *scaled)
-        if vs is not None:
-            self.guessed += 1
-        else:
-            vs = np.asarray(self._qp(h=Hs, a=Gs, lbx=scaled[0], ubx=scaled[1], lba=scaled[2], uba=scaled[3])["x"]).ravel()
+        if vs is None:
+            vs = np.asarray(self._qp(h=Hs, a=Gs, lbx=lbs, ubx=ubs, lba=lbas, uba=ubas)["x"]).ravel()
             Gv = Gs @ vs
-            viol = max(np.max(scaled[0] - vs), np.max(vs - scaled[1]), np.max(scaled[2] - Gv), np.max(Gv - scaled[3]))
+            viol = max(np.max(lbs - vs), np.max(vs - ubs), np.max(lbas - Gv), np.max(Gv - ubas))
             if not (np.all(np.isfinite(vs)) and viol <= VIOLATION_TOL):
                 if self._guess is not None:
                     self._guess.forget()

@@ -18,9 +18,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import FieldError
 import numpy as np
 
+from ..errors import FieldError
 from ..fmi.interval import IntervalRunner
 from ..fmi.isolated import FmuError, IsolatedSession
 from ..fmi.system import SystemSession, check_step, check_system_mapping, load_structure
